@@ -1,0 +1,131 @@
+"""Presets: the `paper` scale of the seed paper and a `small` scale for CPU laptops.
+
+Both describe the same architecture; `small` shrinks resolutions, widths and budgets so the
+four-stage training of one ratio point fits in about 20 minutes on 2 CPU cores. Every field is
+frozen; `get_preset` validates the name. Sections are owned by the part they configure:
+`SensorConfig` (data/synthetic world), `ModelConfig` (model), `TrainConfig` (training).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from mjpbench.errors import InputError
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """How raw sensor data is produced (synthetic world) and cropped to the model's input."""
+
+    # Native camera resolution the synthetic world renders at: the nuScenes 1600x900 camera with
+    # its intrinsics scaled by render_scale (the field of view is the real rig's).
+    render_scale: float
+    # Model input (W, H): the image is resized so its width equals W, then cropped to H keeping
+    # the bottom (BEVFusion's test-time resize + crop), which removes mostly sky.
+    input_size: tuple[int, int]
+    # LiDAR: a 32-ring spinning sensor with nuScenes' vertical field of view.
+    lidar_rings: int = 32
+    lidar_fov_deg: tuple[float, float] = (-30.67, 10.67)
+    lidar_azimuth_steps: int = 1084
+    lidar_max_range: float = 70.0
+    # BEV map raster stored with each sample (canonical, finer than any model output).
+    map_range: float = 51.2  # the raster covers [-map_range, map_range)^2 in the LiDAR frame
+    map_resolution: float = 0.2
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    # Grid shared by the LiDAR input range, the predictor output and the BEV feature map.
+    point_range: tuple[float, float, float, float, float, float] = (-51.2, -51.2, -8.0, 51.2, 51.2, 8.0)
+    voxel_size: tuple[float, float, float] = (0.1, 0.1, 0.2)
+    max_points_per_voxel: int = 10
+    predictor_grid: tuple[int, int, int] = (128, 128, 16)  # (W, H, Z) cells
+    bev_size: tuple[int, int] = (128, 128)  # fused BEV feature map (W, H)
+    # Camera: DeiT
+    patch_size: int = 16
+    deit_dim: int = 192
+    deit_depth: int = 12
+    deit_heads: int = 3
+    # LSS
+    depth_bins: tuple[float, float, float] = (1.0, 60.0, 0.5)
+    camera_bev_channels: int = 80
+    # LiDAR sparse encoder (SECOND SparseEncoder)
+    sparse_base_channels: int = 16
+    sparse_channels: tuple[tuple[int, ...], ...] = ((16, 16, 32), (32, 32, 64), (64, 64, 128), (128, 128))
+    # Fuser + BEV encoder
+    fused_channels: int = 256
+    second_channels: tuple[int, int] = (128, 256)
+    second_layers: tuple[int, int] = (5, 5)
+    fpn_channels: int = 512
+    # Predictor (ResNet34-style): blocks per stage and widths
+    predictor_blocks: tuple[int, int, int, int] = (3, 4, 6, 3)
+    predictor_widths: tuple[int, int, int, int] = (64, 128, 256, 512)
+    # Segmentation output grid: [-seg_range, seg_range)^2 at seg_resolution
+    seg_range: float = 50.0
+    seg_resolution: float = 0.5
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    batch_size: int = 4
+    stage_iters: tuple[int, int, int, int] = (1000, 500, 500, 500)
+    lr_start: float = 1e-4
+    lr_peak: float = 1e-3
+    warmup_fraction: float = 0.4
+    weight_decay: float = 1e-2
+    train_samples: int = 2000
+    val_samples: int = 200
+
+
+@dataclass(frozen=True)
+class Preset:
+    name: str
+    sensors: SensorConfig
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+PAPER = Preset(
+    name="paper",
+    sensors=SensorConfig(render_scale=1.0, input_size=(1408, 512)),
+    model=ModelConfig(),
+    train=TrainConfig(),
+)
+
+SMALL = Preset(
+    name="small",
+    sensors=SensorConfig(render_scale=0.16, input_size=(256, 96)),
+    model=replace(
+        ModelConfig(),
+        voxel_size=(0.4, 0.4, 0.5),
+        max_points_per_voxel=5,
+        predictor_grid=(64, 64, 8),
+        bev_size=(64, 64),
+        deit_dim=64,
+        deit_depth=4,
+        deit_heads=2,
+        depth_bins=(1.0, 52.0, 2.0),
+        camera_bev_channels=32,
+        sparse_base_channels=8,
+        sparse_channels=((8, 8, 16), (16, 16, 32), (32, 32, 64), (64, 64)),
+        fused_channels=64,
+        second_channels=(64, 128),
+        second_layers=(2, 2),
+        fpn_channels=128,
+        predictor_blocks=(1, 1, 1, 1),
+        predictor_widths=(16, 32, 48, 64),
+        seg_range=51.2,
+        seg_resolution=0.8,
+    ),
+    train=TrainConfig(batch_size=2, stage_iters=(600, 150, 150, 150), train_samples=400, val_samples=50),
+)
+
+PRESETS: dict[str, Preset] = {p.name: p for p in (SMALL, PAPER)}
+
+
+def get_preset(name: str) -> Preset:
+    """The preset called `name`; an `InputError` naming the choices otherwise."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise InputError(f"unknown preset {name!r} (choose from {', '.join(PRESETS)})") from None
