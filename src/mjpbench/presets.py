@@ -97,8 +97,8 @@ SMALL = Preset(
     sensors=SensorConfig(render_scale=0.16, input_size=(256, 96)),
     model=replace(
         ModelConfig(),
-        voxel_size=(0.4, 0.4, 0.5),
-        max_points_per_voxel=5,
+        voxel_size=(0.2, 0.2, 0.4),
+        max_points_per_voxel=10,
         predictor_grid=(64, 64, 8),
         bev_size=(64, 64),
         deit_dim=64,
