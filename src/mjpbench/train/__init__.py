@@ -1,0 +1,1 @@
+"""Training: the paper's four stages, its optimizer and schedule, checkpoints, scale-out."""
