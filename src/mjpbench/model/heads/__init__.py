@@ -1,0 +1,1 @@
+"""Task heads on the BEV feature: CenterPoint detection and BEVFusion map segmentation."""
