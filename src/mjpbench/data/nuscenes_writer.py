@@ -40,7 +40,7 @@ from mjpbench.data.nuscenes import MAP_RASTER_DIR, SYNTHETIC_LOGFILE, TABLES
 from mjpbench.data.sample import Sample
 from mjpbench.errors import InputError
 
-JPEG_QUALITY = 95
+JPEG_QUALITY = 95  # with 4:4:4 chroma; mean abs error about 1 grey level on rendered images
 # Category written for boxes without a detection class (the reader maps it back to IGNORED_CLASS).
 IGNORED_CATEGORY = "movable_object.pushable_pullable"
 DEFAULT_VISIBILITY = "4"  # synthetic objects have no visibility label; nuScenes' most common one
@@ -224,7 +224,9 @@ def _add_sample(tables: _Tables, sample: Sample, index: int, staging: Path) -> N
         if cam.image.dtype != np.uint8 or cam.image.ndim != 3 or cam.image.shape[2] != 3:
             raise ValueError(f"sample {token!r} {cam.name}: image must be (H, W, 3) uint8, got {cam.image.dtype} {cam.image.shape}")
         filename = f"samples/{cam.name}/{token}__{cam.name}__{int(cam.timestamp)}.jpg"
-        Image.fromarray(cam.image).save(staging / filename, quality=JPEG_QUALITY)
+        # 4:4:4 chroma: the default 4:2:0 halves colour resolution, which at the small preset
+        # (256 px wide) visibly smears thin coloured markings and object edges.
+        Image.fromarray(cam.image).save(staging / filename, quality=JPEG_QUALITY, subsampling=0)
         width, height = cam.size
         add_sensor(cam.name, cam.token or _token("sample_data", token, cam.name), int(cam.timestamp), cam.camera_to_ego,
                    cam.ego_to_global, filename, "jpg", [[float(v) for v in row] for row in cam.intrinsic], width, height)
