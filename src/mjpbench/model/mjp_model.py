@@ -1,0 +1,270 @@
+"""`MJPModel`: the BEVFusion-style camera + LiDAR model with learned joint input pruning.
+
+Top-level submodules (fixed names; FLOPs and latency are reported per module under them):
+
+    predictor         PruningIndexPredictor: 1..6 camera views -> (B, Z, H, W) cell logits
+    index_multiplier  IndexMultiplier: cell logits -> per-voxel and per-token logits
+    camera_backbone   DeiT on the six images, dropped tokens never enter it (hard path)
+    view_transform    LSS lift-splat of the kept tokens -> camera BEV (B, C_cam, H, W)
+    voxel_encoder     MeanVFE on the kept voxels
+    sparse_encoder    SECOND SparseEncoder on the kept voxels -> LiDAR BEV (B, C_lidar, H, W)
+    fuser             ConvFuser
+    bev_encoder       SECOND + SECONDFPN
+    head              CenterPointHead (task det) or SegmentationHead (task seg)
+
+Forward modes:
+
+* "off": no predictor, nothing pruned: the anchor model.
+* "hard" (inference): predictor -> index multiplier -> `select_keep` (top-k to the exact ratio
+  per sample and modality, or the paper's threshold 0.5) -> dropped voxels removed before the VFE,
+  dropped tokens removed before DeiT and the LSS lift.
+* "soft" (training): the same decisions as float keep weights with a straight-through gradient
+  (`straight_through_keep`); every unit stays in the tensors and weight 0 is exactly removal.
+
+When the selected masks keep every unit (r = 0 under top-k), the backbones run unmasked, so
+r = 0 gives outputs identical to "off" (only the predictor's cost is added).
+
+Voxelization, the frustum geometry (calibration only) and keep selection run in `forward` itself,
+outside the nine modules; measurements report them as "other".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import torch
+from torch import Tensor, nn
+
+from mjpbench.errors import InputError
+from mjpbench.model.batch import Batch
+from mjpbench.model.bev import BEVEncoder, ConvFuser
+from mjpbench.model.camera.deit import DeiT
+from mjpbench.model.camera.lss import LSSTransform
+from mjpbench.model.heads.centerpoint import CenterPointHead, GridSpec
+from mjpbench.model.heads.segmentation import SegmentationHead
+from mjpbench.model.index_multiplier import IndexMultiplier
+from mjpbench.model.keep import check_ratio, select_keep, straight_through_keep
+from mjpbench.model.lidar.sparse_encoder import SparseEncoder
+from mjpbench.model.lidar.vfe import MeanVFE
+from mjpbench.model.lidar.voxelize import Voxels, voxelize
+from mjpbench.model.predictor import PruningIndexPredictor, check_views
+from mjpbench.presets import Preset
+
+Task = Literal["det", "seg"]
+Mode = Literal["hard", "soft", "off"]
+Selection = Literal["topk", "threshold"]
+TASKS: tuple[str, ...] = ("det", "seg")
+MODES: tuple[str, ...] = ("hard", "soft", "off")
+
+
+@dataclass
+class KeepMasks:
+    """Keep decisions per input unit: voxels (V,) in `MJPModel.voxelize` order, tokens (B, 6, T).
+
+    bool (hard) or float in [0, 1] (soft weights); None for a modality means keep all of it.
+    """
+
+    voxels: Tensor | None = None
+    tokens: Tensor | None = None
+
+
+@dataclass
+class DropFractions:
+    """Realized fraction of each modality's input units removed (whole batch)."""
+
+    voxels: float = 0.0
+    points: float = 0.0
+    tokens: float = 0.0
+
+
+@dataclass
+class MJPOutput:
+    """Predictions and what produced them.
+
+    preds: det: per task group dict of raw CenterPoint maps; seg: (B, 6, S, S) logits.
+    bev: the BEV encoder output (B, fpn_channels, H, W), the feature L_cons compares.
+    fused: the fuser output (B, fused_channels, H, W).
+    keep: the keep masks used (None in mode "off"); cell_scores: predictor logits (B, Z, H, W).
+    """
+
+    preds: list[dict[str, Tensor]] | Tensor
+    bev: Tensor
+    fused: Tensor
+    keep: KeepMasks | None
+    cell_scores: Tensor | None
+    drop: DropFractions
+
+    def tensors(self) -> tuple[Tensor, ...]:
+        """Every prediction tensor plus the BEV feature, flat (for tracing and comparisons)."""
+        if isinstance(self.preds, Tensor):
+            return (self.preds, self.bev)
+        return tuple(t for group in self.preds for t in group.values()) + (self.bev,)
+
+
+def check_task(task: object) -> str:
+    if task not in TASKS:
+        raise InputError(f"task: must be one of {', '.join(TASKS)}, got {task!r}")
+    return str(task)
+
+
+def check_mode(mode: object) -> str:
+    if mode not in MODES:
+        raise InputError(f"mode: must be one of {', '.join(MODES)}, got {mode!r}")
+    return str(mode)
+
+
+class MJPModel(nn.Module):
+    """The full model for `preset` and `task` with a predictor over `views` cameras."""
+
+    def __init__(self, preset: Preset, task: Task = "det", views: int = 1) -> None:
+        super().__init__()
+        self.task = check_task(task)
+        self.views = check_views(views)
+        cfg = preset.model
+        self.preset = preset
+        self.cfg = cfg
+        input_size = preset.sensors.input_size
+        self.predictor = PruningIndexPredictor(
+            views, cfg.predictor_blocks, cfg.predictor_widths, cfg.predictor_grid, cfg.point_range, input_size
+        )
+        self.index_multiplier = IndexMultiplier(cfg.point_range, cfg.voxel_size, cfg.predictor_grid)
+        self.camera_backbone = DeiT(input_size, cfg.patch_size, cfg.deit_dim, cfg.deit_depth, cfg.deit_heads)
+        self.view_transform = LSSTransform(
+            cfg.deit_dim,
+            cfg.camera_bev_channels,
+            cfg.depth_bins,
+            cfg.bev_size,
+            cfg.point_range,
+            self.camera_backbone.token_grid,
+            cfg.patch_size,
+        )
+        self.voxel_encoder = MeanVFE(5)
+        self.sparse_encoder = SparseEncoder.from_config(cfg, in_channels=self.voxel_encoder.out_channels)
+        self.fuser = ConvFuser((cfg.camera_bev_channels, self.sparse_encoder.out_channels), cfg.fused_channels)
+        self.bev_encoder = BEVEncoder(cfg.fused_channels, cfg.second_channels, cfg.second_layers, cfg.fpn_channels)
+        head: nn.Module
+        if self.task == "det":
+            head = CenterPointHead(cfg.fpn_channels, GridSpec.from_range(cfg.point_range, cfg.bev_size))
+        else:
+            x0, y0, _, x1, y1, _ = cfg.point_range
+            head = SegmentationHead(cfg.fpn_channels, (x0, y0, x1, y1), cfg.seg_range, cfg.seg_resolution)
+        self.head = head
+
+    # ------------------------------------------------------------------------------ inputs
+    def voxelize(self, batch: Batch) -> Voxels:
+        """Every non-empty voxel of the batch's clouds, in the order keep masks refer to."""
+        cfg = self.cfg
+        return voxelize(batch.points, cfg.point_range, cfg.voxel_size, cfg.max_points_per_voxel)
+
+    def _select(
+        self, scores: Tensor, ratio: float, mode: str, selection: str, groups: Tensor | None
+    ) -> Tensor:
+        if mode == "hard":
+            return select_keep(scores, ratio, selection, groups)  # type: ignore[arg-type]
+        # Gumbel noise only while training; eval-mode soft masks equal the hard ones.
+        return straight_through_keep(scores, ratio, mode=selection, groups=groups, gumbel=self.training)  # type: ignore[arg-type]
+
+    # ------------------------------------------------------------------------------ forward
+    def forward(
+        self,
+        batch: Batch,
+        ratio: float = 0.0,
+        keep: KeepMasks | None = None,
+        mode: Mode = "hard",
+        selection: Selection = "topk",
+    ) -> MJPOutput:
+        """Run the model; see the module docstring for the modes.
+
+        `keep` given: those masks are used as they are (no predictor). Otherwise, in modes "hard"
+        and "soft", the predictor's scores choose them at drop `ratio` by `selection`.
+        """
+        ratio = check_ratio(ratio)
+        mode = check_mode(mode)  # type: ignore[assignment]
+        if selection not in ("topk", "threshold"):
+            raise InputError(f"selection: must be 'topk' or 'threshold', got {selection!r}")
+        images = batch.images
+        bsz, n_cam = images.shape[:2]
+        voxels = self.voxelize(batch)
+        geometry = self.view_transform.geometry(batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
+
+        cell_scores: Tensor | None = None
+        used: KeepMasks | None = None
+        if mode != "off":
+            if keep is None:
+                cell_scores = self.predictor(images, batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
+                voxel_scores, token_scores = self.index_multiplier(cell_scores, voxels.coords, frustum_points=geometry.points)
+                used = KeepMasks(
+                    voxels=self._select(voxel_scores, ratio, mode, selection, voxels.coords[:, 0]),
+                    tokens=self._select(token_scores, ratio, mode, selection, None),
+                )
+            else:
+                used = keep
+        voxel_keep = None if used is None else used.voxels
+        token_keep = None if used is None else used.tokens
+        if voxel_keep is not None and voxel_keep.shape != (len(voxels),):
+            raise InputError(f"keep.voxels: expected shape ({len(voxels)},), got {tuple(voxel_keep.shape)}")
+        n_tokens = self.camera_backbone.num_tokens
+        if token_keep is not None and token_keep.shape != (bsz, n_cam, n_tokens):
+            raise InputError(f"keep.tokens: expected shape ({bsz}, {n_cam}, {n_tokens}), got {tuple(token_keep.shape)}")
+        hard = mode != "soft"
+        # Nothing dropped: run unmasked so the result is bit-identical to the anchor.
+        if voxel_keep is not None and hard and bool((voxel_keep > 0.5).all()):
+            voxel_keep = None
+        if token_keep is not None and hard and bool((token_keep > 0.5).all()):
+            token_keep = None
+
+        # LiDAR branch
+        n_voxels, n_points = len(voxels), voxels.num_kept_points
+        if voxel_keep is not None and hard:
+            voxels = voxels.select(voxel_keep > 0.5)
+            sparse = self.voxel_encoder(voxels)
+        elif voxel_keep is not None:
+            sparse = self.voxel_encoder(voxels, keep_weight=voxel_keep.to(voxels.features.dtype))
+        else:
+            sparse = self.voxel_encoder(voxels)
+        lidar_bev = self.sparse_encoder(sparse)
+
+        # Camera branch
+        flat_keep = None if token_keep is None else token_keep.reshape(bsz * n_cam, n_tokens)
+        tokens, _ = self.camera_backbone(images.flatten(0, 1), flat_keep, hard)
+        camera_bev = self.view_transform(tokens, geometry, flat_keep, hard)
+
+        fused = self.fuser(camera_bev, lidar_bev)
+        bev = self.bev_encoder(fused)
+        preds = self.head(bev)
+
+        drop = DropFractions()
+        if used is not None:
+            if used.voxels is not None and n_voxels:
+                drop.voxels = float(1.0 - (used.voxels > 0.5).double().mean())
+                kept_points = voxels.num_kept_points if (voxel_keep is not None and hard) else _points_in(voxels, used.voxels)
+                drop.points = float(1.0 - kept_points / max(n_points, 1))
+            if used.tokens is not None:
+                drop.tokens = float(1.0 - (used.tokens > 0.5).double().mean())
+        return MJPOutput(preds=preds, bev=bev, fused=fused, keep=used, cell_scores=cell_scores, drop=drop)
+
+    # ------------------------------------------------------------------------------ loss / predict
+    def loss(self, output: MJPOutput, batch: Batch) -> dict[str, Tensor]:
+        """The task loss terms ("loss" is their sum)."""
+        if self.task == "det":
+            if batch.gt_boxes is None or batch.gt_labels is None:
+                raise InputError("batch: detection loss needs gt_boxes and gt_labels")
+            return self.head.loss(output.preds, batch.gt_boxes, batch.gt_labels, batch.gt_velocity_valid)  # type: ignore[operator, arg-type]
+        if batch.bev_map is None:
+            raise InputError("batch: segmentation loss needs bev_map (the samples carry no map raster)")
+        return self.head.loss(output.preds, batch.bev_map)  # type: ignore[operator, arg-type]
+
+    @torch.no_grad()
+    def predict(self, output: MJPOutput) -> list[tuple[Tensor, Tensor, Tensor]] | Tensor:
+        """det: per sample (boxes (K, 9), scores, labels) in the LiDAR frame; seg: probabilities."""
+        if self.task == "det":
+            return self.head.decode(output.preds)  # type: ignore[operator, arg-type]
+        return output.preds.sigmoid()  # type: ignore[union-attr]
+
+
+def _points_in(voxels: Voxels, keep: Tensor) -> int:
+    """Points represented in voxels whose keep weight is > 0.5 (soft path bookkeeping)."""
+    has = voxels.point_to_voxel >= 0
+    kept = (keep > 0.5)[voxels.point_to_voxel.clamp(min=0)] & has
+    return int(kept.sum())
