@@ -27,7 +27,8 @@ from __future__ import annotations
 import json
 from collections import Counter
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from pathlib import Path
 from typing import Any
 
@@ -74,9 +75,9 @@ class NuScenesDB:
     tables: dict[str, dict[str, Record]]  # table -> token -> record
     sample_tokens: list[str]
     # sample token -> channel -> keyframe sample_data token
-    keyframes: dict[str, dict[str, str]] = field(default_factory=dict)
+    keyframes: dict[str, dict[str, str]] = dataclass_field(default_factory=dict)
     # sample token -> its annotation tokens, in table order
-    annotations: dict[str, list[str]] = field(default_factory=dict)
+    annotations: dict[str, list[str]] = dataclass_field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.sample_tokens)
@@ -298,7 +299,8 @@ def annotations_of(db: NuScenesDB, sample_token: str) -> list[Record]:
 def _boxes(db: NuScenesDB, annotations: list[Record], global_to_lidar: np.ndarray) -> Boxes:
     if not annotations:
         return Boxes.empty()
-    attr_names = {t: db.field("attribute", r, "name") for t, r in db.tables["attribute"].items()}
+    for record in db.tables["attribute"].values():
+        db.field("attribute", record, "name")  # validated once, used per box below
     rot = global_to_lidar[:3, :3]
     centers, sizes, yaws, velocities, names, attributes, num_pts, tokens = [], [], [], [], [], [], [], []
     for ann in annotations:
@@ -309,10 +311,8 @@ def _boxes(db: NuScenesDB, annotations: list[Record], global_to_lidar: np.ndarra
         velocities.append((rot @ box_velocity_global(db, ann))[:2])
         names.append(detection_name(db, ann))
         attr_tokens = db.field(table, ann, "attribute_tokens")
-        # nuScenes keyframe annotations carry at most one attribute in practice.
-        attributes.append(attr_names.get(attr_tokens[0], "") if attr_tokens else "")
-        if attr_tokens and attr_tokens[0] not in attr_names:
-            raise InputError(f"{db.table_path('attribute')}: no record with token {attr_tokens[0]!r} (referenced by {table} {ann['token']!r})")
+        # nuScenes keyframe annotations carry at most one attribute in practice; keep the first.
+        attributes.append(db.get("attribute", attr_tokens[0], f"{table} {ann['token']!r}")["name"] if attr_tokens else "")
         num_pts.append(int(db.field(table, ann, "num_lidar_pts")))
         tokens.append(str(ann["token"]))
     return Boxes(
