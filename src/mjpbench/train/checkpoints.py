@@ -1,0 +1,52 @@
+"""Stage checkpoints: one file per finished stage, written atomically.
+
+A run folder holds `stage{2,3,4}.pt` and `run.json`. The stage-1 anchor depends only on the task,
+the preset's data/model/stage-1 settings and the seed, never on the ratio, views or method, so it
+lives once in a content-addressed store (`<anchors>/<task>-<preset>-<hash>/stage1.pt`) shared by
+every run that trains the same anchor.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from mjpbench.config_hash import config_hash
+from mjpbench.presets import Preset
+
+
+def atomic_save(obj: Any, path: Path) -> None:
+    """torch.save to a temporary file beside `path`, then rename: a reader never sees half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def anchor_key(preset: Preset, task: str, seed: int) -> str:
+    """What the stage-1 anchor depends on, hashed."""
+    stage1 = {
+        "batch_size": preset.train.batch_size,
+        "iters": preset.train.stage_iters[0],
+        "lr": (preset.train.lr_start, preset.train.lr_peak, preset.train.warmup_fraction),
+        "weight_decay": preset.train.weight_decay,
+        "train_samples": preset.train.train_samples,
+    }
+    return config_hash({"task": task, "seed": seed, "sensors": preset.sensors, "model": preset.model, "stage1": stage1})
+
+
+def anchor_path(anchors_root: Path, preset: Preset, task: str, seed: int) -> Path:
+    return anchors_root / f"{task}-{preset.name}-{anchor_key(preset, task, seed)}" / "stage1.pt"
+
+
+def stage_path(run_dir: Path, stage: int) -> Path:
+    return run_dir / f"stage{stage}.pt"
