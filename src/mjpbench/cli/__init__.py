@@ -48,6 +48,7 @@ def _root(
 def _register() -> None:
     # Command groups register themselves on `app` when imported; import order is help order.
     from mjpbench.cli import scenes  # noqa: F401
+    from mjpbench.cli import eval as _eval  # noqa: F401
 
 
 _register()

@@ -1,0 +1,75 @@
+"""`mjpbench eval ...`: detection (nuScenes mAP / NDS) and map segmentation (mIoU) metrics."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from mjpbench.cli import app
+from mjpbench.metrics import evaluate_detection
+from mjpbench.metrics.detection.boxes import DetectionBoxes
+from mjpbench.metrics.detection.config import TP_METRIC_SHORT, TP_METRICS
+from mjpbench.metrics.io import evaluate_segmentation_npz, json_ready
+
+eval_app = typer.Typer(help="Evaluate detection results (nuScenes mAP/NDS) or map segmentation (mIoU).", no_args_is_help=True)
+app.add_typer(eval_app, name="eval")
+
+_UNITS = {"ATE": "m", "ASE": "1-IoU", "AOE": "rad", "AVE": "m/s", "AAE": "1-acc"}
+
+
+def _fmt(value: float, digits: int = 4) -> str:
+    return "nan" if math.isnan(value) else f"{value:.{digits}f}"
+
+
+@eval_app.command("det")
+def det_cli(
+    gt: Path = typer.Argument(..., help="Ground truth in the nuScenes detection-results JSON format."),
+    pred: Path = typer.Argument(..., help="Predictions in the nuScenes detection-results JSON format."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object (NaN as null)."),
+) -> None:
+    """nuScenes detection metrics (devkit `detection_cvpr_2019`): mAP, TP errors, NDS, per class."""
+    gt_boxes = DetectionBoxes.from_results_json(gt, is_gt=True)
+    pred_boxes = DetectionBoxes.from_results_json(pred, is_gt=False)
+    result = evaluate_detection(gt_boxes, pred_boxes).to_dict()
+    if as_json:
+        typer.echo(json.dumps(json_ready(result)))
+        return
+    console = Console()
+    summary = Table(title="nuScenes detection", caption="config detection_cvpr_2019; no bike-rack filter")
+    for key in ("mAP", "NDS", *("m" + TP_METRIC_SHORT[m] for m in TP_METRICS)):
+        summary.add_column(key, justify="right")
+    summary.add_row(*(_fmt(result[k]) for k in ("mAP", "NDS", *("m" + TP_METRIC_SHORT[m] for m in TP_METRICS))))
+    console.print(summary)
+    units = ", ".join(f"{k} in {v}" for k, v in _UNITS.items())
+    per_class = Table(title="per class", caption=units)
+    per_class.add_column("class", no_wrap=True)
+    per_class.add_column("AP", justify="right")
+    for metric in TP_METRICS:
+        per_class.add_column(TP_METRIC_SHORT[metric], justify="right")
+    for name, row in result["per_class"].items():
+        per_class.add_row(name, _fmt(row["AP"]), *(_fmt(row[TP_METRIC_SHORT[m]]) for m in TP_METRICS))
+    console.print(per_class)
+
+
+@eval_app.command("seg")
+def seg_cli(
+    pred: Path = typer.Argument(..., help=".npz with 'pred' (N, 6, H, W) probabilities and 'gt' (N, 6, H, W) booleans."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+) -> None:
+    """BEVFusion map-segmentation IoU: best over thresholds 0.35..0.65 per class, mean over classes."""
+    result = evaluate_segmentation_npz(pred)
+    if as_json:
+        typer.echo(json.dumps(json_ready(result)))
+        return
+    table = Table(title="BEV map segmentation", caption="IoU: best over thresholds 0.35..0.65")
+    table.add_column("class", no_wrap=True)
+    table.add_column("IoU", justify="right")
+    for name, value in result["per_class_IoU"].items():
+        table.add_row(name, _fmt(value))
+    table.add_row("[bold]mIoU[/bold]", f"[bold]{_fmt(result['mIoU'])}[/bold]")
+    Console().print(table)
