@@ -83,7 +83,8 @@ def make_sample(seed: int, token: str = "", scene: str = "", n_boxes: int = 6, w
     )
 
 
-def assert_same_content(a: Sample, b: Sample) -> None:
+def assert_same_content(a: Sample, b: Sample, image_tol: float = 2.0) -> None:
+    """Round-trip equality at the writer's precision; `image_tol` bounds the JPEG mean abs error."""
     np.testing.assert_array_equal(a.points, b.points)
     np.testing.assert_allclose(a.lidar_to_ego, b.lidar_to_ego, atol=1e-6)
     np.testing.assert_allclose(a.ego_to_global, b.ego_to_global, atol=1e-6)
@@ -93,7 +94,7 @@ def assert_same_content(a: Sample, b: Sample) -> None:
         np.testing.assert_allclose(ca.intrinsic, cb.intrinsic, atol=1e-6)
         for attr in ("lidar_to_camera", "camera_to_ego", "ego_to_global"):
             np.testing.assert_allclose(getattr(ca, attr), getattr(cb, attr), atol=1e-6)
-        assert np.abs(ca.image.astype(int) - cb.image.astype(int)).mean() < 2.0
+        assert np.abs(ca.image.astype(int) - cb.image.astype(int)).mean() < image_tol
     np.testing.assert_allclose(a.boxes.center, b.boxes.center, atol=1e-4)
     np.testing.assert_allclose(a.boxes.size, b.boxes.size, atol=1e-4)
     dyaw = np.angle(np.exp(1j * (a.boxes.yaw - b.boxes.yaw)))
@@ -202,3 +203,20 @@ def test_round_trip_real_sample(tmp_path):
     assert_same_content(real, back)
     assert back.token == real.token and back.boxes.tokens == real.boxes.tokens
     assert [c.token for c in back.cameras] == [c.token for c in real.cameras]
+
+
+def test_round_trip_real_synthetic_world(tmp_path):
+    synth = pytest.importorskip("mjpbench.synth")
+    if not hasattr(synth, "generate_sample"):
+        pytest.skip("mjpbench.synth.generate_sample not available yet")
+    from mjpbench.presets import get_preset
+
+    samples = [synth.generate_sample(get_preset("small"), 0, i) for i in range(2)]
+    write_dataroot(samples, tmp_path / "root")
+    db = read_dataroot(tmp_path / "root")
+    for i, written in enumerate(samples):
+        back = load_sample(db, i)
+        # The renderer adds per-pixel sensor noise, which JPEG q95 keeps only to ~2.5 grey levels.
+        assert_same_content(written, back, image_tol=4.0)
+        assert back.token == written.token and back.scene == written.scene
+        assert np.isfinite(back.boxes.velocity).any()  # synthetic objects carry velocities
