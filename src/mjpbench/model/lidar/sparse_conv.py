@@ -364,7 +364,7 @@ class _SparseConvBase(nn.Module):
             x.kernel_maps[key] = kmap
         return kmap
 
-    def _apply(self, x: SparseFeatures, kmap: KernelMap) -> Tensor:
+    def _convolve(self, x: SparseFeatures, kmap: KernelMap) -> Tensor:
         if x.features.shape[1] != self.in_channels:
             raise ValueError(f"expected {self.in_channels} input channels, got {x.features.shape[1]}")
         out = gather_gemm_scatter(x.features, self.weight, kmap)
@@ -390,7 +390,7 @@ class SubMConv3d(_SparseConvBase):
 
     def forward(self, x: SparseFeatures) -> SparseFeatures:
         kmap = self._cached_map(x, lambda: build_submanifold_map(x.coords, x.spatial_shape, self.kernel_size))
-        out = self._apply(x, kmap)
+        out = self._convolve(x, kmap)
         if x.weight is not None:
             out = out * x.weight.unsqueeze(1)
         return x.with_features(out)
@@ -420,7 +420,7 @@ class SparseConv3d(_SparseConvBase):
         kmap = self._cached_map(
             x, lambda: build_strided_map(x.coords, x.spatial_shape, self.kernel_size, self.stride, self.padding)
         )
-        out = self._apply(x, kmap)
+        out = self._convolve(x, kmap)
         weight = None
         if x.weight is not None:
             # A site exists in the hard path iff some kept input reaches it: max of the weights.
