@@ -40,7 +40,7 @@ from mjpbench.data.nuscenes import MAP_RASTER_DIR, SYNTHETIC_LOGFILE, TABLES
 from mjpbench.data.sample import Sample
 from mjpbench.errors import InputError
 
-JPEG_QUALITY = 95  # with 4:4:4 chroma; mean abs error about 1 grey level on rendered images
+JPEG_QUALITY = 95  # with 4:4:4 chroma: mean abs error ~2.5 grey levels on the (noisy) small-preset renders
 # Category written for boxes without a detection class (the reader maps it back to IGNORED_CLASS).
 IGNORED_CATEGORY = "movable_object.pushable_pullable"
 DEFAULT_VISIBILITY = "4"  # synthetic objects have no visibility label; nuScenes' most common one
