@@ -57,6 +57,10 @@ class ModelConfig:
     second_channels: tuple[int, int] = (128, 256)
     second_layers: tuple[int, int] = (5, 5)
     fpn_channels: int = 512
+    # CenterPoint head: shared conv and per-branch conv width (BEVFusion: 64 and 64)
+    head_channels: int = 64
+    # Map-segmentation head conv width; None = the BEV feature width, as BEVFusion
+    seg_head_channels: int | None = None
     # Predictor (ResNet34-style): blocks per stage and widths
     predictor_blocks: tuple[int, int, int, int] = (3, 4, 6, 3)
     predictor_widths: tuple[int, int, int, int] = (64, 128, 256, 512)
@@ -112,6 +116,10 @@ SMALL = Preset(
         second_channels=(64, 128),
         second_layers=(2, 2),
         fpn_channels=128,
+        # 36 branch convs at 64x64 cost 5.4 GMAC at width 64, 2x the rest of the small model
+        head_channels=16,
+        # two 3x3 convs at the 128x128 seg grid: 4.8 GMAC at width 128, 1.5 at 32
+        seg_head_channels=32,
         predictor_blocks=(1, 1, 1, 1),
         predictor_widths=(16, 32, 48, 64),
         seg_range=51.2,

@@ -54,7 +54,7 @@ ZERO_MAC_OPS: tuple[str, ...] = tuple(
         "scatter_add scatter_add_ scatter_reduce scatter_reduce_ masked_select masked_scatter masked_fill_ "
         "take take_along_dim repeat repeat_interleave expand_as flip sort argsort topk unique_dim _unique2 "
         "unique_consecutive searchsorted bucketize cumsum cumprod bincount where clone new_ones ones_like "
-        "empty_like rand_like randn_like fill_ zero_ lift_fresh numel dim view_as reshape_as meshgrid pad "
+        "nonzero_numpy empty_like rand_like randn_like fill_ zero_ lift_fresh numel dim view_as reshape_as meshgrid pad "
         "unfold linspace tensor scalar_tensor item resolve_conj resolve_neg alias detach_ contiguous "
         "movedim swapaxes unflatten broadcast_tensors index_select_backward one_hot embedding "
         "_shape_as_tensor _reshape_from_tensor new_tensor tile stride is_nonzero full_like "

@@ -145,10 +145,17 @@ class MJPModel(nn.Module):
         self.bev_encoder = BEVEncoder(cfg.fused_channels, cfg.second_channels, cfg.second_layers, cfg.fpn_channels)
         head: nn.Module
         if self.task == "det":
-            head = CenterPointHead(cfg.fpn_channels, GridSpec.from_range(cfg.point_range, cfg.bev_size))
+            head = CenterPointHead(
+                cfg.fpn_channels,
+                GridSpec.from_range(cfg.point_range, cfg.bev_size),
+                share_channels=cfg.head_channels,
+                head_conv=cfg.head_channels,
+            )
         else:
             x0, y0, _, x1, y1, _ = cfg.point_range
-            head = SegmentationHead(cfg.fpn_channels, (x0, y0, x1, y1), cfg.seg_range, cfg.seg_resolution)
+            head = SegmentationHead(
+                cfg.fpn_channels, (x0, y0, x1, y1), cfg.seg_range, cfg.seg_resolution, hidden_channels=cfg.seg_head_channels
+            )
         self.head = head
 
     # ------------------------------------------------------------------------------ inputs

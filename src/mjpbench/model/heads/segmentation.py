@@ -49,18 +49,28 @@ def sigmoid_focal_loss(logits: Tensor, target: Tensor, alpha: float = 0.25, gamm
 class SegmentationHead(nn.Module):
     """BEV feature -> (B, len(MAP_LAYERS), S, S) logits on the seg output grid."""
 
-    def __init__(self, in_channels: int, in_range: Sequence[float], seg_range: float, seg_resolution: float, classes: Sequence[str] = MAP_LAYERS) -> None:
+    def __init__(
+        self,
+        in_channels: int,
+        in_range: Sequence[float],
+        seg_range: float,
+        seg_resolution: float,
+        classes: Sequence[str] = MAP_LAYERS,
+        hidden_channels: int | None = None,
+    ) -> None:
+        """hidden_channels: width of the two 3x3 convs (None = in_channels, BEVFusion's choice)."""
         super().__init__()
+        hidden = hidden_channels or in_channels
         self.classes = tuple(classes)
         self.transform = BEVGridTransform(in_range, seg_range, seg_resolution)
         self.classifier = nn.Sequential(
-            nn.Conv2d(in_channels, in_channels, 3, padding=1, bias=False),
-            nn.BatchNorm2d(in_channels),
+            nn.Conv2d(in_channels, hidden, 3, padding=1, bias=False),
+            nn.BatchNorm2d(hidden),
             nn.ReLU(inplace=True),
-            nn.Conv2d(in_channels, in_channels, 3, padding=1, bias=False),
-            nn.BatchNorm2d(in_channels),
+            nn.Conv2d(hidden, hidden, 3, padding=1, bias=False),
+            nn.BatchNorm2d(hidden),
             nn.ReLU(inplace=True),
-            nn.Conv2d(in_channels, len(self.classes), 1),
+            nn.Conv2d(hidden, len(self.classes), 1),
         )
 
     def forward(self, bev: Tensor) -> Tensor:

@@ -1,0 +1,1 @@
+"""Measurement: MACs (fvcore convention, cross-checked by torch's counter), parameters, latency."""
