@@ -1,0 +1,208 @@
+"""The realism yardstick: sweep statistics of a sample, computed the same way for synthetic and real.
+
+The real nuScenes keyframe in shared/nuscenes-sample is the reference (DESIGN.md section 4). Every
+statistic is a function of the LiDAR points, the LiDAR->ego transform and the boxes only, so one
+definition serves both sources:
+
+* ``points``: points in the sweep.
+* ``ground_share``: share of points whose ego-frame height is below GROUND_HEIGHT (the ego frame's
+  z = 0 is the road under the rear axle, so these are returns from the road surface, curbs and
+  markings; the margin absorbs slope and sensor noise).
+* ``in_box_share``: share of points inside at least one annotated box (faces included).
+* ``median_range``: median horizontal distance of the points from the LiDAR (m).
+* ``nonempty_voxels``: 0.1 x 0.1 x 0.2 m voxels over (-51.2, -51.2, -8)..(51.2, 51.2, 8) in the
+  LiDAR frame holding at least one point.
+* ``annotations``: annotated boxes.
+* ``near_share`` (extra): share of points within NEAR_RADIUS of the sensor. Real nuScenes sweeps
+  keep returns from the ego vehicle's roof and no-return placeholders next to the sensor (about a
+  quarter of the real sample's points); the synthetic LiDAR drops both, and this row shows how much
+  of a gap in ``points`` and ``median_range`` that explains.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mjpbench.data.geometry import apply_transform, invert_transform, matrix_to_yaw, points_in_boxes, transform_from_pose
+from mjpbench.data.sample import Boxes, Sample
+from mjpbench.errors import InputError
+from mjpbench.presets import Preset
+
+GROUND_HEIGHT = 0.3
+NEAR_RADIUS = 1.0
+VOXEL_SIZE = (0.1, 0.1, 0.2)
+VOXEL_RANGE = (-51.2, -51.2, -8.0, 51.2, 51.2, 8.0)
+
+STAT_KEYS: tuple[str, ...] = (
+    "points",
+    "ground_share",
+    "in_box_share",
+    "median_range",
+    "nonempty_voxels",
+    "annotations",
+    "near_share",
+)
+
+
+def sweep_stats(points: np.ndarray, lidar_to_ego: np.ndarray, boxes: Boxes) -> dict[str, float]:
+    """The yardstick's statistics (module docstring) of one sweep with its boxes.
+
+    >>> import numpy as np
+    >>> pts = np.array([[5.0, 0.0, -1.8, 1.0, 0.0], [0.0, 12.0, 0.0, 1.0, 5.0]], dtype=np.float32)
+    >>> l2e = np.eye(4); l2e[2, 3] = 1.84
+    >>> s = sweep_stats(pts, l2e, Boxes.empty())
+    >>> s["points"], s["ground_share"], s["median_range"], s["nonempty_voxels"]
+    (2.0, 0.5, 8.5, 2.0)
+    """
+    xyz = np.asarray(points, dtype=np.float64)[:, :3]
+    n = len(xyz)
+    if n == 0:
+        return {key: 0.0 for key in STAT_KEYS} | {"annotations": float(len(boxes))}
+    ego_z = apply_transform(lidar_to_ego, xyz)[:, 2]
+    in_box = np.zeros(n, dtype=bool)
+    for m in range(len(boxes)):
+        in_box |= points_in_boxes(xyz, boxes.center[m : m + 1], boxes.size[m : m + 1], boxes.yaw[m : m + 1])[0]
+    lo, hi = np.array(VOXEL_RANGE[:3]), np.array(VOXEL_RANGE[3:])
+    inside = np.all((xyz >= lo) & (xyz < hi), axis=1)
+    cells = np.floor((xyz[inside] - lo) / np.array(VOXEL_SIZE)).astype(np.int64)
+    dims = np.round((hi - lo) / np.array(VOXEL_SIZE)).astype(np.int64)
+    linear = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    return {
+        "points": float(n),
+        "ground_share": float(np.mean(ego_z < GROUND_HEIGHT)),
+        "in_box_share": float(np.mean(in_box)),
+        "median_range": float(np.median(np.hypot(xyz[:, 0], xyz[:, 1]))),
+        "nonempty_voxels": float(len(np.unique(linear))),
+        "annotations": float(len(boxes)),
+        "near_share": float(np.mean(np.linalg.norm(xyz, axis=1) < NEAR_RADIUS)),
+    }
+
+
+def realism_stats(sample: Sample) -> dict[str, float]:
+    """`sweep_stats` of a `Sample` (synthetic or real)."""
+    return sweep_stats(sample.points, sample.lidar_to_ego, sample.boxes)
+
+
+def mean_stats(rows: list[dict[str, float]]) -> dict[str, float]:
+    """Per-key mean over several samples' statistics."""
+    if not rows:
+        raise InputError("count: need at least one sample")
+    return {key: float(np.mean([r[key] for r in rows])) for key in rows[0]}
+
+
+def synthetic_stats(preset: Preset, seed: int, count: int) -> tuple[dict[str, float], dict[str, float]]:
+    """Mean statistics of synthetic samples 0..count-1 of `seed`, and generation speed:
+    {"samples_per_s": by wall clock, "samples_per_cpu_s": by this process's CPU time (what one
+    uncontended core would do)}."""
+    from mjpbench.synth.generate import generate_sample
+
+    if count < 1:
+        raise InputError(f"count: must be at least 1, got {count}")
+    rows = []
+    wall, cpu = 0.0, 0.0
+    for index in range(count):
+        w0, c0 = time.perf_counter(), time.process_time()
+        sample = generate_sample(preset, seed, index)
+        wall += time.perf_counter() - w0
+        cpu += time.process_time() - c0
+        rows.append(realism_stats(sample))
+    speed = {"samples_per_s": count / wall, "samples_per_cpu_s": count / max(cpu, 1e-9)}
+    return mean_stats(rows), speed
+
+
+# ----- the real sample ------------------------------------------------------------------------
+
+
+def _table(folder: Path, name: str) -> list[dict]:
+    path = folder / f"{name}.json"
+    try:
+        rows = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: missing table") from None
+    except json.JSONDecodeError as err:
+        raise InputError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
+    if not isinstance(rows, list):
+        raise InputError(f"{path}: expected a list of records")
+    return rows
+
+
+def read_real_sweep(dataroot: str | Path) -> tuple[np.ndarray, np.ndarray, Boxes]:
+    """Points, lidar_to_ego and LiDAR-frame boxes of the first keyframe of a nuScenes v1.0 dataroot.
+
+    A minimal reader for the yardstick only (the tables it needs, devkit conventions: boxes go
+    global -> ego -> LiDAR, yaw from the rotated x axis).
+    """
+    root = Path(dataroot)
+    versions = sorted(p for p in root.glob("v1.0-*") if (p / "sample.json").exists()) if root.is_dir() else []
+    if not versions:
+        raise InputError(f"{root}: no v1.0-* folder with sample.json (not a nuScenes dataroot)")
+    folder = versions[0]
+    samples = _table(folder, "sample")
+    if not samples:
+        raise InputError(f"{folder / 'sample.json'}: no samples")
+    sample_token = samples[0]["token"]
+    sensors = {r["token"]: r for r in _table(folder, "sensor")}
+    calibs = {r["token"]: r for r in _table(folder, "calibrated_sensor")}
+    poses = {r["token"]: r for r in _table(folder, "ego_pose")}
+    lidar = [
+        r
+        for r in _table(folder, "sample_data")
+        if r["sample_token"] == sample_token
+        and r.get("is_key_frame", True)
+        and sensors[calibs[r["calibrated_sensor_token"]]["sensor_token"]]["channel"] == "LIDAR_TOP"
+    ]
+    if not lidar:
+        raise InputError(f"{folder / 'sample_data.json'}: no LIDAR_TOP keyframe for sample {sample_token}")
+    record = lidar[0]
+    path = root / record["filename"]
+    try:
+        raw = np.fromfile(path, dtype=np.float32)
+    except FileNotFoundError:
+        raise InputError(f"{path}: missing LiDAR file") from None
+    if raw.size % 5:
+        raise InputError(f"{path}: size {raw.size * 4} bytes is not a multiple of 20 (5 float32 per point)")
+    points = raw.reshape(-1, 5)
+    calib = calibs[record["calibrated_sensor_token"]]
+    lidar_to_ego = transform_from_pose(calib["translation"], calib["rotation"])
+    pose = poses[record["ego_pose_token"]]
+    global_to_lidar = invert_transform(lidar_to_ego) @ invert_transform(transform_from_pose(pose["translation"], pose["rotation"]))
+    annotations = [a for a in _table(folder, "sample_annotation") if a["sample_token"] == sample_token]
+    if not annotations:
+        return points, lidar_to_ego, Boxes.empty()
+    center = apply_transform(global_to_lidar, np.array([a["translation"] for a in annotations]))
+    yaw = np.array(
+        [matrix_to_yaw(global_to_lidar[:3, :3] @ transform_from_pose([0, 0, 0], a["rotation"])[:3, :3]) for a in annotations]
+    )
+    m = len(annotations)
+    boxes = Boxes(
+        center=center,
+        size=np.array([a["size"] for a in annotations], dtype=np.float64),
+        yaw=yaw,
+        velocity=np.full((m, 2), np.nan),
+        names=[""] * m,
+        attributes=[""] * m,
+        num_pts=np.array([a.get("num_lidar_pts", 0) for a in annotations], dtype=np.int64),
+        tokens=[a["token"] for a in annotations],
+    )
+    return points, lidar_to_ego, boxes
+
+
+def real_stats(dataroot: str | Path) -> dict[str, float]:
+    """The yardstick's statistics of the real keyframe in `dataroot`."""
+    return sweep_stats(*read_real_sweep(dataroot))
+
+
+def compare(synthetic: dict[str, float], real: dict[str, float], tolerance: float = 0.3) -> list[dict]:
+    """Rows (metric, synthetic, real, ratio, within) for every statistic; `within` is whether the
+    ratio synthetic / real lies in [1 - tolerance, 1 + tolerance] (None where real is 0)."""
+    rows = []
+    for key in synthetic:
+        s, r = synthetic[key], real.get(key, float("nan"))
+        ratio = s / r if r else float("nan")
+        within = bool(abs(ratio - 1.0) <= tolerance) if r else None
+        rows.append({"metric": key, "synthetic": s, "real": r, "ratio": ratio, "within": within})
+    return rows

@@ -1,0 +1,194 @@
+"""The two sensors of the synthetic world: pinhole cameras and a 32-ring spinning LiDAR.
+
+Both ray-cast the same `World` (`mjpbench.synth.raycast`), so what a camera sees and where the
+LiDAR's points land agree by construction. Noise comes from a generator the caller passes in.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import functools
+
+import numpy as np
+
+from mjpbench.presets import SensorConfig
+from mjpbench.synth import appearance as look
+from mjpbench.synth.raycast import GROUND, NO_HIT, cast, pinhole_windows, spherical_windows
+from mjpbench.synth.world import World
+
+CAMERA_MAX_DEPTH = 600.0
+# Pixels per cast call: bounds the temporary arrays of the slab tests on large images.
+CAMERA_PIXEL_CHUNK = 400_000
+LIDAR_RANGE_NOISE = 0.02  # metres (HDL-32E: +-2 cm)
+LIDAR_BASE_DROPOUT = 0.015
+LIDAR_FAR_DROPOUT = 0.25  # extra dropout probability at max range, growing with range squared
+
+
+def _hash_noise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Deterministic pseudo-random values in [0, 1) per integer lattice cell (a, b): texture grain."""
+    return np.mod(np.sin(a * 12.9898 + b * 78.233) * 43758.5453, 1.0)
+
+
+def _shade_boxes(world: World, kind: np.ndarray, face: np.ndarray, points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """(N, 3) colours of box hits: base colour, Lambert + ambient light, facade windows, leaf grain."""
+    color = world.part_color[kind].copy()
+    normal = world.parts.normals(kind, face.astype(np.int64))
+    light = 0.5 + 0.5 * np.clip(normal @ world.sun, 0.0, None) + 0.08 * normal[:, 2]
+    texture = world.part_texture[kind]
+    facade = texture == look.FACADE
+    if facade.any():
+        local = world.parts.to_local(kind[facade], points[facade])
+        axis = face[facade] // 2
+        across = np.where(axis == 0, local[:, 1], local[:, 0])
+        z = points[facade, 2]
+        top = world.parts.center[kind[facade], 2] + world.parts.half[kind[facade], 2]
+        window = (
+            (axis < 2)
+            & (np.mod(across / 3.0, 1.0) > 0.25)
+            & (np.mod(across / 3.0, 1.0) < 0.75)
+            & (np.mod(z / 3.3, 1.0) > 0.35)
+            & (np.mod(z / 3.3, 1.0) < 0.8)
+            & (z > 1.8)
+            & (z < top - 0.6)
+        )
+        sub = color[facade]
+        sub[window] = 0.35 * sub[window] + 0.65 * np.array([0.16, 0.2, 0.26])
+        color[facade] = sub
+    foliage = texture == look.FOLIAGE
+    if foliage.any():
+        p = np.floor(points[foliage] * 2.5)
+        grain = _hash_noise(p[:, 0] + 7.0 * p[:, 2], p[:, 1])
+        color[foliage] *= (0.7 + 0.6 * grain)[:, None]
+    return color * light[:, None]
+
+
+@functools.lru_cache(maxsize=12)
+def _camera_rays(rotation: bytes, intrinsic: bytes, width: int, r0: int, n_rows: int) -> np.ndarray:
+    """(n_rows, width, 3) float32 unit ego-frame rays of image rows r0.. (cached: the rig is fixed,
+    so the six small cameras' rays are computed once per process)."""
+    rot = np.frombuffer(rotation, dtype=np.float64).reshape(3, 3)
+    inv_k = np.linalg.inv(np.frombuffer(intrinsic, dtype=np.float64).reshape(3, 3))
+    uu, vv = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(r0, r0 + n_rows, dtype=np.float64))
+    dirs = np.stack([uu, vv, np.ones_like(uu)], axis=-1) @ (rot @ inv_k).T
+    dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+    out = dirs.astype(np.float32)
+    out.flags.writeable = False
+    return out
+
+
+def render_camera(
+    world: World,
+    camera_to_ego: np.ndarray,
+    intrinsic: np.ndarray,
+    size: tuple[int, int],
+    rng: np.random.Generator,
+    noise_sigma: float = 0.012,
+) -> np.ndarray:
+    """(H, W, 3) uint8 RGB image of the world; pixel (row i, column j) looks through (u, v) = (j, i)."""
+    width, height = size
+    rotation = camera_to_ego[:3, :3]
+    origin = camera_to_ego[:3, 3].astype(np.float64)
+    visible = np.flatnonzero(~world.is_ego)
+    parts = world.parts
+    sub_parts = type(parts)(center=parts.center[visible], half=parts.half[visible], yaw=parts.yaw[visible])
+    image = np.empty((height, width, 3), dtype=np.float64)
+    row_chunk = max(1, CAMERA_PIXEL_CHUNK // width)
+    for r0 in range(0, height, row_chunk):
+        rows = np.arange(r0, min(r0 + row_chunk, height))
+        dirs = _camera_rays(rotation.tobytes(), intrinsic.tobytes(), width, r0, len(rows))
+        # Windows are pixel rectangles of the full image; shift them into this chunk of rows.
+        chunk_intrinsic = intrinsic.copy()
+        chunk_intrinsic[1, 2] -= r0
+        windows = pinhole_windows(sub_parts, origin, rotation.T, chunk_intrinsic, (width, len(rows)))
+        hits = cast(origin, dirs, sub_parts, windows, CAMERA_MAX_DEPTH)
+        flat_dirs = dirs.reshape(-1, 3)
+        t = hits.t.reshape(-1)
+        kind = hits.kind.reshape(-1)
+        face = hits.face.reshape(-1)
+        color = np.empty((len(t), 3))
+        # Sky: a gradient from a pale horizon to a blue zenith; rays that miss below it see haze.
+        sky = kind == NO_HIT
+        up = np.clip(flat_dirs[sky, 2], 0.0, 1.0) ** 0.6
+        color[sky] = look.SKY_HORIZON * (1 - up[:, None]) + look.SKY_ZENITH * up[:, None]
+        ground = kind == GROUND
+        if ground.any():
+            p = origin + t[ground, None] * flat_dirs[ground]
+            material = world.layout.ground_material(p[:, :2])
+            grain = _hash_noise(np.floor(p[:, 0] * 4.0), np.floor(p[:, 1] * 4.0))
+            light = 0.62 + 0.38 * world.sun[2]
+            color[ground] = look.GROUND_COLOR[material] * ((0.88 + 0.24 * grain) * light)[:, None]
+        boxes = kind >= 0
+        if boxes.any():
+            p = origin + t[boxes, None] * flat_dirs[boxes]
+            color[boxes] = _shade_boxes(world, visible[kind[boxes]], face[boxes], p, flat_dirs[boxes])
+        hit = ~sky
+        fade = np.exp(-t[hit] / look.FOG_DISTANCE)[:, None]
+        color[hit] = color[hit] * fade + look.HAZE * (1 - fade)
+        image[rows] = color.reshape(len(rows), width, 3)
+    image += rng.normal(0.0, noise_sigma, image.shape)
+    return (np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+@dataclass
+class LidarScan:
+    """One sweep: points (N, 5) float32 in the LiDAR frame (x, y, z, intensity, ring), and per
+    point what it hit: `hit_part` (part index, or -1 for the ground) and `ground_material`
+    (`mjpbench.synth.layout` id, -1 for parts)."""
+
+    points: np.ndarray
+    hit_part: np.ndarray
+    ground_material: np.ndarray
+
+
+def lidar_directions(sensors: SensorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Ring elevations (rings,) in radians, ascending (ring 0 lowest, as in nuScenes), and unit ray
+    directions (rings, azimuth_steps, 3) in the LiDAR frame."""
+    elevations = np.radians(np.linspace(sensors.lidar_fov_deg[0], sensors.lidar_fov_deg[1], sensors.lidar_rings))
+    azimuths = 2 * np.pi * np.arange(sensors.lidar_azimuth_steps) / sensors.lidar_azimuth_steps
+    el, az = np.meshgrid(elevations, azimuths, indexing="ij")
+    dirs = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
+    return elevations, dirs
+
+
+def scan_lidar(world: World, lidar_to_ego: np.ndarray, sensors: SensorConfig, rng: np.random.Generator) -> LidarScan:
+    """A sweep with occlusion (first hit), range noise, dropout, material intensities; no returns
+    from the sky, beyond `lidar_max_range`, or from the ego vehicle itself."""
+    rotation = lidar_to_ego[:3, :3]
+    origin = lidar_to_ego[:3, 3].astype(np.float64)
+    elevations, dirs_lidar = lidar_directions(sensors)
+    dirs = dirs_lidar @ rotation.T
+    windows = spherical_windows(
+        world.parts, origin, rotation.T, elevations, sensors.lidar_azimuth_steps, sensors.lidar_max_range
+    )
+    hits = cast(origin, dirs, world.parts, windows, sensors.lidar_max_range)
+    # Azimuth-major order, as the sensor fires: all rings at one azimuth, then the next azimuth.
+    t = hits.t.T.reshape(-1)
+    kind = hits.kind.T.reshape(-1)
+    face = hits.face.T.reshape(-1)
+    flat_dirs = dirs.transpose(1, 0, 2).reshape(-1, 3)
+    flat_lidar = dirs_lidar.transpose(1, 0, 2).reshape(-1, 3)
+    ring = np.tile(np.arange(sensors.lidar_rings), sensors.lidar_azimuth_steps)
+    keep = kind != NO_HIT
+    keep &= ~(world.is_ego[np.maximum(kind, 0)] & (kind >= 0))
+    p_drop = LIDAR_BASE_DROPOUT + LIDAR_FAR_DROPOUT * np.minimum(t / sensors.lidar_max_range, 1.0) ** 2
+    keep &= rng.random(len(t)) >= p_drop
+    t, kind, face, flat_dirs, flat_lidar, ring = t[keep], kind[keep], face[keep], flat_dirs[keep], flat_lidar[keep], ring[keep]
+    hit_points = origin + t[:, None] * flat_dirs
+    reflectivity = np.empty(len(t))
+    cos_incidence = np.empty(len(t))
+    ground = kind == GROUND
+    material = np.full(len(t), -1, dtype=np.int64)
+    material[ground] = world.layout.ground_material(hit_points[ground, :2])
+    reflectivity[ground] = look.GROUND_REFLECTIVITY[material[ground]]
+    cos_incidence[ground] = np.abs(flat_dirs[ground, 2])
+    boxes = ~ground
+    reflectivity[boxes] = world.part_reflectivity[kind[boxes]]
+    normals = world.parts.normals(kind[boxes], face[boxes].astype(np.int64))
+    cos_incidence[boxes] = np.abs(np.sum(normals * flat_dirs[boxes], axis=-1))
+    intensity = reflectivity * (0.55 + 0.45 * cos_incidence) * rng.lognormal(0.0, 0.35, len(t))
+    intensity = np.clip(np.round(intensity), 0, 255)
+    measured = t + rng.normal(0.0, LIDAR_RANGE_NOISE, len(t))
+    xyz = measured[:, None] * flat_lidar
+    points = np.concatenate([xyz, intensity[:, None], ring[:, None]], axis=1).astype(np.float32)
+    return LidarScan(points=points, hit_part=np.where(ground, -1, kind).astype(np.int64), ground_material=material)
