@@ -99,3 +99,15 @@ def test_only_cells_a_used_view_sees_depend_on_the_images() -> None:
     assert torch.equal(before[0][~seen], after[0][~seen])
     assert not torch.allclose(before[0][seen], after[0][seen])
     assert bool(seen.any()) and not bool(seen.all())
+
+
+def test_input_scale_shrinks_the_trunk_input_but_not_the_output() -> None:
+    torch.manual_seed(0)
+    half = PruningIndexPredictor(1, (1, 1, 1, 1), (8, 8, 16, 16), GRID, RANGE, IMAGE, 4, 4, 8, input_scale=0.5)
+    seen: list[tuple[int, ...]] = []
+    half.trunk.stem.register_forward_hook(lambda module, args, out: seen.append(tuple(args[0].shape)))
+    logits = half(torch.randn(1, 6, 3, IMAGE[1], IMAGE[0]), *_rig())
+    assert seen == [(1, 3, IMAGE[1] // 2, IMAGE[0] // 2)]
+    assert logits.shape == (1, 4, 16, 16)
+    with pytest.raises(InputError, match=r"^input_scale: "):
+        PruningIndexPredictor(1, (1,), (8,), GRID, RANGE, IMAGE, input_scale=0.0)

@@ -147,10 +147,18 @@ class PruningIndexPredictor(nn.Module):
         neck_channels: int = 32,
         embed_channels: int = 16,
         hidden_channels: int = 32,
+        input_scale: float = 1.0,
     ) -> None:
-        """grid is (W, H, Z) cells; image_size is the model input (W, H)."""
+        """grid is (W, H, Z) cells; image_size is the model input (W, H).
+
+        input_scale < 1 resizes the views (bilinear) before the trunk: the trunk's cost falls with
+        its square while the cell sampling, done in normalised image coordinates, is unchanged.
+        """
         super().__init__()
         self.views = check_views(views)
+        if not 0.0 < input_scale <= 1.0:
+            raise InputError(f"input_scale: must be in (0, 1], got {input_scale!r}")
+        self.input_scale = float(input_scale)
         # Indices into the batch's CAMERAS-ordered images of the views this predictor looks at.
         self.view_index = tuple(CAMERAS.index(name) for name in PREDICTOR_VIEW_ORDER[: self.views])
         self.grid = tuple(grid)
@@ -194,7 +202,10 @@ class PruningIndexPredictor(nn.Module):
         batch = images.shape[0]
         used = images[:, list(self.view_index)]
         views = used.shape[1]
-        features = self.neck(self.trunk(used.flatten(0, 1)))  # (B*V, C, h, w)
+        trunk_input = used.flatten(0, 1)
+        if self.input_scale != 1.0:
+            trunk_input = F.interpolate(trunk_input, scale_factor=self.input_scale, mode="bilinear", align_corners=False)
+        features = self.neck(self.trunk(trunk_input))  # (B*V, C, h, w)
         norm, visible = self.sampling_grid(intrinsics, img_aug, camera_to_lidar)
         cells = norm.shape[2]
         sampled = F.grid_sample(

@@ -25,11 +25,14 @@ Pruning) can remove heads and update those attributes.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Literal
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from mjpbench.errors import InputError
 
@@ -41,7 +44,8 @@ class TokenPacking:
     """How packed tokens (S, C) of B*N images map to per-image sequences (CLS first).
 
     lengths: per image, 1 + kept tokens. pad_index: (S,) flat position of each packed row in a
-    (images, max_len) padded layout. key_valid: (images, max_len) True on real rows.
+    (images, max_len) padded layout. key_valid: (images, max_len) True on real rows. uniform:
+    all lengths are equal, so the packed rows reshape to (images, max_len) as they are.
     """
 
     lengths: list[int]
@@ -49,6 +53,7 @@ class TokenPacking:
     max_len: int
     key_valid: Tensor
     mode: HardAttention
+    uniform: bool
 
 
 def policy_softmax(logits: Tensor, policy: Tensor) -> Tensor:
@@ -77,6 +82,9 @@ class Attention(nn.Module):
         self.num_heads = num_heads
         self.head_dim = dim // num_heads
         self.scale = self.head_dim**-0.5
+        # Inference paths use torch's fused kernel (about 3x faster on CPU at paper scale); the
+        # policy path and FLOP counting need the explicit matmuls (see `explicit_attention`).
+        self.fused = True
         self.qkv = nn.Linear(dim, dim * 3)
         self.proj = nn.Linear(dim, dim)
 
@@ -84,6 +92,10 @@ class Attention(nn.Module):
         """qkv (B, L, 3*C') -> (B, L, C'), reshaping with -1 so pruned heads need no edits."""
         batch, length, _ = qkv.shape
         q, k, v = qkv.reshape(batch, length, 3, self.num_heads, -1).permute(2, 0, 3, 1, 4).unbind(0)
+        if policy is None and self.fused:
+            mask = None if key_valid is None else key_valid[:, None, None, :]
+            out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask, scale=self.scale)
+            return out.transpose(1, 2).reshape(batch, length, -1)
         logits = (q * self.scale) @ k.transpose(-2, -1)
         if policy is not None:
             attn = policy_softmax(logits, policy)
@@ -98,16 +110,39 @@ class Attention(nn.Module):
         qkv = self.qkv(x)
         if packing is None:
             return self.proj(self._attend(qkv, policy, None))
+        images = len(packing.lengths)
+        if packing.uniform:
+            # Every image kept the same count (always so for one image): the packed rows already
+            # are a (images, length) batch, no padding or per-image loop needed.
+            out = self._attend(qkv.view(images, packing.max_len, -1), None, None)
+            return self.proj(out.reshape(-1, out.shape[-1]))
         if packing.mode == "loop":
             parts = [self._attend(seq.unsqueeze(0), None, None).squeeze(0) for seq in qkv.split(packing.lengths)]
             out = torch.cat(parts, dim=0)
         else:
-            images = len(packing.lengths)
             padded = qkv.new_zeros(images * packing.max_len, qkv.shape[-1])
             padded = padded.index_copy(0, packing.pad_index, qkv).view(images, packing.max_len, -1)
             out = self._attend(padded, None, packing.key_valid)
             out = out.reshape(images * packing.max_len, -1).index_select(0, packing.pad_index)
         return self.proj(out)
+
+
+@contextmanager
+def explicit_attention(model: nn.Module) -> Iterator[nn.Module]:
+    """Run every `Attention` in `model` with explicit matmul + softmax instead of the fused kernel.
+
+    Same mathematics; use it under FLOP counters that do not know
+    `aten::scaled_dot_product_attention` (fvcore), so attention MACs are counted as matmuls.
+    """
+    layers = [m for m in model.modules() if isinstance(m, Attention)]
+    previous = [m.fused for m in layers]
+    for m in layers:
+        m.fused = False
+    try:
+        yield model
+    finally:
+        for m, value in zip(layers, previous):
+            m.fused = value
 
 
 class Mlp(nn.Module):
@@ -267,6 +302,7 @@ class DeiT(nn.Module):
             max_len=max_len,
             key_valid=torch.arange(max_len, device=images.device)[None, :] < lengths[:, None],
             mode=self.hard_attention,
+            uniform=bool((lengths == max_len).all()),
         )
         for block in self.blocks:
             x = block(x, None, packing)
