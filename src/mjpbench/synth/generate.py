@@ -64,7 +64,7 @@ def map_raster(world: World, lidar_to_ego_: np.ndarray, sensors: SensorConfig) -
     c, s = np.cos(yaw), np.sin(yaw)
     ego_x = c * xx - s * yy + lidar_to_ego_[0, 3]
     ego_y = s * xx + c * yy + lidar_to_ego_[1, 3]
-    layers = world.layout.layers(np.stack([ego_x.ravel(), ego_y.ravel()], axis=-1))
+    layers = world.layout.layers_xy(ego_x.ravel(), ego_y.ravel())
     return MapRaster(
         layers=layers.reshape(len(MAP_LAYERS), cells, cells),
         x_min=-sensors.map_range,

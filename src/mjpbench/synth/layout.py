@@ -66,15 +66,19 @@ class Road:
     def coords(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(s, d) road coordinates of (N, 2) ego-frame points."""
         p = np.asarray(xy, dtype=np.float64)
+        return self.coords_xy(np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1]))
+
+    def coords_xy(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`coords` for separate x and y arrays (contiguous components are much faster)."""
         if not self.is_arc:
-            u = np.array([np.cos(self.heading), np.sin(self.heading)])
-            rel = p - np.asarray(self.start)
-            return rel @ u, rel @ np.array([-u[1], u[0]])
-        centre = self._arc_centre()
-        rel = p - centre
-        rho = np.hypot(rel[:, 0], rel[:, 1])
-        a0 = np.arctan2(self.start[1] - centre[1], self.start[0] - centre[0])
-        delta = np.mod(np.arctan2(rel[:, 1], rel[:, 0]) - a0 + np.pi, 2 * np.pi) - np.pi
+            c, s = float(np.cos(self.heading)), float(np.sin(self.heading))
+            rx, ry = x - self.start[0], y - self.start[1]
+            return rx * c + ry * s, ry * c - rx * s
+        cx, cy = (float(v) for v in self._arc_centre())
+        rx, ry = x - cx, y - cy
+        rho = np.hypot(rx, ry)
+        a0 = float(np.arctan2(self.start[1] - cy, self.start[0] - cx))
+        delta = np.mod(np.arctan2(ry, rx) - (a0 - np.pi), 2 * np.pi) - np.pi
         return self.radius * delta, np.sign(self.radius) * (abs(self.radius) - rho)
 
     def pose(self, s: float, d: float) -> tuple[np.ndarray, float]:
@@ -114,12 +118,19 @@ class Rect:
     length: float  # along yaw
     width: float
 
-    def contains(self, xy: np.ndarray) -> np.ndarray:
-        rel = np.asarray(xy, dtype=np.float64) - np.asarray(self.center)
-        c, s = np.cos(self.yaw), np.sin(self.yaw)
-        along = rel[:, 0] * c + rel[:, 1] * s
-        across = -rel[:, 0] * s + rel[:, 1] * c
+    def local(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(along, across) coordinates of points in the rectangle's frame."""
+        c, s = float(np.cos(self.yaw)), float(np.sin(self.yaw))
+        rx, ry = x - self.center[0], y - self.center[1]
+        return rx * c + ry * s, ry * c - rx * s
+
+    def contains_xy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        along, across = self.local(x, y)
         return (np.abs(along) <= self.length / 2) & (np.abs(across) <= self.width / 2)
+
+    def contains(self, xy: np.ndarray) -> np.ndarray:
+        p = np.asarray(xy, dtype=np.float64)
+        return self.contains_xy(p[:, 0], p[:, 1])
 
 
 @dataclass(frozen=True)
@@ -135,10 +146,15 @@ class Layout:
 
     # ----- per-point queries -------------------------------------------------------------------
 
-    def _road_coords(self, xy: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    @staticmethod
+    def _split(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p = np.asarray(xy, dtype=np.float64)
+        return np.ascontiguousarray(p[:, 0]), np.ascontiguousarray(p[:, 1])
+
+    def _road_coords(self, x: np.ndarray, y: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         out = []
         for road in self.roads:
-            s, d = road.coords(xy)
+            s, d = road.coords_xy(x, y)
             out.append((s, d, road.in_range(s)))
         return out
 
@@ -178,11 +194,14 @@ class Layout:
 
     def layers(self, xy: np.ndarray) -> np.ndarray:
         """(len(MAP_LAYERS), N) bool map layers at (N, 2) ego-frame ground points."""
-        xy = np.asarray(xy, dtype=np.float64)
-        return self._layers(xy, self._road_coords(xy))
+        return self.layers_xy(*self._split(xy))
 
-    def _layers(self, xy: np.ndarray, coords: list) -> np.ndarray:
-        n = len(xy)
+    def layers_xy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """`layers` for separate contiguous x and y arrays."""
+        return self._layers(x, y, self._road_coords(x, y))
+
+    def _layers(self, x: np.ndarray, y: np.ndarray, coords: list) -> np.ndarray:
+        n = len(x)
         drivable = np.zeros(n, dtype=bool)
         walk_band = np.zeros(n, dtype=bool)
         divider = np.zeros(n, dtype=bool)
@@ -195,7 +214,7 @@ class Layout:
             divider |= ok & near_line
         carpark = np.zeros(n, dtype=bool)
         for rect in self.carparks:
-            carpark |= rect.contains(xy)
+            carpark |= rect.contains_xy(x, y)
         drivable |= carpark
         junction = self._junction_mask(coords, n)
         crossing, stop, _ = self._crossings(coords, n)
@@ -213,10 +232,10 @@ class Layout:
 
     def ground_material(self, xy: np.ndarray) -> np.ndarray:
         """(N,) ground material id (TERRAIN, ASPHALT, ... PAINT_YELLOW) with painted markings."""
-        xy = np.asarray(xy, dtype=np.float64)
-        n = len(xy)
-        coords = self._road_coords(xy)
-        layers = self._layers(xy, coords)
+        x, y = self._split(xy)
+        n = len(x)
+        coords = self._road_coords(x, y)
+        layers = self._layers(x, y, coords)
         get = dict(zip(MAP_LAYERS, layers))
         material = np.full(n, TERRAIN, dtype=np.int8)
         material[get["walkway"]] = SIDEWALK
@@ -246,9 +265,8 @@ class Layout:
         white |= stop
         # Parking bay lines in car parks, every 2.6 m across the rectangle.
         for rect in self.carparks:
-            rel = xy - np.asarray(rect.center)
-            along = rel[:, 0] * np.cos(rect.yaw) + rel[:, 1] * np.sin(rect.yaw)
-            white |= rect.contains(xy) & (np.abs(np.mod(along, 2.6) - 1.3) < 0.06)
+            along, _ = rect.local(x, y)
+            white |= rect.contains_xy(x, y) & (np.abs(np.mod(along, 2.6) - 1.3) < 0.06)
         material[white & (material != TERRAIN)] = PAINT_WHITE
         material[yellow & (material != TERRAIN)] = PAINT_YELLOW
         return material

@@ -13,10 +13,15 @@ definition serves both sources:
 * ``nonempty_voxels``: 0.1 x 0.1 x 0.2 m voxels over (-51.2, -51.2, -8)..(51.2, 51.2, 8) in the
   LiDAR frame holding at least one point.
 * ``annotations``: annotated boxes.
-* ``near_share`` (extra): share of points within NEAR_RADIUS of the sensor. Real nuScenes sweeps
-  keep returns from the ego vehicle's roof and no-return placeholders next to the sensor (about a
-  quarter of the real sample's points); the synthetic LiDAR drops both, and this row shows how much
-  of a gap in ``points`` and ``median_range`` that explains.
+
+Extra rows, because real nuScenes sweeps keep returns from the ego vehicle's roof and no-return
+placeholders next to the sensor (23 % of the real sample's points lie within 1 m of it; the devkit's
+`remove_close(1.0)` exists for them), while the synthetic LiDAR drops both:
+
+* ``near_share``: share of points within NEAR_RADIUS of the sensor (3D distance).
+* ``points_beyond_1m``, ``ground_share_beyond_1m``, ``in_box_share_beyond_1m``,
+  ``median_range_beyond_1m``: the same statistics over the points beyond NEAR_RADIUS only, i.e.
+  over the returns from the scene itself.
 """
 
 from __future__ import annotations
@@ -45,6 +50,10 @@ STAT_KEYS: tuple[str, ...] = (
     "nonempty_voxels",
     "annotations",
     "near_share",
+    "points_beyond_1m",
+    "ground_share_beyond_1m",
+    "in_box_share_beyond_1m",
+    "median_range_beyond_1m",
 )
 
 
@@ -71,14 +80,22 @@ def sweep_stats(points: np.ndarray, lidar_to_ego: np.ndarray, boxes: Boxes) -> d
     cells = np.floor((xyz[inside] - lo) / np.array(VOXEL_SIZE)).astype(np.int64)
     dims = np.round((hi - lo) / np.array(VOXEL_SIZE)).astype(np.int64)
     linear = (cells[:, 0] * dims[1] + cells[:, 1]) * dims[2] + cells[:, 2]
+    ground = ego_z < GROUND_HEIGHT
+    horizontal = np.hypot(xyz[:, 0], xyz[:, 1])
+    scene = np.linalg.norm(xyz, axis=1) >= NEAR_RADIUS
+    any_scene = bool(scene.any())
     return {
         "points": float(n),
-        "ground_share": float(np.mean(ego_z < GROUND_HEIGHT)),
+        "ground_share": float(np.mean(ground)),
         "in_box_share": float(np.mean(in_box)),
-        "median_range": float(np.median(np.hypot(xyz[:, 0], xyz[:, 1]))),
+        "median_range": float(np.median(horizontal)),
         "nonempty_voxels": float(len(np.unique(linear))),
         "annotations": float(len(boxes)),
-        "near_share": float(np.mean(np.linalg.norm(xyz, axis=1) < NEAR_RADIUS)),
+        "near_share": float(1.0 - np.mean(scene)),
+        "points_beyond_1m": float(scene.sum()),
+        "ground_share_beyond_1m": float(np.mean(ground[scene])) if any_scene else 0.0,
+        "in_box_share_beyond_1m": float(np.mean(in_box[scene])) if any_scene else 0.0,
+        "median_range_beyond_1m": float(np.median(horizontal[scene])) if any_scene else 0.0,
     }
 
 

@@ -23,6 +23,8 @@ CAMERA_PIXEL_CHUNK = 400_000
 LIDAR_RANGE_NOISE = 0.02  # metres (HDL-32E: +-2 cm)
 LIDAR_BASE_DROPOUT = 0.015
 LIDAR_FAR_DROPOUT = 0.25  # extra dropout probability at max range, growing with range squared
+LIDAR_DARK_DROPOUT = 0.6  # extra dropout on a part of reflectivity 0, decaying with reflectivity
+LIDAR_DARK_REFLECTIVITY = 8.0
 
 
 def _hash_noise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -92,7 +94,7 @@ def render_camera(
     visible = np.flatnonzero(~world.is_ego)
     parts = world.parts
     sub_parts = type(parts)(center=parts.center[visible], half=parts.half[visible], yaw=parts.yaw[visible])
-    image = np.empty((height, width, 3), dtype=np.float64)
+    image = np.empty((height, width, 3), dtype=np.float32)
     row_chunk = max(1, CAMERA_PIXEL_CHUNK // width)
     for r0 in range(0, height, row_chunk):
         rows = np.arange(r0, min(r0 + row_chunk, height))
@@ -106,7 +108,7 @@ def render_camera(
         t = hits.t.reshape(-1)
         kind = hits.kind.reshape(-1)
         face = hits.face.reshape(-1)
-        color = np.empty((len(t), 3))
+        color = np.empty((len(t), 3), dtype=np.float32)
         # Sky: a gradient from a pale horizon to a blue zenith; rays that miss below it see haze.
         sky = kind == NO_HIT
         up = np.clip(flat_dirs[sky, 2], 0.0, 1.0) ** 0.6
@@ -126,8 +128,9 @@ def render_camera(
         fade = np.exp(-t[hit] / look.FOG_DISTANCE)[:, None]
         color[hit] = color[hit] * fade + look.HAZE * (1 - fade)
         image[rows] = color.reshape(len(rows), width, 3)
-    image += rng.normal(0.0, noise_sigma, image.shape)
-    return (np.clip(image, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    image += rng.standard_normal(image.shape, dtype=np.float32) * np.float32(noise_sigma)
+    np.clip(image, 0.0, 1.0, out=image)
+    return (image * np.float32(255.0) + np.float32(0.5)).astype(np.uint8)
 
 
 @dataclass
@@ -172,6 +175,9 @@ def scan_lidar(world: World, lidar_to_ego: np.ndarray, sensors: SensorConfig, rn
     keep = kind != NO_HIT
     keep &= ~(world.is_ego[np.maximum(kind, 0)] & (kind >= 0))
     p_drop = LIDAR_BASE_DROPOUT + LIDAR_FAR_DROPOUT * np.minimum(t / sensors.lidar_max_range, 1.0) ** 2
+    # Dark surfaces (tyres, paint, glass) often return nothing: extra dropout on low reflectivity.
+    on_part = kind >= 0
+    p_drop[on_part] += LIDAR_DARK_DROPOUT * np.exp(-world.part_reflectivity[kind[on_part]] / LIDAR_DARK_REFLECTIVITY)
     keep &= rng.random(len(t)) >= p_drop
     t, kind, face, flat_dirs, flat_lidar, ring = t[keep], kind[keep], face[keep], flat_dirs[keep], flat_lidar[keep], ring[keep]
     hit_points = origin + t[:, None] * flat_dirs

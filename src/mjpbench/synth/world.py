@@ -40,8 +40,8 @@ SIZE_PRIORS: dict[str, tuple[float, float, float]] = {
 # (cars most, then pedestrians, barriers, cones, trucks); a construction zone adds barriers,
 # cones, workers and sometimes a construction vehicle on top.
 CLASS_MEANS: dict[str, float] = {
-    "car": 24.0,
-    "pedestrian": 13.0,
+    "car": 26.0,
+    "pedestrian": 15.0,
     "barrier": 3.0,
     "traffic_cone": 3.0,
     "truck": 3.5,
@@ -85,8 +85,8 @@ FAR_RANGE = (85.0, 260.0)
 # 12 %). Its own returns are dropped; cameras do not see it (they sit on the roof).
 EGO_ROOF = ((0.84, 0.0, 1.19), (0.6, 0.85, 0.25))  # centre, half extents
 EGO_BODY = ((1.15, 0.0, 0.55), (2.05, 0.87, 0.35))
-# No annotated object within this distance of the ego (real keyframes: nearest about 10 m).
-EGO_CLEARANCE = 9.0
+# No annotated object centre within this distance of the ego (the real sample: nearest 11 m).
+EGO_CLEARANCE = 10.5
 
 
 @dataclass
