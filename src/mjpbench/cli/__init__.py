@@ -48,8 +48,10 @@ def _root(
 def _register() -> None:
     # Command groups register themselves on `app` when imported; import order is help order.
     from mjpbench.cli import scenes  # noqa: F401
+    from mjpbench.cli import scenes_realism  # noqa: F401
     from mjpbench.cli import eval as _eval  # noqa: F401
     from mjpbench.cli import measure as _measure  # noqa: F401
+    from mjpbench.cli import train as _train  # noqa: F401
 
 
 _register()

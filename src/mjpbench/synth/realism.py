@@ -26,13 +26,12 @@ placeholders next to the sensor (23 % of the real sample's points lie within 1 m
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
-from mjpbench.data.geometry import apply_transform, invert_transform, matrix_to_yaw, points_in_boxes, transform_from_pose
+from mjpbench.data.geometry import apply_transform, points_in_boxes
 from mjpbench.data.sample import Boxes, Sample
 from mjpbench.errors import InputError
 from mjpbench.presets import Preset
@@ -131,86 +130,12 @@ def synthetic_stats(preset: Preset, seed: int, count: int) -> tuple[dict[str, fl
     return mean_stats(rows), speed
 
 
-# ----- the real sample ------------------------------------------------------------------------
+def real_stats(dataroot: str | Path, index: int = 0) -> dict[str, float]:
+    """The yardstick's statistics of keyframe `index` of a nuScenes v1.0 dataroot (read with
+    `mjpbench.data.nuscenes`, which raises `InputError` naming a missing or malformed file)."""
+    from mjpbench.data.nuscenes import load_sample, read_dataroot
 
-
-def _table(folder: Path, name: str) -> list[dict]:
-    path = folder / f"{name}.json"
-    try:
-        rows = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"{path}: missing table") from None
-    except json.JSONDecodeError as err:
-        raise InputError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
-    if not isinstance(rows, list):
-        raise InputError(f"{path}: expected a list of records")
-    return rows
-
-
-def read_real_sweep(dataroot: str | Path) -> tuple[np.ndarray, np.ndarray, Boxes]:
-    """Points, lidar_to_ego and LiDAR-frame boxes of the first keyframe of a nuScenes v1.0 dataroot.
-
-    A minimal reader for the yardstick only (the tables it needs, devkit conventions: boxes go
-    global -> ego -> LiDAR, yaw from the rotated x axis).
-    """
-    root = Path(dataroot)
-    versions = sorted(p for p in root.glob("v1.0-*") if (p / "sample.json").exists()) if root.is_dir() else []
-    if not versions:
-        raise InputError(f"{root}: no v1.0-* folder with sample.json (not a nuScenes dataroot)")
-    folder = versions[0]
-    samples = _table(folder, "sample")
-    if not samples:
-        raise InputError(f"{folder / 'sample.json'}: no samples")
-    sample_token = samples[0]["token"]
-    sensors = {r["token"]: r for r in _table(folder, "sensor")}
-    calibs = {r["token"]: r for r in _table(folder, "calibrated_sensor")}
-    poses = {r["token"]: r for r in _table(folder, "ego_pose")}
-    lidar = [
-        r
-        for r in _table(folder, "sample_data")
-        if r["sample_token"] == sample_token
-        and r.get("is_key_frame", True)
-        and sensors[calibs[r["calibrated_sensor_token"]]["sensor_token"]]["channel"] == "LIDAR_TOP"
-    ]
-    if not lidar:
-        raise InputError(f"{folder / 'sample_data.json'}: no LIDAR_TOP keyframe for sample {sample_token}")
-    record = lidar[0]
-    path = root / record["filename"]
-    try:
-        raw = np.fromfile(path, dtype=np.float32)
-    except FileNotFoundError:
-        raise InputError(f"{path}: missing LiDAR file") from None
-    if raw.size % 5:
-        raise InputError(f"{path}: size {raw.size * 4} bytes is not a multiple of 20 (5 float32 per point)")
-    points = raw.reshape(-1, 5)
-    calib = calibs[record["calibrated_sensor_token"]]
-    lidar_to_ego = transform_from_pose(calib["translation"], calib["rotation"])
-    pose = poses[record["ego_pose_token"]]
-    global_to_lidar = invert_transform(lidar_to_ego) @ invert_transform(transform_from_pose(pose["translation"], pose["rotation"]))
-    annotations = [a for a in _table(folder, "sample_annotation") if a["sample_token"] == sample_token]
-    if not annotations:
-        return points, lidar_to_ego, Boxes.empty()
-    center = apply_transform(global_to_lidar, np.array([a["translation"] for a in annotations]))
-    yaw = np.array(
-        [matrix_to_yaw(global_to_lidar[:3, :3] @ transform_from_pose([0, 0, 0], a["rotation"])[:3, :3]) for a in annotations]
-    )
-    m = len(annotations)
-    boxes = Boxes(
-        center=center,
-        size=np.array([a["size"] for a in annotations], dtype=np.float64),
-        yaw=yaw,
-        velocity=np.full((m, 2), np.nan),
-        names=[""] * m,
-        attributes=[""] * m,
-        num_pts=np.array([a.get("num_lidar_pts", 0) for a in annotations], dtype=np.int64),
-        tokens=[a["token"] for a in annotations],
-    )
-    return points, lidar_to_ego, boxes
-
-
-def real_stats(dataroot: str | Path) -> dict[str, float]:
-    """The yardstick's statistics of the real keyframe in `dataroot`."""
-    return sweep_stats(*read_real_sweep(dataroot))
+    return realism_stats(load_sample(read_dataroot(Path(dataroot)), index))
 
 
 def compare(synthetic: dict[str, float], real: dict[str, float], tolerance: float = 0.3) -> list[dict]:
