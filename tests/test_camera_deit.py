@@ -7,7 +7,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from mjpbench.errors import InputError
-from mjpbench.model.camera.deit import Attention, DeiT, policy_softmax
+from mjpbench.model.camera.deit import Attention, DeiT, explicit_attention, policy_softmax
 
 # A tiny config: 64x32 input, patch 16 -> a 2x4 grid of 8 tokens per image.
 IMAGE = (64, 32)
@@ -105,13 +105,27 @@ def test_hard_path_compute_falls_with_kept_tokens() -> None:
     half[:, ::2] = True
 
     def flops(keep: torch.Tensor | None) -> int:
-        with FlopCounterMode(display=False) as counter, torch.no_grad():
+        # Explicit attention so the counter sees the attention matmuls too.
+        with explicit_attention(model), FlopCounterMode(display=False) as counter, torch.no_grad():
             model(images, keep)
         return counter.get_total_flops()
 
     full, pruned = flops(None), flops(half)
-    # Patch embedding, QKV, MLP scale with 5/9 of the rows (CLS + 4 of 8), attention with (5/9)^2.
-    assert pruned < 0.6 * full
+    # Patch embedding scales with 4/8 patches, QKV / MLP with 5/9 rows (CLS + 4 of 8), attention
+    # with (5/9)^2.
+    assert 0.3 * full < pruned < (5 / 9) * full
+
+
+def test_explicit_attention_is_the_same_computation_as_fused() -> None:
+    model = _model()
+    images, keep = _inputs()
+    with torch.no_grad():
+        fused, _ = model(images, keep)
+        with explicit_attention(model):
+            assert not any(m.fused for m in model.modules() if isinstance(m, Attention))
+            explicit, _ = model(images, keep)
+    assert all(m.fused for m in model.modules() if isinstance(m, Attention))  # restored
+    assert torch.allclose(fused, explicit, atol=1e-5)
 
 
 def test_policy_softmax_counts_self_and_ignores_zero_weight_keys() -> None:
