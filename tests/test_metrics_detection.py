@@ -271,3 +271,26 @@ def test_invalid_boxes_rejected():
         DetectionBoxes.from_arrays(["s"], [0], [(0, 0, 0)], [SIZE], [0], [CAR], score=[np.nan])
     with pytest.raises(InputError, match="label"):
         DetectionBoxes.from_arrays(["s"], [0], [(0, 0, 0)], [SIZE], [0], [10])
+
+
+def test_fast_and_checked_parsers_agree_on_valid_files():
+    import json
+    from pathlib import Path
+
+    from mjpbench.metrics.io import _parse_checked, _parse_fast
+
+    cases = json.loads((Path(__file__).parent / "data" / "devkit_golden.json").read_text())["cases"]
+    for case in cases[-3:]:  # world-frame ego translations, NaN velocities, GT num_pts
+        for key, is_gt in (("gt", True), ("pred", False)):
+            fast = _parse_fast(case[key]["results"], is_gt)
+            checked = _parse_checked(case[key]["results"], key, is_gt)
+            assert fast is not None
+            for name in ("sample", "translation", "size", "yaw", "velocity", "label", "score", "attribute",
+                         "ego_translation", "num_pts"):
+                assert np.array_equal(getattr(fast, name), getattr(checked, name), equal_nan=True), name
+    # A JSON boolean where a number belongs is rejected by both paths (the fast one defers).
+    bad = {"t": [{"sample_token": "t", "translation": [True, 0, 0], "size": [1, 1, 1], "rotation": [1, 0, 0, 0],
+                  "velocity": [0, 0], "detection_name": "car", "detection_score": 0.5, "attribute_name": ""}]}
+    assert _parse_fast(bad, False) is None
+    with pytest.raises(InputError, match=r'results\["t"\]\[0\].translation: expected numbers'):
+        _parse_checked(bad, "f.json", False)

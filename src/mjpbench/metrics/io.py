@@ -6,7 +6,8 @@ Detection results (the nuScenes submission format)::
 
 Each box has `sample_token` (equal to its key), `translation` [x, y, z], `size` [w, l, h] (> 0),
 `rotation` [w, x, y, z], `velocity` [vx, vy] (NaN or null where unknown), `detection_name`,
-`detection_score` (predictions; optional in ground truth, where it defaults to -1) and
+`detection_score` (predictions: finite and >= 0, since the devkit's curves treat confidence 0 as
+"recall not reached"; optional in ground truth, where it defaults to -1) and
 `attribute_name` ("" for none); optionally `ego_translation` [x, y, z] (when `translation` is not
 in the sample's ego frame) and `num_pts` (ground truth: LiDAR + radar points; 0 drops the box).
 `meta` is optional. Every problem is an `InputError` naming the file and the first bad entry,
@@ -18,6 +19,7 @@ in `MAP_LAYERS` order; they are read a few samples at a time.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -79,9 +81,108 @@ def parse_detection_results(data: Any, source: str, is_gt: bool) -> DetectionBox
     if "meta" in data and not isinstance(data["meta"], dict):
         raise InputError(f"{source}: 'meta' must be an object")
 
+    fast = _parse_fast(results, is_gt)
+    if fast is not None:
+        return fast
+    return _parse_checked(results, source, is_gt)
+
+
+_NUMBER_TYPES = {int, float}
+
+
+def _numeric_rows(boxes: list[dict], key: str, n: int, allow_none: bool = False) -> np.ndarray | None:
+    """(len(boxes), n) float array of box[key], or None if any entry is not a list of n numbers
+    (JSON booleans excluded; None only where allowed, read as NaN)."""
+    rows = [b[key] for b in boxes]
+    if any(type(r) is not list for r in rows) or set(map(len, rows)) - {n}:
+        return None
+    allowed = _NUMBER_TYPES | {type(None)} if allow_none else _NUMBER_TYPES
+    if not set(map(type, itertools.chain.from_iterable(rows))) <= allowed:
+        return None
+    return np.array(rows, dtype=np.float64).reshape(len(rows), n)
+
+
+def _parse_fast(results: dict, is_gt: bool) -> DetectionBoxes | None:
+    """Columnar parse of a valid file with whole-column checks; None when any check fails, so
+    that `_parse_checked` can name the first bad entry. Accepts exactly what `_parse_checked`
+    accepts and returns the same boxes."""
+    try:
+        return _parse_columns(results, is_gt)
+    except (KeyError, TypeError, ValueError):  # a missing field or a wrong type somewhere
+        return None
+
+
+def _parse_columns(results: dict, is_gt: bool) -> DetectionBoxes | None:
+    """The columns of `results`, or None on the first failed check."""
+    tokens = list(results)
+    if any(type(results[t]) is not list for t in tokens):
+        return None
+    boxes = [b for t in tokens for b in results[t]]
+    if any(type(b) is not dict for b in boxes):
+        return None
+    counts = [len(results[t]) for t in tokens]
+    sample = np.repeat(np.arange(len(tokens), dtype=np.int64), counts)
+    if any(b["sample_token"] != t for t in tokens for b in results[t]):
+        return None
+    names = [b["detection_name"] for b in boxes]
+    attrs = [b["attribute_name"] for b in boxes]
+    if not is_gt:
+        scores = [b["detection_score"] for b in boxes]
+    else:
+        scores = [b.get("detection_score", -1.0) for b in boxes]
+    m = len(boxes)
+    translation = _numeric_rows(boxes, "translation", 3)
+    size = _numeric_rows(boxes, "size", 3)
+    rotation = _numeric_rows(boxes, "rotation", 4)
+    velocity = _numeric_rows(boxes, "velocity", 2, allow_none=True)
+    if translation is None or size is None or rotation is None or velocity is None:
+        return None
+    if not (np.isfinite(translation).all() and np.isfinite(size).all() and np.isfinite(rotation).all()):
+        return None
+    if (size <= 0).any() or (~rotation.any(axis=1)).any() or np.isinf(velocity).any():
+        return None
+    if not set(map(type, scores)) <= _NUMBER_TYPES:
+        return None
+    score = np.array(scores, dtype=np.float64).reshape(m)
+    if not np.isfinite(score).all() or (not is_gt and (score < 0).any()):
+        return None
+    if not (set(map(type, names)) <= {str} and set(map(type, attrs)) <= {str}):
+        return None
+    if not (set(names) <= _CLASS_INDEX.keys() and set(attrs) <= _ATTR_INDEX.keys()):
+        return None
+    ego = translation.copy()
+    has_ego = [i for i, b in enumerate(boxes) if "ego_translation" in b]
+    if has_ego:
+        ego_rows = _numeric_rows([boxes[i] for i in has_ego], "ego_translation", 3)
+        if ego_rows is None or not np.isfinite(ego_rows).all():
+            return None
+        ego[has_ego] = ego_rows
+    pts = [b.get("num_pts", UNKNOWN_NUM_PTS) for b in boxes]
+    if not set(map(type, pts)) <= {int}:
+        return None
+    num_pts = np.array(pts, dtype=np.int64).reshape(m)
+    if (num_pts < -1).any():
+        return None
+    return DetectionBoxes(
+        sample_tokens=tuple(tokens),
+        sample=sample,
+        translation=translation,
+        size=size,
+        yaw=quaternion_yaw(rotation),
+        velocity=velocity,
+        label=np.array([_CLASS_INDEX[n] for n in names], np.int64).reshape(m),
+        score=score,
+        attribute=np.array([_ATTR_INDEX[a] for a in attrs], np.int64).reshape(m),
+        ego_translation=ego,
+        num_pts=num_pts,
+    )
+
+
+def _parse_checked(results: dict, source: str, is_gt: bool) -> DetectionBoxes:
+    """Box-by-box parse that raises on the first bad entry (the reference for `_parse_fast`)."""
     tokens = list(results)
     sample, translation, size, rotation, velocity = [], [], [], [], []
-    label, score, attribute, ego, ego_given, num_pts = [], [], [], [], [], []
+    label, score, attribute, ego, num_pts = [], [], [], [], []
     for s_idx, token in enumerate(tokens):
         boxes = results[token]
         if not isinstance(boxes, list):
@@ -103,7 +204,7 @@ def parse_detection_results(data: Any, source: str, is_gt: bool) -> DetectionBox
                 raise InputError(f"{where}.rotation: the quaternion must be non-zero")
             vel = _vector(box, "velocity", 2, where, nan_ok=True)
             name = box.get("detection_name")
-            if name not in _CLASS_INDEX:
+            if not isinstance(name, str) or name not in _CLASS_INDEX:
                 if "detection_name" not in box:
                     raise InputError(f"{where}: missing field 'detection_name'")
                 raise InputError(f"{where}.detection_name: unknown class {json.dumps(name)}")
@@ -121,14 +222,12 @@ def parse_detection_results(data: Any, source: str, is_gt: bool) -> DetectionBox
             if "attribute_name" not in box:
                 raise InputError(f"{where}: missing field 'attribute_name'")
             attr = box["attribute_name"]
-            if attr not in _ATTR_INDEX:
+            if not isinstance(attr, str) or attr not in _ATTR_INDEX:
                 raise InputError(f"{where}.attribute_name: unknown attribute {json.dumps(attr)}")
             if "ego_translation" in box:
                 ego.append(_vector(box, "ego_translation", 3, where))
-                ego_given.append(True)
             else:
                 ego.append(t)
-                ego_given.append(False)
             if "num_pts" in box:
                 n = box["num_pts"]
                 if not isinstance(n, int) or isinstance(n, bool) or n < -1:
