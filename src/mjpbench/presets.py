@@ -128,7 +128,38 @@ SMALL = Preset(
     train=TrainConfig(batch_size=2, stage_iters=(600, 150, 150, 150), train_samples=400, val_samples=50),
 )
 
-PRESETS: dict[str, Preset] = {p.name: p for p in (SMALL, PAPER)}
+# For tests and CI smoke runs only: the same architecture at toy size, minutes-free. Never a
+# benchmark preset; numbers from it say nothing about the method.
+TINY = Preset(
+    name="tiny",
+    sensors=SensorConfig(render_scale=0.08, input_size=(128, 48)),
+    model=replace(
+        SMALL.model,
+        voxel_size=(0.4, 0.4, 0.4),
+        max_points_per_voxel=5,
+        predictor_grid=(32, 32, 4),
+        bev_size=(32, 32),
+        deit_dim=32,
+        deit_depth=2,
+        deit_heads=2,
+        depth_bins=(1.0, 52.0, 4.0),
+        camera_bev_channels=16,
+        sparse_base_channels=8,
+        sparse_channels=((8, 8, 8), (8, 8, 16), (16, 16, 16), (16, 16)),
+        fused_channels=32,
+        second_channels=(32, 32),
+        second_layers=(1, 1),
+        fpn_channels=32,
+        head_channels=8,
+        seg_head_channels=8,
+        predictor_blocks=(1, 1, 1, 1),
+        predictor_widths=(8, 8, 16, 16),
+        seg_resolution=1.6,
+    ),
+    train=TrainConfig(batch_size=2, stage_iters=(4, 2, 2, 2), train_samples=4, val_samples=2),
+)
+
+PRESETS: dict[str, Preset] = {p.name: p for p in (SMALL, PAPER, TINY)}
 
 
 def get_preset(name: str) -> Preset:

@@ -51,6 +51,7 @@ def _register() -> None:
     from mjpbench.cli import scenes_realism  # noqa: F401
     from mjpbench.cli import eval as _eval  # noqa: F401
     from mjpbench.cli import measure as _measure  # noqa: F401
+    from mjpbench.cli import train as _train  # noqa: F401
 
 
 _register()

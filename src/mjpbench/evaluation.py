@@ -1,0 +1,105 @@
+"""Evaluate a model on a dataset: the task metric (through `mjpbench.metrics`, the one
+implementation used everywhere) plus the realized input drop per modality.
+
+Detection predictions are decoded in the LiDAR frame, mapped to each sample's ego frame and
+scored with `evaluate_detection` against the samples' own boxes (nuScenes detection_cvpr_2019);
+segmentation probabilities stream into a `SegmentationMeter` (BEVFusion's mIoU).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from mjpbench.data.classes import ATTRIBUTES, DETECTION_CLASSES
+from mjpbench.data.sample import Sample
+from mjpbench.metrics.detection.boxes import NO_ATTRIBUTE, DetectionBoxes
+from mjpbench.metrics.detection.evaluate import evaluate_detection
+from mjpbench.metrics.segmentation import SegmentationMeter
+from mjpbench.model.batch import collate
+from mjpbench.model.heads.det_output import default_attribute
+from mjpbench.model.mjp_model import MJPModel
+
+
+@dataclass
+class EvalReport:
+    """Metrics (det: mAP, NDS, mATE..mAAE, per_class; seg: mIoU, per_class_IoU) and the realized
+    drop fractions averaged over the evaluated samples."""
+
+    task: str
+    metrics: dict[str, Any]
+    drop: dict[str, float] = field(default_factory=dict)
+    samples: int = 0
+
+    @property
+    def headline(self) -> float:
+        return float(self.metrics["mAP"] if self.task == "det" else self.metrics["mIoU"])
+
+
+def detections_to_columns(boxes: torch.Tensor, scores: torch.Tensor, labels: torch.Tensor) -> dict[str, np.ndarray]:
+    """One sample's decoded detections (LiDAR frame) as the columns `DetectionBoxes` takes."""
+    b = boxes.detach().cpu().double().numpy().reshape(-1, 9)
+    lab = labels.detach().cpu().numpy().astype(np.int64).reshape(-1)
+    attrs = []
+    for i in range(len(b)):
+        name = default_attribute(DETECTION_CLASSES[int(lab[i])], (float(b[i, 7]), float(b[i, 8])))
+        attrs.append(ATTRIBUTES.index(name) if name else NO_ATTRIBUTE)
+    return {
+        "translation": b[:, :3],
+        "size": b[:, 3:6],
+        "yaw": b[:, 6],
+        "velocity": b[:, 7:9],
+        "label": lab,
+        "score": scores.detach().cpu().double().numpy().reshape(-1),
+        "attribute": np.asarray(attrs, np.int64),
+    }
+
+
+@torch.no_grad()
+def evaluate_model(
+    model: MJPModel,
+    samples: Sequence[Sample],
+    ratio: float = 0.0,
+    mode: str = "hard",
+    selection: str = "topk",
+    batch_size: int = 1,
+    device: torch.device | str = "cpu",
+    on_progress: Callable[[int, int], None] | None = None,
+) -> EvalReport:
+    """Run `model` over `samples` (eval mode) and score it. The model's mode is restored after."""
+    was_training = model.training
+    model.eval()
+    preset = model.preset
+    seg_meter = SegmentationMeter() if model.task == "seg" else None
+    det_columns: list[dict[str, np.ndarray]] = []
+    drops = {"voxels": 0.0, "points": 0.0, "tokens": 0.0}
+    n = len(samples)
+    try:
+        for start in range(0, n, batch_size):
+            chunk = [samples[i] for i in range(start, min(n, start + batch_size))]
+            batch = collate(chunk, preset, with_targets=model.task == "seg").to(device)
+            out = model(batch, ratio=ratio, mode=mode, selection=selection)
+            for key in drops:
+                drops[key] += getattr(out.drop, key) * len(chunk)
+            pred = model.predict(out)
+            if seg_meter is not None:
+                seg_meter.update(pred, batch.bev_map > 0.5)
+            else:
+                det_columns.extend(detections_to_columns(*p) for p in pred)
+            if on_progress is not None:
+                on_progress(min(n, start + batch_size), n)
+    finally:
+        model.train(was_training)
+    if seg_meter is not None:
+        metrics = seg_meter.compute()
+    else:
+        gt = DetectionBoxes.from_sample_boxes(samples)
+        pred_boxes = DetectionBoxes.from_per_sample(
+            [s.token for s in samples], det_columns, to_ego=[s.lidar_to_ego for s in samples]
+        )
+        metrics = evaluate_detection(gt, pred_boxes).to_dict()
+    return EvalReport(task=model.task, metrics=metrics, drop={k: v / max(n, 1) for k, v in drops.items()}, samples=n)

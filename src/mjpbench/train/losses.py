@@ -1,0 +1,49 @@
+"""The paper's loss terms: L_total = L_task + α·L_cons + β·L_sparse + γ·L_penalty.
+
+* L_cons = MSE(BEV_original, BEV_pruned) on the BEV encoder output (the original is a detached
+  reference: the predictor must make the pruned BEV look like the anchor's, not the reverse).
+* L_sparse = (realized drop fraction − r)², over input units (non-empty voxels, camera tokens),
+  averaged over the two modalities. The realized fraction is taken from the straight-through keep
+  weights, so its forward value is the binary mask's and its gradient the relaxation's. Under
+  exact top-k selection it is zero by construction; it matters for threshold selection, where it
+  calibrates the predictor so that sigmoid(score) ≥ 0.5 keeps ≈ (1 − r) of the units.
+* L_penalty: the paper's λ·max(0, P_original − P_masked) uses the task *metric* P, which has no
+  gradient. Our differentiable stand-in is λ·max(0, L_task(pruned) − L_task(original)): the task
+  loss plays the role of −P, and the original (unpruned) loss is a detached reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from mjpbench.model.mjp_model import KeepMasks
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    alpha: float = 1.0  # consistency
+    beta: float = 1.0  # sparsity
+    gamma: float = 1.0  # task penalty
+    lam: float = 1.0  # λ inside the penalty
+
+
+def consistency_loss(bev_pruned: Tensor, bev_original: Tensor) -> Tensor:
+    return torch.mean((bev_pruned - bev_original.detach()) ** 2)
+
+
+def sparsity_loss(keep: KeepMasks | None, ratio: float) -> Tensor:
+    terms = []
+    if keep is not None:
+        for mask in (keep.voxels, keep.tokens):
+            if mask is not None and mask.numel() and mask.dtype.is_floating_point:
+                terms.append((1.0 - mask.mean() - ratio) ** 2)
+    if not terms:
+        return torch.zeros(())
+    return torch.stack(terms).mean()
+
+
+def penalty_loss(task_pruned: Tensor, task_original: Tensor, lam: float) -> Tensor:
+    return lam * torch.relu(task_pruned - task_original.detach())

@@ -1,0 +1,314 @@
+"""The paper's four-stage training of MJP, resumable stage by stage.
+
+1. the perception model alone, task loss (the *anchor*; shared by every ratio, view count and
+   baseline of the same task, preset and seed, see `checkpoints.anchor_path`);
+2. backbones and head frozen, the predictor trained with L_cons (+ β·L_sparse, see `losses`);
+3. everything end to end with L_task + α·L_cons + β·L_sparse + γ·L_penalty;
+4. the ratio fixed and the raw input pruned hard (the inference path), predictor frozen, the rest
+   finetuned with L_task + γ·L_penalty.
+
+Soft keep weights (stages 2–3) act where the hard skip acts at inference (voxels, tokens), with a
+straight-through/Gumbel estimator, so what is trained is what runs. Library code: progress is
+reported through the `on_event` callback, never printed.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from mjpbench.config_hash import canonical, config_hash
+from mjpbench.data.sample import Sample
+from mjpbench.errors import InputError
+from mjpbench.evaluation import EvalReport, evaluate_model
+from mjpbench.model.batch import collate
+from mjpbench.model.keep import check_ratio
+from mjpbench.model.mjp_model import MJPModel, check_task
+from mjpbench.model.predictor import check_views
+from mjpbench.presets import Preset
+from mjpbench.train import checkpoints
+from mjpbench.train.distributed import DistInfo, all_reduce_mean, barrier, broadcast_buffers, shard_indices
+from mjpbench.train.losses import LossWeights, consistency_loss, penalty_loss, sparsity_loss
+from mjpbench.train.schedule import lr_at, make_optimizer, set_lr
+
+GRAD_CLIP = 35.0  # BEVFusion's grad_clip max_norm
+LOG_EVERY = 10
+
+
+@dataclass(frozen=True)
+class TrainSpec:
+    """What one MJP training run is: everything its checkpoints depend on."""
+
+    preset: Preset
+    task: str = "det"
+    ratio: float = 0.5
+    views: int = 1
+    seed: int = 0
+    selection: str = "topk"
+    weights: LossWeights = field(default_factory=LossWeights)
+
+    def __post_init__(self) -> None:
+        check_task(self.task)
+        check_ratio(self.ratio)
+        check_views(self.views)
+        if self.selection not in ("topk", "threshold"):
+            raise InputError(f"selection: must be 'topk' or 'threshold', got {self.selection!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return canonical(self)
+
+    @property
+    def key(self) -> str:
+        return config_hash(self)
+
+
+@dataclass
+class StageEvent:
+    """Progress: kind is "start", "step", "eval", "done" or "skip" (stage already finished)."""
+
+    kind: str
+    stage: int
+    step: int = 0
+    total: int = 0
+    losses: dict[str, float] = field(default_factory=dict)
+    lr: float = 0.0
+    its_per_s: float = 0.0
+    metrics: dict[str, Any] | None = None
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    anchor: Path
+    stages_run: list[int]
+    stages_skipped: list[int]
+    anchor_eval: dict[str, Any] | None
+    final_eval: dict[str, Any] | None
+    learning_curve: list[dict[str, Any]]
+    seconds: float
+
+
+EventFn = Callable[[StageEvent], None]
+
+
+def _report_dict(report: EvalReport) -> dict[str, Any]:
+    return {"task": report.task, "metrics": report.metrics, "drop": report.drop, "samples": report.samples}
+
+
+def build_model(spec: TrainSpec) -> MJPModel:
+    """A freshly initialised model; the same seed gives the same weights."""
+    torch.manual_seed(spec.seed)
+    return MJPModel(spec.preset, spec.task, spec.views)
+
+
+def _anchor_state(model: MJPModel) -> dict[str, torch.Tensor]:
+    # The predictor is not trained in stage 1 and its shape depends on the view count, so the
+    # shared anchor leaves it out.
+    return {k: v for k, v in model.state_dict().items() if not k.startswith("predictor.")}
+
+
+def load_anchor(model: MJPModel, path: Path) -> dict[str, Any]:
+    blob = torch.load(path, map_location="cpu", weights_only=False)
+    missing, unexpected = model.load_state_dict(blob["model"], strict=False)
+    bad = [k for k in missing if not k.startswith("predictor.")] + list(unexpected)
+    if bad:
+        raise InputError(f"{path}: checkpoint does not match the model ({', '.join(bad[:3])} ...)")
+    return blob
+
+
+def _set_trainable(model: MJPModel, stage: int) -> None:
+    """Which parameters each stage trains, and which modules run in eval mode (frozen BN)."""
+    model.train()
+    for name, module in model.named_children():
+        if stage == 1:
+            trainable = name != "predictor"
+        elif stage == 2:
+            trainable = name == "predictor"
+        elif stage == 3:
+            trainable = True
+        else:
+            trainable = name != "predictor"
+        for p in module.parameters():
+            p.requires_grad_(trainable)
+        if not trainable:
+            module.eval()
+
+
+def _stage_losses(
+    model: nn.Module, core: MJPModel, stage: int, batch, spec: TrainSpec
+) -> dict[str, torch.Tensor]:
+    w = spec.weights
+    if stage == 1:
+        out = model(batch, mode="off")
+        terms = core.loss(out, batch)
+        return {"total": terms["loss"], "task": terms["loss"]}
+    with torch.no_grad():
+        original = model(batch, mode="off")
+        task_original = core.loss(original, batch)["loss"] if stage in (3, 4) else None
+    if stage == 2:
+        pruned = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection)
+        cons = consistency_loss(pruned.bev, original.bev)
+        sparse = sparsity_loss(pruned.keep, spec.ratio)
+        return {"total": cons + w.beta * sparse, "cons": cons, "sparse": sparse}
+    if stage == 3:
+        pruned = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection)
+        task = core.loss(pruned, batch)["loss"]
+        cons = consistency_loss(pruned.bev, original.bev)
+        sparse = sparsity_loss(pruned.keep, spec.ratio)
+        pen = penalty_loss(task, task_original, w.lam)
+        total = task + w.alpha * cons + w.beta * sparse + w.gamma * pen
+        return {"total": total, "task": task, "cons": cons, "sparse": sparse, "penalty": pen}
+    pruned = model(batch, ratio=spec.ratio, mode="hard", selection=spec.selection)
+    task = core.loss(pruned, batch)["loss"]
+    pen = penalty_loss(task, task_original, w.lam)
+    return {"total": task + w.gamma * pen, "task": task, "penalty": pen}
+
+
+def _run_stage(
+    core: MJPModel,
+    stage: int,
+    spec: TrainSpec,
+    data: Sequence[Sample],
+    dist: DistInfo,
+    device: torch.device,
+    on_event: EventFn,
+    curve_eval: Callable[[int], None] | None = None,
+    curve_points: Sequence[int] = (),
+) -> list[dict[str, float]]:
+    cfg = spec.preset.train
+    iters = cfg.stage_iters[stage - 1]
+    if cfg.batch_size % dist.world_size:
+        raise InputError(f"batch_size: {cfg.batch_size} is not divisible by the {dist.world_size} processes")
+    _set_trainable(core, stage)
+    params = [p for p in core.parameters() if p.requires_grad]
+    model: nn.Module = core
+    if dist.enabled:
+        model = nn.parallel.DistributedDataParallel(core, find_unused_parameters=True)
+    optimizer = make_optimizer(params, cfg)
+    rng = np.random.default_rng([spec.seed, stage])
+    order: list[int] = []
+    history: list[dict[str, float]] = []
+    torch.manual_seed(spec.seed * 10 + stage)
+    on_event(StageEvent("start", stage, 0, iters))
+    t0 = time.perf_counter()
+    running: dict[str, float] = {}
+    for step in range(iters):
+        if len(order) < cfg.batch_size:
+            order.extend(rng.permutation(len(data)).tolist())
+        global_batch, order = order[: cfg.batch_size], order[cfg.batch_size :]
+        samples = [data[i] for i in shard_indices(global_batch, dist)]
+        batch = collate(samples, spec.preset).to(device)
+        lr = lr_at(step, iters, cfg.lr_start, cfg.lr_peak, cfg.warmup_fraction)
+        set_lr(optimizer, lr)
+        losses = _stage_losses(model, core, stage, batch, spec)
+        optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        torch.nn.utils.clip_grad_norm_(params, GRAD_CLIP)
+        optimizer.step()
+        for k, v in losses.items():
+            running[k] = running.get(k, 0.0) + float(v.detach())
+        if (step + 1) % LOG_EVERY == 0 or step + 1 == iters:
+            count = LOG_EVERY if (step + 1) % LOG_EVERY == 0 else (step + 1) % LOG_EVERY
+            mean = {k: all_reduce_mean(v / count, dist) for k, v in running.items()}
+            running = {}
+            history.append({"step": step + 1, "lr": lr, **mean})
+            rate = (step + 1) / max(time.perf_counter() - t0, 1e-9)
+            on_event(StageEvent("step", stage, step + 1, iters, mean, lr, rate))
+        if curve_eval is not None and (step + 1) in curve_points:
+            curve_eval(step + 1)
+    broadcast_buffers(core, dist)
+    return history
+
+
+def train_mjp(
+    spec: TrainSpec,
+    run_dir: Path,
+    anchors_root: Path,
+    train_data: Sequence[Sample],
+    val_data: Sequence[Sample],
+    on_event: EventFn | None = None,
+    dist: DistInfo | None = None,
+    device: torch.device | str = "cpu",
+    curve_points: int = 4,
+    stop_after: int = 4,
+) -> TrainResult:
+    """Train (or resume) all four stages; return where the checkpoints are and what they score.
+
+    A finished stage is never trained again: its checkpoint is loaded and the next stage starts.
+    `stop_after` ends after that stage (1 trains only the shared anchor).
+    """
+    on_event = on_event or (lambda _e: None)
+    dist = dist or DistInfo()
+    device = torch.device(device)
+    start = time.perf_counter()
+    run_dir = Path(run_dir)
+    anchor = checkpoints.anchor_path(Path(anchors_root), spec.preset, spec.task, spec.seed)
+    model = build_model(spec).to(device)
+    stages_run: list[int] = []
+    skipped: list[int] = []
+    curve: list[dict[str, Any]] = []
+    anchor_eval: dict[str, Any] | None = None
+    final_eval: dict[str, Any] | None = None
+
+    # ---- stage 1: the shared anchor
+    if anchor.exists():
+        blob = load_anchor(model, anchor)
+        anchor_eval, curve = blob.get("eval"), blob.get("learning_curve", [])
+        skipped.append(1)
+        on_event(StageEvent("skip", 1))
+    else:
+        iters = spec.preset.train.stage_iters[0]
+        points = sorted({max(1, round(iters * (k + 1) / curve_points)) for k in range(curve_points)})
+
+        def curve_eval(step: int) -> None:
+            report = evaluate_model(model, val_data, mode="off", device=device)
+            curve.append({"step": step, "metrics": report.metrics})
+            on_event(StageEvent("eval", 1, step, iters, metrics=report.metrics))
+            model.train()
+            _set_trainable(model, 1)
+
+        history = _run_stage(model, 1, spec, train_data, dist, device, on_event, curve_eval, points)
+        anchor_eval = curve[-1]["metrics"] if curve else evaluate_model(model, val_data, mode="off", device=device).metrics
+        if dist.is_main:
+            checkpoints.atomic_save(
+                {"model": _anchor_state(model), "stage": 1, "history": history, "eval": anchor_eval,
+                 "learning_curve": curve, "spec": {"task": spec.task, "seed": spec.seed, "preset": spec.preset.name}},
+                anchor,
+            )
+        barrier(dist)
+        stages_run.append(1)
+        on_event(StageEvent("done", 1, metrics=anchor_eval))
+    if stop_after <= 1:
+        return TrainResult(run_dir, anchor, stages_run, skipped, anchor_eval, None, curve, time.perf_counter() - start)
+
+    # ---- stages 2..4: per run folder
+    done = max((k for k in (2, 3, 4) if checkpoints.stage_path(run_dir, k).exists()), default=1)
+    if done > 1:
+        blob = torch.load(checkpoints.stage_path(run_dir, done), map_location="cpu", weights_only=False)
+        if blob.get("spec_key") != spec.key:
+            raise InputError(f"{run_dir}: holds checkpoints of another run (spec {blob.get('spec_key')}, this is {spec.key})")
+        model.load_state_dict(blob["model"])
+        final_eval = blob.get("eval")
+        skipped.extend(range(2, done + 1))
+        for k in range(2, done + 1):
+            on_event(StageEvent("skip", k))
+    for stage in range(done + 1, min(stop_after, 4) + 1):
+        history = _run_stage(model, stage, spec, train_data, dist, device, on_event)
+        blob = {"model": model.state_dict(), "stage": stage, "history": history, "spec": spec.to_dict(), "spec_key": spec.key}
+        if stage == 4:
+            report = evaluate_model(model, val_data, ratio=spec.ratio, mode="hard", selection=spec.selection, device=device)
+            final_eval = _report_dict(report)
+            blob["eval"] = final_eval
+        if dist.is_main:
+            checkpoints.atomic_save(blob, checkpoints.stage_path(run_dir, stage))
+        barrier(dist)
+        stages_run.append(stage)
+        on_event(StageEvent("done", stage, metrics=None if stage < 4 else final_eval))
+    return TrainResult(run_dir, anchor, stages_run, skipped, anchor_eval, final_eval, curve, time.perf_counter() - start)
