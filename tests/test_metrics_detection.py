@@ -294,3 +294,13 @@ def test_fast_and_checked_parsers_agree_on_valid_files():
     assert _parse_fast(bad, False) is None
     with pytest.raises(InputError, match=r'results\["t"\]\[0\].translation: expected numbers'):
         _parse_checked(bad, "f.json", False)
+
+
+def test_boxes_copy_inputs_and_are_read_only():
+    xyz = np.array([[1.0, 2.0, 0.0]])
+    b = DetectionBoxes.from_arrays(["s"], np.array([0], np.int32), xyz, [SIZE], [0.0], [CAR])
+    assert xyz.flags.writeable  # the caller's array is not frozen
+    xyz[0, 0] = 99.0
+    assert b.translation[0, 0] == 1.0 and b.sample.dtype == np.int64
+    with pytest.raises(ValueError):
+        b.translation[0, 0] = 5.0

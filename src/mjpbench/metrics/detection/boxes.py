@@ -24,6 +24,9 @@ import numpy as np
 from mjpbench.data.classes import ATTRIBUTES, DETECTION_CLASSES, IGNORED_CLASS
 from mjpbench.errors import InputError
 
+_INT_COLUMNS = ("sample", "label", "attribute", "num_pts")
+_FLOAT_COLUMNS = ("translation", "size", "yaw", "velocity", "score", "ego_translation")
+
 NO_ATTRIBUTE = -1  # attribute index for "" (no attribute)
 UNKNOWN_NUM_PTS = -1  # the devkit's default: not filtered by the zero-point rule
 
@@ -69,6 +72,13 @@ class DetectionBoxes:
     num_pts: np.ndarray
 
     def __post_init__(self) -> None:
+        # Own read-only copies with fixed dtypes: callers' arrays are never frozen or aliased.
+        for name in _INT_COLUMNS + _FLOAT_COLUMNS:
+            dtype = np.int64 if name in _INT_COLUMNS else np.float64
+            arr = np.array(getattr(self, name), dtype=dtype)
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "sample_tokens", tuple(str(t) for t in self.sample_tokens))
         n = len(self.sample)
         shapes = {
             "sample": (n,),
@@ -99,9 +109,6 @@ class DetectionBoxes:
                 raise InputError(f"DetectionBoxes.{name}: values must be finite")
         if not np.all(self.size > 0):
             raise InputError("DetectionBoxes.size: every w, l, h must be > 0")
-        for arr in (self.sample, self.translation, self.size, self.yaw, self.velocity, self.label,
-                    self.score, self.attribute, self.ego_translation, self.num_pts):
-            arr.setflags(write=False)
 
     def __len__(self) -> int:
         return len(self.sample)
