@@ -114,7 +114,7 @@ def cast(
     lower_bound = boxes.footprint_distance(origin[:2])
     for k, window in sorted(windows, key=lambda kw: lower_bound[kw[0]]):
         t_window = t[window]
-        if t_window.size == 0 or t_window.max() <= lower_bound[k]:
+        if t_window.size == 0 or lower_bound[k] > max_t or t_window.max() <= lower_bound[k]:
             continue
         # Python floats keep float32 rays in float32 (numpy scalars would promote to float64).
         c, s = float(np.cos(boxes.yaw[k])), float(np.sin(boxes.yaw[k]))
@@ -134,7 +134,7 @@ def cast(
                 enters.append(enter)
                 t_near = enter if t_near is None else np.maximum(t_near, enter)
                 t_far = leave if t_far is None else np.minimum(t_far, leave)
-        hit = (t_near <= t_far) & (t_near > MIN_T) & (t_near < t_window)
+        hit = (t_near <= t_far) & (t_near > MIN_T) & (t_near < t_window) & (t_near <= max_t)
         if not hit.any():
             continue
         near_hit = t_near[hit]

@@ -6,6 +6,7 @@ LiDAR's points land agree by construction. Noise comes from a generator the call
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import functools
@@ -14,7 +15,7 @@ import numpy as np
 
 from mjpbench.presets import SensorConfig
 from mjpbench.synth import appearance as look
-from mjpbench.synth.raycast import GROUND, NO_HIT, cast, pinhole_windows, spherical_windows
+from mjpbench.synth.raycast import GROUND, NO_HIT, BoxSet, Hits, cast, pinhole_windows, spherical_windows
 from mjpbench.synth.world import World
 
 CAMERA_MAX_DEPTH = 600.0
@@ -79,6 +80,40 @@ def _camera_rays(rotation: bytes, intrinsic: bytes, width: int, r0: int, n_rows:
     return out
 
 
+def _camera_chunks(
+    world: World, camera_to_ego: np.ndarray, intrinsic: np.ndarray, size: tuple[int, int]
+) -> Iterator[tuple[np.ndarray, np.ndarray, Hits, np.ndarray]]:
+    """Ray-cast the image in row chunks: yields (rows, rays (n, W, 3), hits, part index of each
+    hit kind >= 0). The ego vehicle's parts are left out: the cameras sit on its roof."""
+    width, height = size
+    rotation = camera_to_ego[:3, :3]
+    origin = camera_to_ego[:3, 3].astype(np.float64)
+    visible = np.flatnonzero(~world.is_ego)
+    parts = world.parts
+    sub_parts = BoxSet(center=parts.center[visible], half=parts.half[visible], yaw=parts.yaw[visible])
+    row_chunk = max(1, CAMERA_PIXEL_CHUNK // width)
+    for r0 in range(0, height, row_chunk):
+        rows = np.arange(r0, min(r0 + row_chunk, height))
+        dirs = _camera_rays(rotation.tobytes(), intrinsic.tobytes(), width, r0, len(rows))
+        # Windows are pixel rectangles of the full image; shift them into this chunk of rows.
+        chunk_intrinsic = intrinsic.copy()
+        chunk_intrinsic[1, 2] -= r0
+        windows = pinhole_windows(sub_parts, origin, rotation.T, chunk_intrinsic, (width, len(rows)))
+        yield rows, dirs, cast(origin, dirs, sub_parts, windows, CAMERA_MAX_DEPTH), visible
+
+
+def camera_hits(world: World, camera_to_ego: np.ndarray, intrinsic: np.ndarray, size: tuple[int, int]) -> Hits:
+    """Per-pixel first hit (distance along the unit ray, world part index / GROUND / NO_HIT)."""
+    width, height = size
+    t = np.empty((height, width))
+    kind = np.empty((height, width), dtype=np.int32)
+    face = np.empty((height, width), dtype=np.int8)
+    for rows, _dirs, hits, visible in _camera_chunks(world, camera_to_ego, intrinsic, size):
+        t[rows], face[rows] = hits.t, hits.face
+        kind[rows] = np.where(hits.kind >= 0, visible[np.maximum(hits.kind, 0)], hits.kind)
+    return Hits(t=t, kind=kind, face=face)
+
+
 def render_camera(
     world: World,
     camera_to_ego: np.ndarray,
@@ -89,21 +124,9 @@ def render_camera(
 ) -> np.ndarray:
     """(H, W, 3) uint8 RGB image of the world; pixel (row i, column j) looks through (u, v) = (j, i)."""
     width, height = size
-    rotation = camera_to_ego[:3, :3]
     origin = camera_to_ego[:3, 3].astype(np.float64)
-    visible = np.flatnonzero(~world.is_ego)
-    parts = world.parts
-    sub_parts = type(parts)(center=parts.center[visible], half=parts.half[visible], yaw=parts.yaw[visible])
     image = np.empty((height, width, 3), dtype=np.float32)
-    row_chunk = max(1, CAMERA_PIXEL_CHUNK // width)
-    for r0 in range(0, height, row_chunk):
-        rows = np.arange(r0, min(r0 + row_chunk, height))
-        dirs = _camera_rays(rotation.tobytes(), intrinsic.tobytes(), width, r0, len(rows))
-        # Windows are pixel rectangles of the full image; shift them into this chunk of rows.
-        chunk_intrinsic = intrinsic.copy()
-        chunk_intrinsic[1, 2] -= r0
-        windows = pinhole_windows(sub_parts, origin, rotation.T, chunk_intrinsic, (width, len(rows)))
-        hits = cast(origin, dirs, sub_parts, windows, CAMERA_MAX_DEPTH)
+    for rows, dirs, hits, visible in _camera_chunks(world, camera_to_ego, intrinsic, size):
         flat_dirs = dirs.reshape(-1, 3)
         t = hits.t.reshape(-1)
         kind = hits.kind.reshape(-1)

@@ -1,0 +1,337 @@
+"""The synthetic world: determinism, sample structure, geometry shared by cameras/LiDAR/boxes,
+map layers, LiDAR properties and the plausibility of object placement."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mjpbench.data.classes import CAMERAS, CLASS_ATTRIBUTES, DETECTION_CLASSES, MAP_LAYERS
+from mjpbench.data.geometry import apply_transform, invert_transform, points_in_boxes, project_to_image, transform_from_pose
+from mjpbench.presets import PAPER, SMALL
+from mjpbench.synth import build_world, generate_sample
+from mjpbench.synth import layout as lay
+from mjpbench.synth.generate import camera_geometry, lidar_to_ego
+from mjpbench.synth.raycast import GROUND, NO_HIT, BoxSet, cast
+from mjpbench.synth.rig import CAMERA_RIG, LIDAR_TOP
+from mjpbench.synth.sensors import camera_hits, scan_lidar
+from mjpbench.synth.world import EGO_BODY, EGO_ROOF
+
+REAL = Path(__file__).resolve().parents[2] / "shared" / "nuscenes-sample"
+SEED = 7
+
+
+@pytest.fixture(scope="module")
+def sample():
+    return generate_sample(SMALL, SEED, 0)
+
+
+@pytest.fixture(scope="module")
+def world():
+    return build_world(SEED, 0)
+
+
+def _layer(sample, name: str) -> np.ndarray:
+    return sample.bev_map.layers[MAP_LAYERS.index(name)]
+
+
+# ----- determinism and structure --------------------------------------------------------------
+
+
+def test_same_arguments_give_identical_arrays(sample):
+    again = generate_sample(SMALL, SEED, 0)
+    assert np.array_equal(sample.points, again.points)
+    for a, b in zip(sample.cameras, again.cameras):
+        assert np.array_equal(a.image, b.image)
+    assert np.array_equal(sample.boxes.center, again.boxes.center)
+    assert np.array_equal(sample.boxes.num_pts, again.boxes.num_pts)
+    assert sample.boxes.names == again.boxes.names
+    assert np.array_equal(sample.bev_map.layers, again.bev_map.layers)
+
+
+def test_different_index_or_seed_gives_a_different_sample(sample):
+    other_index = generate_sample(SMALL, SEED, 1)
+    other_seed = generate_sample(SMALL, SEED + 1, 0)
+    for other in (other_index, other_seed):
+        assert other.token != sample.token
+        assert other.points.shape != sample.points.shape or not np.array_equal(other.points, sample.points)
+        assert not np.array_equal(other.cameras[0].image, sample.cameras[0].image)
+
+
+def test_sample_fields_shapes_and_dtypes(sample):
+    assert sample.token == f"synth-{SEED}-0"
+    assert sample.source == "synthetic"
+    assert sample.scene and sample.timestamp > 0 and sample.lidar_token
+    assert tuple(c.name for c in sample.cameras) == CAMERAS
+    for cam in sample.cameras:
+        assert cam.image.shape == (144, 256, 3) and cam.image.dtype == np.uint8
+        k = np.array(CAMERA_RIG[cam.name].intrinsic) * np.array([[0.16], [0.16], [1.0]])
+        np.testing.assert_allclose(cam.intrinsic, k)
+        # lidar -> camera is the rig chain, all sensors sharing one ego pose.
+        np.testing.assert_allclose(cam.lidar_to_camera, invert_transform(cam.camera_to_ego) @ sample.lidar_to_ego, atol=1e-12)
+        np.testing.assert_array_equal(cam.ego_to_global, sample.ego_to_global)
+        assert cam.image.std() > 10  # a picture, not a flat fill
+    assert sample.points.dtype == np.float32 and sample.points.shape[1] == 5
+    assert len(sample.points) > 10_000
+    b = sample.boxes
+    assert len(b) > 20
+    assert b.center.shape == (len(b), 3) and b.size.shape == (len(b), 3) and b.velocity.shape == (len(b), 2)
+    assert set(b.names) <= set(DETECTION_CLASSES)
+    assert len(set(b.tokens)) == len(b)
+    m = sample.bev_map
+    assert m.layers.shape == (len(MAP_LAYERS), 512, 512) and m.layers.dtype == bool
+    assert (m.x_min, m.y_min, m.resolution) == (-51.2, -51.2, 0.2)
+
+
+def test_paper_preset_renders_the_native_nuscenes_camera():
+    k, size = camera_geometry("CAM_FRONT", PAPER.sensors.render_scale)
+    assert size == (1600, 900)
+    np.testing.assert_array_equal(k, np.array(CAMERA_RIG["CAM_FRONT"].intrinsic))
+    assert camera_geometry("CAM_BACK", SMALL.sensors.render_scale)[1] == (256, 144)
+
+
+@pytest.mark.skipif(not REAL.is_dir(), reason="shared/nuscenes-sample not present beside the repository")
+def test_rig_constants_are_the_real_calibrated_sensors():
+    tables = REAL / "v1.0-mini"
+    channels = {s["token"]: s["channel"] for s in json.loads((tables / "sensor.json").read_text())}
+    calib = {channels[c["sensor_token"]]: c for c in json.loads((tables / "calibrated_sensor.json").read_text())}
+    for name, rig in list(CAMERA_RIG.items()) + [("LIDAR_TOP", LIDAR_TOP)]:
+        assert list(rig.translation) == calib[name]["translation"]
+        assert list(rig.rotation) == calib[name]["rotation"]
+        if name != "LIDAR_TOP":
+            assert [list(row) for row in rig.intrinsic] == calib[name]["camera_intrinsic"]
+
+
+# ----- geometry shared by boxes, cameras and LiDAR --------------------------------------------
+
+
+def test_boxes_in_front_of_cam_front_project_inside_the_image_onto_their_object(sample, world):
+    cam = sample.camera("CAM_FRONT")
+    width, height = cam.size
+    uv, depth = project_to_image(cam.lidar_to_image, sample.boxes.center)
+    cam_xyz = apply_transform(cam.lidar_to_camera, sample.boxes.center)
+    # In front and inside the horizontal and vertical field of view, decided in the camera frame.
+    half_fov_x = (width / 2) / cam.intrinsic[0, 0]
+    half_fov_y = (height / 2) / cam.intrinsic[1, 1]
+    ahead = (cam_xyz[:, 2] > 3) & (np.abs(cam_xyz[:, 0] / cam_xyz[:, 2]) < 0.9 * half_fov_x)
+    ahead &= np.abs(cam_xyz[:, 1] / cam_xyz[:, 2]) < 0.9 * half_fov_y
+    assert ahead.sum() >= 3
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < width) & (uv[:, 1] >= 0) & (uv[:, 1] < height)
+    assert inside[ahead].all()
+    # The pixel at a box centre shows that object, or something in front of it.
+    hits = camera_hits(world, cam.camera_to_ego, cam.intrinsic, cam.size)
+    own = 0
+    for m in np.flatnonzero(ahead):
+        col, row = int(round(uv[m, 0])), int(round(uv[m, 1]))
+        part = hits.kind[row, col]
+        if part >= 0 and world.part_object[part] == m:
+            own += 1
+            continue
+        distance = np.linalg.norm(cam_xyz[m])
+        assert hits.t[row, col] < distance, f"box {m} ({sample.boxes.names[m]}) is not where the image shows it"
+    assert own >= 2
+
+
+def test_num_pts_is_a_recount_of_points_in_boxes(sample):
+    b = sample.boxes
+    recount = points_in_boxes(sample.points, b.center, b.size, b.yaw).sum(axis=1)
+    np.testing.assert_array_equal(b.num_pts, recount)
+    assert (b.num_pts > 0).sum() >= 10
+    assert 0 < recount.sum() < len(sample.points)
+
+
+def test_every_point_lies_on_the_ground_or_on_the_part_it_hit(world):
+    rng = np.random.default_rng(0)
+    scan = scan_lidar(world, lidar_to_ego(), SMALL.sensors, rng)
+    ego = apply_transform(lidar_to_ego(), scan.points)
+    ground = scan.hit_part < 0
+    assert np.all(np.abs(ego[ground, 2]) < 0.15)  # range noise 2 cm, shallow rays stretch it
+    k = scan.hit_part[~ground]
+    local = world.parts.to_local(k, ego[~ground])
+    assert np.all(np.abs(local) <= world.parts.half[k] + 0.12)
+    assert not world.is_ego[k].any()
+    # No point falls inside the ego vehicle's own body (its returns are dropped).
+    for centre, half in (EGO_BODY, EGO_ROOF):
+        assert not np.any(np.all(np.abs(ego - np.array(centre)) < np.array(half) + 0.1, axis=1))
+    assert np.all(np.linalg.norm(scan.points[:, :3], axis=1) <= SMALL.sensors.lidar_max_range + 0.2)
+
+
+def test_lidar_rings_intensity_and_frame(sample):
+    rings = sample.points[:, 4]
+    assert np.array_equal(rings, np.round(rings))
+    assert rings.min() >= 0 and rings.max() == 31
+    assert len(np.unique(rings)) >= 28  # the lowest rings may be all on the ego roof
+    intensity = sample.points[:, 3]
+    assert intensity.min() >= 0 and intensity.max() <= 255 and np.array_equal(intensity, np.round(intensity))
+    # The LiDAR frame of the nuScenes rig: ground about 1.84 m below the sensor.
+    assert abs(np.median(sample.points[:, 2]) - (-1.84)) < 0.5
+    # Ring elevation rises with the ring index (ring 0 is the lowest beam).
+    elevation = np.degrees(np.arctan2(sample.points[:, 2], np.hypot(sample.points[:, 0], sample.points[:, 1])))
+    low, high = elevation[rings == 8], elevation[rings == 30]
+    assert np.median(low) < -15 and np.median(high) > 5
+
+
+def test_intensity_is_higher_on_markings_than_on_asphalt():
+    paint, asphalt = [], []
+    for index in range(3):
+        scan = scan_lidar(build_world(SEED, index), lidar_to_ego(), SMALL.sensors, np.random.default_rng(index))
+        paint.append(scan.points[np.isin(scan.ground_material, lay.PAINT_MATERIALS), 3])
+        asphalt.append(scan.points[scan.ground_material == lay.ASPHALT, 3])
+    paint, asphalt = np.concatenate(paint), np.concatenate(asphalt)
+    assert len(paint) > 50 and len(asphalt) > 1000
+    assert paint.mean() > 4 * asphalt.mean()
+
+
+def test_lane_markings_are_visible_in_the_front_camera(world, sample):
+    cam = sample.camera("CAM_FRONT")
+    hits = camera_hits(world, cam.camera_to_ego, cam.intrinsic, cam.size)
+    ground = hits.kind == GROUND
+    # Where the camera sees painted ground, the image is much brighter than where it sees asphalt.
+    origin = cam.camera_to_ego[:3, 3]
+    inv_k = np.linalg.inv(cam.intrinsic)
+    rows, cols = np.nonzero(ground)
+    pix = np.stack([cols, rows, np.ones_like(rows)], axis=-1) @ inv_k.T @ cam.camera_to_ego[:3, :3].T
+    pix /= np.linalg.norm(pix, axis=1, keepdims=True)
+    xy = origin[:2] + hits.t[rows, cols, None] * pix[:, :2]
+    material = world.layout.ground_material(xy)
+    brightness = cam.image[rows, cols].astype(float).mean(axis=1)
+    on_paint = np.isin(material, lay.PAINT_MATERIALS)
+    assert on_paint.sum() >= 30
+    assert brightness[on_paint].mean() > brightness[material == lay.ASPHALT].mean() + 60
+
+
+# ----- map layers --------------------------------------------------------------------------------
+
+
+def test_map_layers_cover_the_road_network(sample):
+    drivable, divider = _layer(sample, "drivable_area"), _layer(sample, "divider")
+    assert 0.05 < drivable.mean() < 0.8
+    assert divider.any() and (divider & drivable).sum() == divider.sum()
+    assert _layer(sample, "walkway").any()
+    assert not (_layer(sample, "walkway") & drivable).any()
+    # The ego vehicle stands on the drivable area, in the middle of the raster.
+    assert drivable[255:257, 255:257].all()
+
+
+def test_intersections_have_crossings_and_stop_lines():
+    kinds = {}
+    for index in range(12):
+        kinds.setdefault(build_world(SEED, index).layout.kind, index)
+    assert "intersection" in kinds and "straight" in kinds and "curve" in kinds
+    crossing = generate_sample(SMALL, SEED, kinds["intersection"]).bev_map
+    assert crossing.layers[MAP_LAYERS.index("ped_crossing")].any()
+    assert crossing.layers[MAP_LAYERS.index("stop_line")].any()
+    straight = build_world(SEED, kinds["straight"]).layout
+    xy = np.random.default_rng(0).uniform(-50, 50, (20_000, 2))
+    assert not straight.layers(xy)[MAP_LAYERS.index("ped_crossing")].any()
+
+
+def test_straight_and_arc_road_coordinates_round_trip():
+    for road in (
+        lay.Road((1.0, -2.0), 0.3, 2, 3.5, 3.0),
+        lay.Road((0.0, 1.75), -0.1, 1, 3.5, 3.0, radius=80.0),
+        lay.Road((0.0, 1.75), 0.2, 1, 3.5, 3.0, radius=-60.0),
+    ):
+        for s, d in ((0.0, 0.0), (12.5, -3.0), (-30.0, 4.2)):
+            xy, _ = road.pose(s, d)
+            s2, d2 = road.coords(xy[None])
+            assert abs(s2[0] - s) < 1e-9 and abs(d2[0] - d) < 1e-9
+
+
+# ----- objects ---------------------------------------------------------------------------------
+
+
+def test_attributes_and_velocities_are_consistent_with_the_class():
+    names = []
+    for index in range(8):
+        for a in build_world(SEED, index).annotations:
+            names.append(a.name)
+            allowed = CLASS_ATTRIBUTES[a.name]
+            assert (a.attribute in allowed) if allowed else a.attribute == ""
+            speed = float(np.hypot(*a.velocity))
+            if a.attribute in ("vehicle.moving", "pedestrian.moving", "cycle.with_rider"):
+                assert speed > 0.5
+            else:
+                assert speed == 0.0
+            if speed > 0:  # moving things move along their heading
+                heading = np.array([np.cos(a.yaw), np.sin(a.yaw)])
+                assert np.dot(heading, a.velocity) / speed > 0.999
+    counts = {name: names.count(name) for name in DETECTION_CLASSES}
+    assert counts["car"] == max(counts.values())
+    assert counts["pedestrian"] > counts["truck"] > 0
+    assert sum(counts[c] > 0 for c in DETECTION_CLASSES) >= 8
+
+
+def test_sizes_follow_nuscenes_priors_and_boxes_stand_on_the_ground(world):
+    from mjpbench.synth.world import SIZE_PRIORS
+
+    for a in world.annotations:
+        ratio = a.size / np.array(SIZE_PRIORS[a.name])
+        assert np.all((ratio >= 0.8) & (ratio <= 1.2))
+        assert a.center[2] == pytest.approx(a.size[2] / 2)
+
+
+def test_vehicles_follow_lanes_and_pedestrians_use_walkways():
+    checked_vehicles = checked_peds = 0
+    for index in range(6):
+        w = build_world(SEED, index)
+        for a in w.annotations:
+            xy = a.center[None, :2]
+            if a.attribute == "vehicle.moving":
+                diffs = []
+                for road in w.layout.roads:
+                    s, _ = road.coords(xy)
+                    _, heading = road.pose(float(s[0]), 0.0)
+                    diffs.append(abs(np.angle(np.exp(2j * (a.yaw - heading)))) / 2)  # modulo pi
+                assert min(diffs) < 0.2
+                assert w.layout.layers(xy)[MAP_LAYERS.index("drivable_area"), 0]
+                checked_vehicles += 1
+            if a.attribute == "pedestrian.moving":
+                layers = w.layout.layers(xy)[:, 0]
+                assert layers[MAP_LAYERS.index("walkway")] or layers[MAP_LAYERS.index("ped_crossing")]
+                checked_peds += 1
+    assert checked_vehicles >= 10 and checked_peds >= 10
+
+
+def test_clutter_is_in_the_world_but_not_annotated(world):
+    clutter = world.part_object < 0
+    assert clutter.sum() > 50  # buildings, trees, poles, far masses
+    tall = world.parts.half[clutter, 2] * 2 > 6
+    assert tall.sum() >= 5  # facades and street lights
+    far = np.hypot(world.parts.center[:, 0], world.parts.center[:, 1]) > 85
+    assert (far & clutter).any() and not (far & ~clutter).any()
+
+
+# ----- the ray caster on a hand-built case -----------------------------------------------------
+
+
+def test_cast_hits_the_nearest_box_face_and_the_ground():
+    boxes = BoxSet(
+        center=np.array([[10.0, 0.0, 1.0], [20.0, 0.0, 1.0]]),
+        half=np.array([[1.0, 1.0, 1.0], [1.0, 5.0, 5.0]]),
+        yaw=np.array([0.0, np.pi / 2]),
+    )
+    origin = np.array([0.0, 0.0, 1.0])
+    dirs = np.array([[[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [np.sqrt(0.5), 0.0, -np.sqrt(0.5)], [0.0, 1.0, 0.0]]])
+    everything = (slice(0, 1), slice(0, 4))
+    hits = cast(origin, dirs, boxes, [(1, everything), (0, everything)], max_t=100.0)
+    assert hits.t[0, 0] == pytest.approx(9.0) and hits.kind[0, 0] == 0 and hits.face[0, 0] == 0  # -x face
+    assert hits.kind[0, 1] == NO_HIT and np.isinf(hits.t[0, 1])
+    assert hits.kind[0, 2] == GROUND and hits.t[0, 2] == pytest.approx(np.sqrt(2.0))
+    assert hits.kind[0, 3] == NO_HIT
+    # A box rotated by 90 degrees: its width axis (half 5) runs along -x, so the ray along +x
+    # enters its local +y face at x = 15.
+    hits = cast(origin, dirs[:, :1], boxes, [(1, (slice(0, 1), slice(0, 1)))], max_t=100.0)
+    assert hits.t[0, 0] == pytest.approx(15.0) and hits.kind[0, 0] == 1 and hits.face[0, 0] == 3
+
+
+def test_ego_pose_advances_along_a_route():
+    from mjpbench.synth.generate import ROUTE_STEP_M, ego_pose
+
+    p0, p1 = ego_pose(SEED, 0), ego_pose(SEED, 1)
+    assert np.linalg.norm(p1[:3, 3] - p0[:3, 3]) == pytest.approx(ROUTE_STEP_M)
+    np.testing.assert_allclose(p0[:3, :3], p1[:3, :3])
+    np.testing.assert_array_equal(transform_from_pose(LIDAR_TOP.translation, LIDAR_TOP.rotation), lidar_to_ego())
