@@ -61,6 +61,7 @@ class KernelMap:
         bounds: K + 1 Python ints (so the per-layer loop needs no device sync).
         identity_offset: for submanifold maps the centre offset, whose pairs are (i, i) for every
             site and are applied as one dense GEMM without gather or scatter; None otherwise.
+        signature: (kind, kernel, stride, padding) the map was built for (checked on reuse).
     """
 
     in_coords: Tensor
@@ -70,6 +71,7 @@ class KernelMap:
     out_idx: Tensor
     bounds: tuple[int, ...]
     identity_offset: int | None
+    signature: tuple[object, ...] = ()
 
     @property
     def num_offsets(self) -> int:
@@ -184,6 +186,7 @@ def build_submanifold_map(coords: Tensor, spatial_shape: Sequence[int], kernel_s
         out_idx=torch.cat(outs),
         bounds=tuple(bounds),
         identity_offset=centre,
+        signature=("subm", ks),
     )
 
 
@@ -245,6 +248,7 @@ def build_strided_map(
         out_idx=out_idx,
         bounds=tuple(bounds),
         identity_offset=None,
+        signature=("strided", tuple(kernel_size), tuple(stride), tuple(padding)),
     )
 
 
@@ -351,13 +355,20 @@ class _SparseConvBase(nn.Module):
         kz, ky, kx = self.kernel_size
         return self.weight.view(kz, ky, kx, self.in_channels, self.out_channels).permute(4, 3, 0, 1, 2)
 
+    def _signature(self) -> tuple[object, ...]:
+        raise NotImplementedError
+
     def _cached_map(self, x: SparseFeatures, build: Callable[[], KernelMap]) -> KernelMap:
         key = self.indice_key
         if key is not None:
             cached = x.kernel_maps.get(key)
             if cached is not None:
+                # Like spconv, a key names one map; reusing it elsewhere would silently convolve
+                # with the wrong neighbours, so refuse.
                 if cached.in_coords is not x.coords:
                     raise RuntimeError(f"indice_key {key!r} reused on different sites: give each stage its own key")
+                if cached.signature != self._signature():
+                    raise RuntimeError(f"indice_key {key!r} reused by a different kind of conv: {cached.signature} vs {self._signature()}")
                 return cached
         kmap = build()
         if key is not None:
@@ -388,6 +399,9 @@ class SubMConv3d(_SparseConvBase):
         if any(k % 2 == 0 for k in self.kernel_size):
             raise ValueError(f"submanifold conv needs odd kernel sizes, got {self.kernel_size}")
 
+    def _signature(self) -> tuple[object, ...]:
+        return ("subm", self.kernel_size)
+
     def forward(self, x: SparseFeatures) -> SparseFeatures:
         kmap = self._cached_map(x, lambda: build_submanifold_map(x.coords, x.spatial_shape, self.kernel_size))
         out = self._convolve(x, kmap)
@@ -412,6 +426,9 @@ class SparseConv3d(_SparseConvBase):
         super().__init__(in_channels, out_channels, _triple(kernel_size), bias, indice_key)
         self.stride = _triple(stride)
         self.padding = _triple(padding)
+
+    def _signature(self) -> tuple[object, ...]:
+        return ("strided", self.kernel_size, self.stride, self.padding)
 
     def output_shape(self, spatial_shape: Sequence[int]) -> Triple:
         return strided_output_shape(spatial_shape, self.kernel_size, self.stride, self.padding)
