@@ -11,7 +11,7 @@ Traffic is right-hand: on a road, traffic moving towards +s uses the lanes at d 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -142,7 +142,6 @@ class Layout:
     junctions: tuple[Junction, ...] = ()
     carparks: tuple[Rect, ...] = ()
     ego_lane_offset: float = 0.0  # d of the ego vehicle on roads[0] (it sits at s = 0)
-    extras: dict = field(default_factory=dict)
 
     # ----- per-point queries -------------------------------------------------------------------
 
