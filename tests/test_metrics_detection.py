@@ -247,7 +247,13 @@ def test_constructors_numpy_torch_and_sample_boxes():
     gt_boxes = Boxes(center=np.array([[10.0, 0, 0], [5, 5, 0]]), size=np.array([SIZE, SIZE]), yaw=np.array([0.2, 0.0]),
                      velocity=np.array([[1.0, 0], [np.nan, np.nan]]), names=["car", "ignored"],
                      attributes=["vehicle.moving", ""], num_pts=np.array([4, 9]))
-    gt = DetectionBoxes.from_sample_boxes([SimpleNamespace(token="s", boxes=gt_boxes, lidar_to_ego=to_ego)])
+    ego_to_global = np.eye(4)
+    ego_to_global[:3, 3] = (500.0, 300.0, 0.0)
+    ego_to_global[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]  # ego heading +90 deg in the world
+    gt = DetectionBoxes.from_sample_boxes(
+        [SimpleNamespace(token="s", boxes=gt_boxes, lidar_to_ego=to_ego, ego_to_global=ego_to_global)])
+    # ego offset in world axes: R (lidar_to_ego @ center) = R (10.9, 0, 1.8) = (0, 10.9, 1.8)
+    assert np.allclose(gt.ego_translation, [[0.0, 10.9, 1.8]])
     assert len(gt) == 1 and gt.class_names == ["car"] and gt.attribute[0] == ATTRIBUTES.index("vehicle.moving")
     r = evaluate_detection(gt, b)
     assert r.per_class["car"]["AP"] == pytest.approx(1.0) and r.per_class["car"]["AAE"] == 1.0

@@ -39,15 +39,15 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from nuscenes.eval.common.config import config_factory
-from nuscenes.eval.common.data_classes import EvalBoxes
-from nuscenes.eval.common.loaders import add_center_dist, filter_eval_boxes, load_prediction
-from nuscenes.eval.detection.constants import DETECTION_NAMES
-from nuscenes.eval.detection.data_classes import DetectionBox
-from nuscenes.eval.detection.evaluate import DetectionEval
+
+# The devkit is imported inside the functions that run it, so that tests can import the
+# prediction recipe below (`perturbed_predictions`) without the devkit installed.
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "tests" / "data" / "devkit_golden.json"
+NUSCENES_SAMPLE = REPO.parent / "shared" / "nuscenes-sample"
+DETECTION_NAMES = ("car", "truck", "bus", "trailer", "construction_vehicle", "pedestrian", "motorcycle",
+                   "bicycle", "traffic_cone", "barrier")  # the devkit's DETECTION_NAMES
 
 # Size priors (w, l, h) and attributes per class, close enough to nuScenes to make realistic curves.
 SIZES = {
@@ -292,8 +292,87 @@ def edge_cases() -> list[tuple[str, str, dict, dict, dict]]:
     return cases
 
 
+def perturbed_predictions(gt_results: dict) -> dict:
+    """Deterministic detections made from ground truth (no random numbers, so a test can rebuild
+    them exactly): boxes shifted by up to 1.03 m, resized by up to 4 %, every 9th heading
+    flipped by pi, every 6th box missed, every 8th attribute wrong where the class has two or
+    more, every 4th box with a false positive 3 m away; scores with ties."""
+    out = {}
+    for token, boxes in gt_results.items():
+        preds = []
+        for i, b in enumerate(boxes):
+            x, y, z = b["translation"]
+            name = b["detection_name"]
+            if i % 6 != 5:
+                w, qx, qy, qz = b["rotation"]
+                rot = [-qz, qy, -qx, w] if i % 9 == 0 else [w, qx, qy, qz]  # q * (0, 0, 0, 1): yaw + pi
+                attrs = ATTRS[name]
+                attr = b["attribute_name"]
+                if i % 8 == 3 and len(attrs) > 1:
+                    attr = attrs[(attrs.index(attr) + 1) % len(attrs)] if attr in attrs else attrs[0]
+                preds.append({
+                    "sample_token": token,
+                    "translation": [x + 0.3 * ((i % 7) - 3), y + 0.25 * ((i % 5) - 2), z],
+                    "size": [v * (1.0 + 0.02 * ((i % 4) - 1)) for v in b["size"]],
+                    "rotation": rot,
+                    "velocity": [0.5 * (i % 3), -0.2 * (i % 2)],
+                    "detection_name": name,
+                    "detection_score": round(0.05 + 0.9 * ((i * 37) % 100) / 100, 1),
+                    "attribute_name": attr,
+                })
+            if i % 4 == 0:
+                preds.append({
+                    "sample_token": token, "translation": [x + 3.0, y, z], "size": list(b["size"]),
+                    "rotation": list(b["rotation"]), "velocity": [0.0, 0.0], "detection_name": name,
+                    "detection_score": round(0.02 * (i % 10), 2), "attribute_name": b["attribute_name"],
+                })
+        out[token] = preds
+    return out
+
+
+def real_sample_metrics(dataroot: Path, tmp: Path) -> dict:
+    """The devkit's full pipeline on the real nuScenes sample: `load_gt` from the database,
+    `perturbed_predictions` of it as the results file, `add_center_dist` and `filter_eval_boxes`
+    with the real `NuScenes` object (bike racks included), then `DetectionEval.evaluate`."""
+    from nuscenes import NuScenes
+    from nuscenes.eval.common.config import config_factory
+    from nuscenes.eval.common.loaders import add_center_dist, filter_eval_boxes, load_gt, load_prediction
+    from nuscenes.eval.detection.data_classes import DetectionBox
+    from nuscenes.eval.detection.evaluate import DetectionEval
+
+    cfg = config_factory("detection_cvpr_2019")
+    nusc = NuScenes(version="v1.0-mini", dataroot=str(dataroot), verbose=False)
+    gt = load_gt(nusc, "mini_train", DetectionBox)
+    gt_results = {t: [b.serialize() for b in gt[t]] for t in gt.sample_tokens}
+    path = tmp / "real_pred.json"
+    path.write_text(json.dumps({"meta": {}, "results": perturbed_predictions(gt_results)}))
+    pred, _ = load_prediction(str(path), cfg.max_boxes_per_sample, DetectionBox)
+    gt = filter_eval_boxes(nusc, add_center_dist(nusc, gt), cfg.class_range)
+    pred = filter_eval_boxes(nusc, add_center_dist(nusc, pred), cfg.class_range)
+    ev = DetectionEval.__new__(DetectionEval)
+    ev.cfg, ev.gt_boxes, ev.pred_boxes, ev.verbose = cfg, gt, pred, False
+    return _summary(ev.evaluate()[0])
+
+
+def _summary(metrics) -> dict:
+    ser = metrics.serialize()
+    return {
+        "label_aps": {c: {str(th): ap for th, ap in d.items()} for c, d in ser["label_aps"].items()},
+        "label_tp_errors": {c: dict(d) for c, d in ser["label_tp_errors"].items()},
+        "mean_dist_aps": dict(ser["mean_dist_aps"]),
+        "mean_ap": ser["mean_ap"],
+        "tp_errors": dict(ser["tp_errors"]),
+        "nd_score": ser["nd_score"],
+    }
+
+
 def devkit_metrics(gt_res: dict, pred_res: dict, ego: dict, tmp: Path) -> dict:
     """The devkit's metrics for one case (files written to `tmp` and read back by the devkit)."""
+    from nuscenes.eval.common.config import config_factory
+    from nuscenes.eval.common.loaders import add_center_dist, filter_eval_boxes, load_prediction
+    from nuscenes.eval.detection.data_classes import DetectionBox
+    from nuscenes.eval.detection.evaluate import DetectionEval
+
     cfg = config_factory("detection_cvpr_2019")
     db = _NoDatabase(ego)
     boxes = {}
@@ -310,16 +389,7 @@ def devkit_metrics(gt_res: dict, pred_res: dict, ego: dict, tmp: Path) -> dict:
         boxes[kind] = eb
     ev = DetectionEval.__new__(DetectionEval)  # the evaluation step only, without the database
     ev.cfg, ev.gt_boxes, ev.pred_boxes, ev.verbose = cfg, boxes["gt"], boxes["pred"], False
-    metrics, _ = ev.evaluate()
-    ser = metrics.serialize()
-    return {
-        "label_aps": {c: {str(th): ap for th, ap in d.items()} for c, d in ser["label_aps"].items()},
-        "label_tp_errors": {c: dict(d) for c, d in ser["label_tp_errors"].items()},
-        "mean_dist_aps": dict(ser["mean_dist_aps"]),
-        "mean_ap": ser["mean_ap"],
-        "tp_errors": dict(ser["tp_errors"]),
-        "nd_score": ser["nd_score"],
-    }
+    return _summary(ev.evaluate()[0])
 
 
 def _nan_to_null(obj):
@@ -381,6 +451,17 @@ def main() -> None:
                 "pred": {"meta": {"use_lidar": True}, "results": pred},
                 "expected": _nan_to_null(expected),
             })
+        if (NUSCENES_SAMPLE / "v1.0-mini").is_dir():
+            # Inputs are not stored (the sample's licence keeps its data out of the repository):
+            # the test rebuilds GT from the tables and the predictions with perturbed_predictions.
+            out_cases.append({
+                "name": "real_nuscenes_sample",
+                "description": "shared/nuscenes-sample through the devkit's load_gt / add_center_dist / "
+                               "filter_eval_boxes with the real database; predictions from perturbed_predictions",
+                "expected": _nan_to_null(real_sample_metrics(NUSCENES_SAMPLE, Path(tmp))),
+            })
+        else:
+            print(f"{NUSCENES_SAMPLE} not found: real-sample case skipped")
     from importlib.metadata import version
 
     doc = {

@@ -163,14 +163,23 @@ class DetectionBoxes:
         sample_tokens: Sequence[str],
         outputs: Sequence[Mapping[str, Any]],
         to_ego: Sequence[Any] | None = None,
+        ego_to_global: Sequence[Any] | None = None,
     ) -> DetectionBoxes:
         """Build from one mapping of arrays per sample, e.g. decoded model outputs.
 
         Each mapping holds `translation` (M, 3), `size` (M, 3), `yaw` (M,), `label` (M,) and
         optionally `velocity` (M, 2), `score` (M,), `attribute` (M,), `num_pts` (M,),
-        `ego_translation` (M, 3). `to_ego`, one 4x4 matrix per sample (e.g. `Sample.lidar_to_ego`),
-        maps translations to the ego frame for the range filter when `ego_translation` is absent.
+        `ego_translation` (M, 3). When `ego_translation` is absent it is derived for the range
+        filter: `to_ego`, one 4x4 matrix per sample (e.g. `Sample.lidar_to_ego`), maps
+        translations to the ego frame; `ego_to_global` (e.g. `Sample.ego_to_global`) then turns
+        that offset into world axes, which is the devkit's definition (global center minus ego
+        position, measured in the xy plane of the world; it differs from the ego-frame xy
+        distance by the ego's pitch and roll).
         """
+        if ego_to_global is not None and to_ego is None:
+            raise InputError("ego_to_global: needs to_ego as well")
+        if ego_to_global is not None and len(ego_to_global) != len(sample_tokens):
+            raise InputError(f"ego_to_global: {len(ego_to_global)} matrices for {len(sample_tokens)} sample tokens")
         if len(outputs) != len(sample_tokens):
             raise InputError(f"outputs: {len(outputs)} entries for {len(sample_tokens)} sample tokens")
         if to_ego is not None and len(to_ego) != len(sample_tokens):
@@ -200,6 +209,9 @@ class DetectionBoxes:
             elif to_ego is not None:
                 mat = _as_numpy(to_ego[i], np.float64).reshape(4, 4)
                 ego = t @ mat[:3, :3].T + mat[:3, 3]
+                if ego_to_global is not None:
+                    rot = _as_numpy(ego_to_global[i], np.float64).reshape(4, 4)[:3, :3]
+                    ego = ego @ rot.T
             else:
                 ego = t
             columns["ego_translation"].append(ego)
@@ -214,7 +226,8 @@ class DetectionBoxes:
     @classmethod
     def from_sample_boxes(cls, samples: Sequence[Any]) -> DetectionBoxes:
         """Ground truth from `mjpbench.data.sample.Sample`s: boxes in the LiDAR frame, ego
-        distances through each sample's `lidar_to_ego`; boxes of `IGNORED_CLASS` are left out."""
+        offsets as the devkit defines them (through `lidar_to_ego` and the rotation of
+        `ego_to_global`); boxes of `IGNORED_CLASS` are left out."""
         outputs = []
         for s in samples:
             b = s.boxes
@@ -230,7 +243,9 @@ class DetectionBoxes:
                     [ATTRIBUTES.index(b.attributes[i]) if b.attributes[i] else NO_ATTRIBUTE for i in idx], np.int64),
                 "num_pts": np.asarray(b.num_pts, np.int64)[idx],
             })
-        return cls.from_per_sample([s.token for s in samples], outputs, to_ego=[s.lidar_to_ego for s in samples])
+        return cls.from_per_sample(
+            [s.token for s in samples], outputs,
+            to_ego=[s.lidar_to_ego for s in samples], ego_to_global=[s.ego_to_global for s in samples])
 
     @classmethod
     def from_results_json(cls, path: str | Path, is_gt: bool) -> DetectionBoxes:
