@@ -61,6 +61,15 @@ def test_different_index_or_seed_gives_a_different_sample(sample):
         assert not np.array_equal(other.cameras[0].image, sample.cameras[0].image)
 
 
+def test_negative_seed_or_index_is_an_input_error():
+    from mjpbench.errors import InputError
+
+    with pytest.raises(InputError, match="seed"):
+        generate_sample(SMALL, -1, 0)
+    with pytest.raises(InputError, match="index"):
+        build_world(0, -3)
+
+
 def test_sample_fields_shapes_and_dtypes(sample):
     assert sample.token == f"synth-{SEED}-0"
     assert sample.source == "synthetic"

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mjpbench.data.classes import DETECTION_CLASSES
+from mjpbench.errors import InputError
 from mjpbench.synth import appearance as look
 from mjpbench.synth.layout import Layout, Road, random_layout
 from mjpbench.synth.raycast import BoxSet
@@ -543,6 +544,9 @@ def _far_masses(b: _Builder) -> None:
 
 def build_world(seed: int, index: int) -> World:
     """The world of sample `index` of the synthetic set `seed` (pure function of the two)."""
+    for field_name, value in (("seed", seed), ("index", index)):
+        if int(value) != value or value < 0:
+            raise InputError(f"{field_name}: must be a non-negative integer, got {value!r}")
     rng = np.random.default_rng([int(seed), int(index), 0x5EED])
     layout = random_layout(rng)
     b = _Builder(rng, layout)
