@@ -105,8 +105,7 @@ def test_det_bad_prediction_file(tmp_path, pred_results, message):
     p.write_text(pred_results if isinstance(pred_results, str) else json.dumps(pred_results))
     line = _errors(runner.invoke(app, ["eval", "det", str(g), str(p)]))
     assert message in line
-    if "not in the ground truth" not in message:
-        assert str(p) in line  # names the file
+    assert str(p) in line  # names the file
 
 
 def test_det_missing_file(tmp_path):
@@ -156,3 +155,31 @@ def test_seg_bad_inputs(tmp_path):
 def test_eval_group_in_help():
     result = runner.invoke(app, ["eval", "--help"])
     assert result.exit_code == 0 and "det" in result.stdout and "seg" in result.stdout
+
+
+NUSCENES_SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "nuscenes-sample"
+
+
+@pytest.mark.skipif(not (NUSCENES_SAMPLE / "v1.0-mini").is_dir(), reason="shared/nuscenes-sample not present")
+def test_gt_export_then_eval_perfect_predictions(tmp_path):
+    out = tmp_path / "gt.json"
+    result = runner.invoke(app, ["eval", "gt", str(NUSCENES_SAMPLE), str(out), "--version", "v1.0-mini"])
+    assert result.exit_code == 0, result.output
+    assert "1 samples, 68 boxes" in result.stdout
+    gt = json.loads(out.read_text())
+    # The GT itself, scored as predictions, is perfect for every class present within range.
+    for boxes in gt["results"].values():
+        for b in boxes:
+            b["detection_score"] = 0.5
+            b["velocity"] = [0.0, 0.0]
+    pred = _write(tmp_path / "pred.json", gt)
+    out_json = json.loads(runner.invoke(app, ["eval", "det", str(out), str(pred), "--json"]).stdout)
+    assert out_json["per_class"]["car"]["AP"] == pytest.approx(1.0, abs=1e-12)
+    assert out_json["per_class"]["car"]["ATE"] == 0.0
+    assert out_json["per_class"]["trailer"]["AP"] == 0.0  # no trailer in the sample
+
+
+def test_gt_export_bad_dataroot(tmp_path):
+    line = _errors(runner.invoke(app, ["eval", "gt", str(tmp_path), str(tmp_path / "gt.json"), "--version", "v1.0-mini"]))
+    assert "no such nuScenes table folder" in line
+    assert not (tmp_path / "gt.json").exists()

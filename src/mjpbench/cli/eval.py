@@ -11,10 +11,12 @@ from rich.console import Console
 from rich.table import Table
 
 from mjpbench.cli import app
+from mjpbench.errors import InputError
 from mjpbench.metrics import evaluate_detection
 from mjpbench.metrics.detection.boxes import DetectionBoxes
 from mjpbench.metrics.detection.config import TP_METRIC_SHORT, TP_METRICS
-from mjpbench.metrics.io import evaluate_segmentation_npz, json_ready
+from mjpbench.metrics.io import atomic_write_text, evaluate_segmentation_npz, json_ready
+from mjpbench.metrics.nuscenes_gt import nuscenes_gt_results
 
 eval_app = typer.Typer(help="Evaluate detection results (nuScenes mAP/NDS) or map segmentation (mIoU).", no_args_is_help=True)
 app.add_typer(eval_app, name="eval")
@@ -35,7 +37,10 @@ def det_cli(
     """nuScenes detection metrics (devkit `detection_cvpr_2019`): mAP, TP errors, NDS, per class."""
     gt_boxes = DetectionBoxes.from_results_json(gt, is_gt=True)
     pred_boxes = DetectionBoxes.from_results_json(pred, is_gt=False)
-    result = evaluate_detection(gt_boxes, pred_boxes).to_dict()
+    try:
+        result = evaluate_detection(gt_boxes, pred_boxes).to_dict()
+    except InputError as err:  # sample sets or box counts that do not fit: name the file
+        raise InputError(f"{pred}: {err}") from None
     if as_json:
         typer.echo(json.dumps(json_ready(result)))
         return
@@ -73,3 +78,16 @@ def seg_cli(
         table.add_row(name, _fmt(value))
     table.add_row("[bold]mIoU[/bold]", f"[bold]{_fmt(result['mIoU'])}[/bold]")
     Console().print(table)
+
+
+@eval_app.command("gt")
+def gt_cli(
+    dataroot: Path = typer.Argument(..., help="nuScenes dataroot (real or synthetic, v1.0 table layout)."),
+    out: Path = typer.Argument(..., help="Where to write the GT.JSON for `mjpbench eval det`."),
+    version: str = typer.Option("v1.0-trainval", "--version", help="Table folder under the dataroot."),
+) -> None:
+    """Write the ground truth of a nuScenes dataroot in the detection-results format (as the devkit's load_gt)."""
+    results = nuscenes_gt_results(dataroot, version)
+    atomic_write_text(out, json.dumps(results))
+    n_boxes = sum(len(v) for v in results["results"].values())
+    typer.echo(f"wrote {out}: {len(results['results'])} samples, {n_boxes} boxes")
