@@ -24,6 +24,10 @@ CAMERA_PIXEL_CHUNK = 400_000
 LIDAR_RANGE_NOISE = 0.02  # metres (HDL-32E: +-2 cm)
 LIDAR_BASE_DROPOUT = 0.015
 LIDAR_FAR_DROPOUT = 0.25  # extra dropout probability at max range, growing with range squared
+# Intensity = gain * reflectivity * incidence term * log-normal speckle; gain and speckle are fitted
+# to the real sample's intensity percentiles (10/50/90/99 %: 4, 12, 44, 88 beyond 1 m).
+LIDAR_GAIN = 1.3
+LIDAR_SPECKLE = 0.5
 LIDAR_DARK_DROPOUT = 0.6  # extra dropout on a part of reflectivity 0, decaying with reflectivity
 LIDAR_DARK_REFLECTIVITY = 8.0
 
@@ -215,7 +219,7 @@ def scan_lidar(world: World, lidar_to_ego: np.ndarray, sensors: SensorConfig, rn
     reflectivity[boxes] = world.part_reflectivity[kind[boxes]]
     normals = world.parts.normals(kind[boxes], face[boxes].astype(np.int64))
     cos_incidence[boxes] = np.abs(np.sum(normals * flat_dirs[boxes], axis=-1))
-    intensity = reflectivity * (0.55 + 0.45 * cos_incidence) * rng.lognormal(0.0, 0.35, len(t))
+    intensity = LIDAR_GAIN * reflectivity * (0.55 + 0.45 * cos_incidence) * rng.lognormal(0.0, LIDAR_SPECKLE, len(t))
     intensity = np.clip(np.round(intensity), 0, 255)
     measured = t + rng.normal(0.0, LIDAR_RANGE_NOISE, len(t))
     xyz = measured[:, None] * flat_lidar
