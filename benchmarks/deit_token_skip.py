@@ -7,9 +7,9 @@ pruning and with 50 % of the sample's tokens dropped by top-k, for two keep patt
 * skewed: the kept share differs by camera (front ~90 %, back ~10 %), as a real predictor's
   mask does, which is where padding the attention to the longest camera costs most;
 
-and for both hard attention layouts ("padded" to the longest image with a key mask, "loop" over
-images). Variants run interleaved in rotating order, repeat after repeat, so machine load hits
-them alike; figures are the median and p90 per variant, and the ratio to the unpruned median.
+and for both hard layouts of the ragged batch ("padded" to the longest image with a key mask,
+"packed" rows with a per-image attention loop; "auto" picks one by the padding waste).
+Variants run interleaved in rotating order, repeat after repeat, so machine load hits them alike; figures are the median and p90 per variant, and the ratio to the unpruned median.
 MACs come from torch.utils.flop_counter (FLOPs / 2) with attention run as explicit matmuls
 (`explicit_attention`), since the counter has no formula for the CPU flash-attention kernel.
 
@@ -61,13 +61,13 @@ def run(preset_name: str, repeats: int, warmup: int, cameras: int, ratio: float,
 
     variants: list[tuple[str, str, torch.Tensor | None]] = [("0% dropped", "-", None)]
     for pattern, keep in patterns.items():
-        for layout in ("padded", "loop"):
+        for layout in ("padded", "packed"):
             variants.append((f"{ratio:.0%} {pattern}", layout, keep))
 
     def call(layout: str, keep: torch.Tensor | None) -> Callable[[], object]:
         def go() -> object:
             if layout != "-":
-                model.hard_attention = layout  # type: ignore[assignment]
+                model.hard_layout = layout  # type: ignore[assignment]
             return model(images, keep, hard=True)
 
         return go
@@ -101,7 +101,7 @@ def run(preset_name: str, repeats: int, warmup: int, cameras: int, ratio: float,
             {
                 "preset": preset_name,
                 "variant": name,
-                "attention": layout,
+                "layout": layout,
                 "kept_per_camera": kept,
                 "gmacs": mac / 1e9,
                 "median_s": statistics.median(t),
@@ -121,17 +121,20 @@ def main() -> None:
     parser.add_argument("--cameras", type=int, default=6)
     parser.add_argument("--ratio", type=float, default=0.5)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     names = ["small", "paper"] if args.preset == "both" else [args.preset]
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, batch 1 x {args.cameras} cameras")
-    header = f"{'preset':6} {'variant':12} {'attention':9} {'kept/camera':>22} {'GMACs':>8} {'median ms':>10} {'p90 ms':>9} {'time':>6} {'MACs':>6}"
+    header = f"{'preset':6} {'variant':12} {'layout':9} {'kept/camera':>22} {'GMACs':>8} {'median ms':>10} {'p90 ms':>9} {'time':>6} {'MACs':>6}"
     print(header)
     for name in names:
         repeats = args.repeats or (30 if name == "small" else 3)
         for row in run(name, repeats, args.warmup, args.cameras, args.ratio, args.seed):
             kept = row["kept_per_camera"]
             print(
-                f"{row['preset']:6} {row['variant']:12} {row['attention']:9} {f'{min(kept)}..{max(kept)} of {sum(kept)}':>22} "
+                f"{row['preset']:6} {row['variant']:12} {row['layout']:9} {f'{min(kept)}..{max(kept)} of {sum(kept)}':>22} "
                 f"{row['gmacs']:8.3f} {row['median_s'] * 1e3:10.1f} {row['p90_s'] * 1e3:9.1f} "
                 f"{row['time_ratio']:6.2f} {row['mac_ratio']:6.2f}"
             )

@@ -13,9 +13,9 @@ from mjpbench.model.camera.deit import Attention, DeiT, explicit_attention, poli
 IMAGE = (64, 32)
 
 
-def _model(hard_attention: str = "padded") -> DeiT:
+def _model(hard_layout: str = "auto") -> DeiT:
     torch.manual_seed(0)
-    return DeiT(IMAGE, patch_size=16, dim=32, depth=2, num_heads=2, hard_attention=hard_attention).eval()  # type: ignore[arg-type]
+    return DeiT(IMAGE, patch_size=16, dim=32, depth=2, num_heads=2, hard_layout=hard_layout).eval()  # type: ignore[arg-type]
 
 
 def _inputs() -> tuple[torch.Tensor, torch.Tensor]:
@@ -41,9 +41,9 @@ def test_token_grid_and_output_shape() -> None:
     assert tokens.shape == (4, 8, 32)
 
 
-@pytest.mark.parametrize("hard_attention", ["padded", "loop"])
-def test_hard_equals_soft_for_binary_masks(hard_attention: str) -> None:
-    model = _model(hard_attention)
+@pytest.mark.parametrize("hard_layout", ["padded", "packed", "auto"])
+def test_hard_equals_soft_for_binary_masks(hard_layout: str) -> None:
+    model = _model(hard_layout)
     images, keep = _inputs()
     with torch.no_grad():
         hard, _ = model(images, keep, hard=True)
@@ -52,12 +52,17 @@ def test_hard_equals_soft_for_binary_masks(hard_attention: str) -> None:
     assert bool((hard[~keep] == 0).all()) and bool((soft[~keep] == 0).all())
 
 
-def test_padded_and_loop_attention_agree() -> None:
+def test_padded_and_packed_layouts_agree() -> None:
     images, keep = _inputs()
     with torch.no_grad():
         padded, _ = _model("padded")(images, keep)
-        loop, _ = _model("loop")(images, keep)
-    assert torch.allclose(padded, loop, atol=1e-6)
+        packed, _ = _model("packed")(images, keep)
+        uniform = keep.clone()
+        uniform[:] = keep[0]  # equal counts: no padding, no loop
+        same_a, _ = _model("padded")(images, uniform)
+        same_b, _ = _model("packed")(images, uniform)
+    assert torch.allclose(padded, packed, atol=1e-5)
+    assert torch.allclose(same_a, same_b, atol=1e-5)
 
 
 def test_no_mask_equals_all_ones_in_both_paths() -> None:

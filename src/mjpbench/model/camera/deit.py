@@ -8,12 +8,16 @@ drop-path: stochastic layers would make the training (soft) and inference (hard)
 
 Keep masks `keep` (B*N, T) act on the patch tokens; the CLS token is always kept.
 
-* hard (inference): kept tokens are gathered per image before the patch embedding (the conv is
-  applied as a linear map to the kept patches only) and stay *packed* (S, C) through every block,
-  so LayerNorm, QKV, projection and MLP cost scale with the kept count. Only the attention needs
-  per-image sequences: either padded to the longest image with a key mask (`hard_attention=
-  "padded"`) or one image at a time (`"loop"`); the benchmark `benchmarks/deit_token_skip.py`
-  compares them.
+* hard (inference): kept tokens are gathered before the patch embedding (the conv is applied as
+  a linear map to the kept patches only), so dropped tokens never enter the network. Images keep
+  different counts, and two layouts handle the ragged batch (`hard_layout`):
+  - "padded": each image's CLS + kept tokens padded to the longest image, a key mask hides the
+    padding in attention; every op runs batched, padding rows are wasted work;
+  - "packed": tokens of all images concatenated (S, C) so LayerNorm, QKV, projection and MLP
+    touch only real rows, attention loops over the images;
+  - "auto" (default) picks "padded" while padding adds at most `PAD_WASTE_LIMIT` of the rows,
+    else "packed". Every image with equal counts (always so for one image) needs neither.
+  `benchmarks/deit_token_skip.py` times them side by side.
 * soft (training): every token stays; attention is the DynamicViT policy-weighted softmax
   attn_ij = exp(a_ij) w_ij / sum_k exp(a_ik) w_ik with w_ij = m_j for j != i and w_ii = 1 (a token
   always attends to itself), and outputs are multiplied by m. For binary m a kept token's
@@ -36,24 +40,12 @@ from torch.nn import functional as F
 
 from mjpbench.errors import InputError
 
-HardAttention = Literal["padded", "loop"]
+HardLayout = Literal["auto", "padded", "packed"]
 
-
-@dataclass(frozen=True)
-class TokenPacking:
-    """How packed tokens (S, C) of B*N images map to per-image sequences (CLS first).
-
-    lengths: per image, 1 + kept tokens. pad_index: (S,) flat position of each packed row in a
-    (images, max_len) padded layout. key_valid: (images, max_len) True on real rows. uniform:
-    all lengths are equal, so the packed rows reshape to (images, max_len) as they are.
-    """
-
-    lengths: list[int]
-    pad_index: Tensor
-    max_len: int
-    key_valid: Tensor
-    mode: HardAttention
-    uniform: bool
+# "auto" pads while the padded batch has at most this many extra rows per real row: beyond it the
+# wasted token-wise work costs more than the packed layout's per-image attention loop (measured
+# with benchmarks/deit_token_skip.py on the small preset).
+PAD_WASTE_LIMIT = 0.25
 
 
 def policy_softmax(logits: Tensor, policy: Tensor) -> Tensor:
@@ -105,26 +97,20 @@ class Attention(nn.Module):
             attn = logits.softmax(dim=-1)
         return (attn @ v).transpose(1, 2).reshape(batch, length, -1)
 
-    def forward(self, x: Tensor, policy: Tensor | None = None, packing: TokenPacking | None = None) -> Tensor:
-        """x (B, L, C) dense, or (S, C) packed when `packing` is given."""
+    def forward(
+        self,
+        x: Tensor,
+        policy: Tensor | None = None,
+        key_valid: Tensor | None = None,
+        lengths: list[int] | None = None,
+    ) -> Tensor:
+        """x (B, L, C), with an optional soft `policy` (B, L) or padding mask `key_valid` (B, L);
+        or packed x (S, C) of consecutive sequences with `lengths` (attention per sequence)."""
         qkv = self.qkv(x)
-        if packing is None:
-            return self.proj(self._attend(qkv, policy, None))
-        images = len(packing.lengths)
-        if packing.uniform:
-            # Every image kept the same count (always so for one image): the packed rows already
-            # are a (images, length) batch, no padding or per-image loop needed.
-            out = self._attend(qkv.view(images, packing.max_len, -1), None, None)
-            return self.proj(out.reshape(-1, out.shape[-1]))
-        if packing.mode == "loop":
-            parts = [self._attend(seq.unsqueeze(0), None, None).squeeze(0) for seq in qkv.split(packing.lengths)]
-            out = torch.cat(parts, dim=0)
-        else:
-            padded = qkv.new_zeros(images * packing.max_len, qkv.shape[-1])
-            padded = padded.index_copy(0, packing.pad_index, qkv).view(images, packing.max_len, -1)
-            out = self._attend(padded, None, packing.key_valid)
-            out = out.reshape(images * packing.max_len, -1).index_select(0, packing.pad_index)
-        return self.proj(out)
+        if lengths is None:
+            return self.proj(self._attend(qkv, policy, key_valid))
+        parts = [self._attend(seq.unsqueeze(0), None, None).squeeze(0) for seq in qkv.split(lengths)]
+        return self.proj(torch.cat(parts, dim=0))
 
 
 @contextmanager
@@ -157,7 +143,7 @@ class Mlp(nn.Module):
 
 
 class Block(nn.Module):
-    """Pre-norm transformer block; token-wise parts work on dense or packed tokens alike."""
+    """Pre-norm transformer block; token-wise parts work on batched or packed tokens alike."""
 
     def __init__(self, dim: int, num_heads: int, mlp_ratio: float = 4.0) -> None:
         super().__init__()
@@ -166,8 +152,14 @@ class Block(nn.Module):
         self.norm2 = nn.LayerNorm(dim, eps=1e-6)
         self.mlp = Mlp(dim, int(dim * mlp_ratio))
 
-    def forward(self, x: Tensor, policy: Tensor | None = None, packing: TokenPacking | None = None) -> Tensor:
-        x = x + self.attn(self.norm1(x), policy, packing)
+    def forward(
+        self,
+        x: Tensor,
+        policy: Tensor | None = None,
+        key_valid: Tensor | None = None,
+        lengths: list[int] | None = None,
+    ) -> Tensor:
+        x = x + self.attn(self.norm1(x), policy, key_valid, lengths)
         return x + self.mlp(self.norm2(x))
 
 
@@ -183,8 +175,8 @@ class PatchEmbed(nn.Module):
         """(B, 3, H, W) -> (B, T, C), tokens row-major over the (H/p, W/p) grid."""
         return self.proj(images).flatten(2).transpose(1, 2)
 
-    def embed_selected(self, images: Tensor, image_index: Tensor, token_index: Tensor) -> Tensor:
-        """(K, C) embeddings of the patches (image_index[k], token_index[k]).
+    def embed_selected(self, images: Tensor, flat_index: Tensor) -> Tensor:
+        """(K, C) embeddings of the patches numbered flat_index = image * T + token.
 
         A kernel = stride conv is a linear map of each patch's pixels, so gathering the kept
         patches first and multiplying by the reshaped kernel skips the dropped ones entirely.
@@ -193,8 +185,8 @@ class PatchEmbed(nn.Module):
         p = self.patch_size
         f_h, f_w = height // p, width // p
         patches = images.reshape(batch, channels, f_h, p, f_w, p).permute(0, 2, 4, 1, 3, 5)
-        patches = patches.reshape(batch, f_h * f_w, channels * p * p)
-        selected = patches[image_index, token_index]
+        patches = patches.reshape(batch * f_h * f_w, channels * p * p)
+        selected = patches.index_select(0, flat_index)
         return nn.functional.linear(selected, self.proj.weight.flatten(1), self.proj.bias)
 
 
@@ -209,7 +201,7 @@ class DeiT(nn.Module):
         depth: int,
         num_heads: int,
         mlp_ratio: float = 4.0,
-        hard_attention: HardAttention = "padded",
+        hard_layout: HardLayout = "auto",
     ) -> None:
         """image_size is (W, H) of the model input, as `SensorConfig.input_size`."""
         super().__init__()
@@ -221,7 +213,9 @@ class DeiT(nn.Module):
         self.token_grid = (height // patch_size, width // patch_size)
         self.num_tokens = self.token_grid[0] * self.token_grid[1]
         self.dim = dim
-        self.hard_attention: HardAttention = hard_attention
+        if hard_layout not in ("auto", "padded", "packed"):
+            raise ValueError(f"hard_layout must be auto, padded or packed, got {hard_layout!r}")
+        self.hard_layout: HardLayout = hard_layout
         self.patch_embed = PatchEmbed(patch_size, dim)
         self.cls_token = nn.Parameter(torch.zeros(1, 1, dim))
         self.pos_embed = nn.Parameter(torch.zeros(1, 1 + self.num_tokens, dim))
@@ -262,7 +256,7 @@ class DeiT(nn.Module):
         if keep is None:
             return self._forward_dense(images, None), self.token_grid
         if hard:
-            return self._forward_packed(images, keep > 0.5), self.token_grid
+            return self._forward_hard(images, keep > 0.5), self.token_grid
         return self._forward_dense(images, keep.to(images.dtype)), self.token_grid
 
     def _forward_dense(self, images: Tensor, weights: Tensor | None) -> Tensor:
@@ -277,36 +271,59 @@ class DeiT(nn.Module):
         tokens = self.norm(x)[:, 1:]
         return tokens if weights is None else tokens * weights.unsqueeze(-1)
 
-    def _forward_packed(self, images: Tensor, kept: Tensor) -> Tensor:
+    def _forward_hard(self, images: Tensor, kept: Tensor) -> Tensor:
+        # All layout bookkeeping is gathers (index_select) from a source with one zero row
+        # appended, so "nothing here" is an index pointing at it: on CPU gathers are several
+        # times cheaper than scatters (index_copy).
         images_n, tokens_n = kept.shape
-        image_index, token_index = torch.nonzero(kept, as_tuple=True)  # image-major order
+        device = images.device
+        flat_kept = torch.nonzero(kept.reshape(-1)).squeeze(1)  # image-major: image * T + token
+        kept_n = flat_kept.numel()
         counts = kept.sum(dim=1)
-        lengths = counts + 1
-        starts = torch.cumsum(lengths, 0) - lengths  # packed row of each image's CLS
-        rank = torch.cumsum(kept.to(torch.int64), dim=1) - 1
-        token_rows = starts[image_index] + 1 + rank[image_index, token_index]
-        total = int(lengths.sum())
+        lengths = counts + 1  # CLS + kept tokens
+        first_patch = torch.cumsum(counts, 0) - counts  # index of each image's first kept patch
+        image_of_patch = flat_kept // tokens_n
+        rank = torch.arange(kept_n, device=device) - first_patch.index_select(0, image_of_patch)
 
-        patches = self.patch_embed.embed_selected(images, image_index, token_index)
-        patches = patches + self.pos_embed[0, 1 + token_index]
+        patches = self.patch_embed.embed_selected(images, flat_kept)
+        patches = patches + self.pos_embed[0].index_select(0, 1 + flat_kept % tokens_n)
         cls = (self.cls_token[0] + self.pos_embed[0, :1]).expand(images_n, -1)
-        x = images.new_zeros(total, self.dim)
-        x = x.index_copy(0, starts, cls).index_copy(0, token_rows, patches)
+        zero_row = images_n + kept_n
+        source = torch.cat([cls, patches, patches.new_zeros(1, self.dim)], dim=0)
 
         max_len = int(lengths.max())
-        position = torch.arange(total, device=images.device) - torch.repeat_interleave(starts, lengths)
-        image_of_row = torch.repeat_interleave(torch.arange(images_n, device=images.device), lengths)
-        packing = TokenPacking(
-            lengths=lengths.tolist(),
-            pad_index=image_of_row * max_len + position,
-            max_len=max_len,
-            key_valid=torch.arange(max_len, device=images.device)[None, :] < lengths[:, None],
-            mode=self.hard_attention,
-            uniform=bool((lengths == max_len).all()),
-        )
-        for block in self.blocks:
-            x = block(x, None, packing)
-        x = self.norm(x)
-        out = images.new_zeros(images_n * tokens_n, self.dim)
-        out = out.index_copy(0, image_index * tokens_n + token_index, x.index_select(0, token_rows))
+        total = int(lengths.sum())
+        layout = self.hard_layout
+        if layout == "auto":
+            layout = "padded" if images_n * max_len <= (1.0 + PAD_WASTE_LIMIT) * total else "packed"
+
+        if layout == "padded":
+            # Slot (i, p): CLS of image i at p = 0, its (p-1)-th kept patch below lengths[i].
+            slot = torch.arange(max_len, device=device)[None, :]
+            key_valid = slot < lengths[:, None]
+            patch_slot = images_n + first_patch[:, None] + slot - 1
+            index = torch.where(slot == 0, torch.arange(images_n, device=device)[:, None], patch_slot)
+            index = torch.where(key_valid, index, zero_row)
+            x = source.index_select(0, index.reshape(-1)).view(images_n, max_len, self.dim)
+            mask = None if total == images_n * max_len else key_valid
+            for block in self.blocks:
+                x = block(x, None, mask)
+            x = self.norm(x).reshape(images_n * max_len, self.dim)
+            token_rows = image_of_patch * max_len + 1 + rank
+        else:
+            # Packed rows: image 0's CLS, its kept patches, image 1's CLS, ...
+            starts = torch.cumsum(lengths, 0) - lengths
+            token_rows = starts.index_select(0, image_of_patch) + 1 + rank
+            index = torch.empty(total, dtype=torch.int64, device=device)
+            index[starts] = torch.arange(images_n, device=device)
+            index[token_rows] = images_n + torch.arange(kept_n, device=device)
+            x = source.index_select(0, index)
+            length_list = lengths.tolist()
+            for block in self.blocks:
+                x = block(x, None, None, length_list)
+            x = self.norm(x)
+
+        out_index = torch.full((images_n * tokens_n,), x.shape[0], dtype=torch.int64, device=device)
+        out_index[flat_kept] = token_rows
+        out = torch.cat([x, x.new_zeros(1, self.dim)], dim=0).index_select(0, out_index)
         return out.view(images_n, tokens_n, self.dim)
