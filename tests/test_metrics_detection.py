@@ -7,7 +7,6 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-import torch
 
 from mjpbench.data.classes import ATTRIBUTES, CLASS_ATTRIBUTES, DETECTION_CLASSES
 from mjpbench.data.sample import Boxes
@@ -237,6 +236,7 @@ def test_error_helpers():
 
 
 def test_constructors_numpy_torch_and_sample_boxes():
+    torch = pytest.importorskip("torch")
     to_ego = np.eye(4)
     to_ego[:3, 3] = (0.9, 0.0, 1.8)
     out = {"translation": torch.tensor([[10.0, 0.0, 0.0]]), "size": torch.tensor([SIZE]), "yaw": torch.tensor([0.2]),
@@ -286,7 +286,7 @@ def test_fast_and_checked_parsers_agree_on_valid_files():
     from mjpbench.metrics.io import _parse_checked, _parse_fast
 
     cases = json.loads((Path(__file__).parent / "data" / "devkit_golden.json").read_text())["cases"]
-    for case in cases[-3:]:  # world-frame ego translations, NaN velocities, GT num_pts
+    for case in [c for c in cases if "gt" in c][-3:]:  # world-frame ego offsets, NaN velocities, num_pts
         for key, is_gt in (("gt", True), ("pred", False)):
             fast = _parse_fast(case[key]["results"], is_gt)
             checked = _parse_checked(case[key]["results"], key, is_gt)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from mjpbench.data.classes import MAP_LAYERS
 from mjpbench.errors import InputError
@@ -69,6 +68,7 @@ def test_matches_direct_formula_and_streams():
 
 
 def test_threshold_boundary_is_float32_and_inclusive():
+    torch = pytest.importorskip("torch")
     # A float32 probability of exactly 0.35 counts as positive at 0.35 (BEVFusion compares with
     # float32 thresholds), also when given as float64 or a torch tensor.
     for make in (lambda a: a.astype(np.float32), lambda a: a.astype(np.float64), lambda a: torch.from_numpy(a.astype(np.float32))):
