@@ -47,6 +47,7 @@ def test_ratio_zero_is_identical_to_pruning_off(runs):
     zero = runs("zero", 0.0)
     assert off.keep is None and zero.keep is not None and zero.cell_scores is not None
     assert zero.drop.voxels == 0 and zero.drop.tokens == 0
+    assert len(zero.tensors()) == len(off.tensors()) + 1  # + the predictor's cell scores
     for a, b in zip(off.tensors(), zero.tensors()):
         assert torch.equal(a, b)
 

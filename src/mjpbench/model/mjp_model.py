@@ -96,10 +96,14 @@ class MJPOutput:
     drop: DropFractions
 
     def tensors(self) -> tuple[Tensor, ...]:
-        """Every prediction tensor plus the BEV feature, flat (for tracing and comparisons)."""
-        if isinstance(self.preds, Tensor):
-            return (self.preds, self.bev)
-        return tuple(t for group in self.preds for t in group.values()) + (self.bev,)
+        """Every prediction tensor, the BEV feature, then the cell scores if the predictor ran.
+
+        A traced forward (FLOP counting) keeps only ops that feed its outputs; returning the cell
+        scores keeps the predictor counted even when its masks keep everything (r = 0).
+        """
+        preds = (self.preds,) if isinstance(self.preds, Tensor) else tuple(t for g in self.preds for t in g.values())
+        scores = () if self.cell_scores is None else (self.cell_scores,)
+        return preds + (self.bev,) + scores
 
 
 def check_task(task: object) -> str:
