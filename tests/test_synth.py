@@ -168,6 +168,19 @@ def test_every_point_lies_on_the_ground_or_on_the_part_it_hit(world):
     assert np.all(np.linalg.norm(scan.points[:, :3], axis=1) <= SMALL.sensors.lidar_max_range + 0.2)
 
 
+def test_points_inside_annotations_come_from_the_object_or_the_ground():
+    for index in range(4):
+        w = build_world(SEED, index)
+        scan = scan_lidar(w, lidar_to_ego(), SMALL.sensors, np.random.default_rng(index))
+        ego = apply_transform(lidar_to_ego(), scan.points)
+        a = w.annotations
+        inside = points_in_boxes(ego, np.array([x.center for x in a]), np.array([x.size for x in a]), np.array([x.yaw for x in a]))
+        for m in range(len(a)):
+            parts = scan.hit_part[inside[m]]
+            owners = w.part_object[parts[parts >= 0]]
+            assert np.all(owners == m), f"world {index}: clutter or another object inside annotation {m} ({a[m].name})"
+
+
 def test_lidar_rings_intensity_and_frame(sample):
     rings = sample.points[:, 4]
     assert np.array_equal(rings, np.round(rings))

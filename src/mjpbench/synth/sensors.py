@@ -151,9 +151,9 @@ def render_camera(
         if boxes.any():
             p = origin + t[boxes, None] * flat_dirs[boxes]
             color[boxes] = _shade_boxes(world, visible[kind[boxes]], face[boxes], p, flat_dirs[boxes])
-        hit = ~sky
-        fade = np.exp(-t[hit] / look.FOG_DISTANCE)[:, None]
-        color[hit] = color[hit] * fade + look.HAZE * (1 - fade)
+        # Distance haze on everything but the sky (whose distance is infinite).
+        fade = np.exp(np.where(sky, 0.0, -t / look.FOG_DISTANCE)).astype(np.float32)[:, None]
+        color = color * fade + look.HAZE.astype(np.float32) * (1 - fade)
         image[rows] = color.reshape(len(rows), width, 3)
     image += rng.standard_normal(image.shape, dtype=np.float32) * np.float32(noise_sigma)
     np.clip(image, 0.0, 1.0, out=image)

@@ -459,7 +459,9 @@ def _in_building(b: _Builder, xy: np.ndarray, margin: float) -> bool:
 
 def _tree(b: _Builder, xy: np.ndarray, canopy_half: float) -> None:
     rng = b.rng
-    trunk_h = float(rng.uniform(2.2, 3.5))
+    # The canopy starts above the tallest pedestrian box (1.77 m x 1.2), so no clutter falls
+    # inside an annotation standing under a tree.
+    trunk_h = float(rng.uniform(2.7, 3.8))
     canopy_h = float(rng.uniform(2.5, 5.0))
     b.part(np.array([xy[0], xy[1], trunk_h / 2]), (0.15, 0.15, trunk_h / 2), float(rng.uniform(0, np.pi)), look.BARK, 10.0)
     green = look.FOLIAGE_GREEN[rng.integers(len(look.FOLIAGE_GREEN))]
@@ -507,7 +509,7 @@ def _vegetation_and_poles(b: _Builder) -> None:
         for sa in (-1.0, 1.0):
             for sb in (-1.0, 1.0):
                 centre, heading = ra.pose(j.s_a + sa * (rb.half_width + 0.6), sb * (ra.half_width + 0.6))
-                if layout.layers(centre[None])[[0, 1], 0].any():
+                if layout.layers(centre[None])[[0, 1], 0].any() or not b.clear(centre, 0.3):
                     continue
                 b.part(np.array([centre[0], centre[1], 2.5]), (0.12, 0.12, 2.5), heading, look.METAL, 25.0)
                 b.part(np.array([centre[0], centre[1], 5.4]), (0.18, 0.18, 0.5), heading, (0.1, 0.1, 0.1), 30.0)
@@ -520,7 +522,7 @@ def _vegetation_and_poles(b: _Builder) -> None:
         if not b.clear(xy, 2.5):
             continue
         if rng.random() < 0.6:
-            _tree(b, xy, float(rng.uniform(1.5, 3.0)))
+            _tree(b, xy, float(rng.uniform(1.5, 2.2)))  # canopy within the 2.5 m clearance
         else:
             size = rng.uniform(0.8, 3.0, 2)
             h = float(rng.uniform(0.6, 1.6))
