@@ -238,6 +238,20 @@ def test_map_layers_cover_the_road_network(sample):
     assert drivable[255:257, 255:257].all()
 
 
+def test_map_raster_is_in_the_lidar_frame_under_the_points(sample, world):
+    # Ground returns on asphalt / sidewalk must fall on drivable / walkway cells of the raster,
+    # looked up with the MapRaster convention (row i <-> y, column j <-> x).
+    scan = scan_lidar(world, lidar_to_ego(), SMALL.sensors, np.random.default_rng(1))
+    m = sample.bev_map
+    j = np.floor((scan.points[:, 0] - m.x_min) / m.resolution).astype(int)
+    i = np.floor((scan.points[:, 1] - m.y_min) / m.resolution).astype(int)
+    inside = (i >= 0) & (i < m.layers.shape[1]) & (j >= 0) & (j < m.layers.shape[2])
+    for material, layer in ((lay.ASPHALT, "drivable_area"), (lay.SIDEWALK, "walkway")):
+        sel = inside & (scan.ground_material == material)
+        assert sel.sum() > 200
+        assert _layer(sample, layer)[i[sel], j[sel]].mean() > 0.97
+
+
 def test_intersections_have_crossings_and_stop_lines():
     kinds = {}
     for index in range(12):
