@@ -56,15 +56,21 @@ class BoxSet:
 
     def normals(self, box: np.ndarray, face: np.ndarray) -> np.ndarray:
         """(N, 3) outward ego-frame normals of faces `face` (axis * 2 + positive side) of boxes `box`."""
-        axis, positive = face // 2, face % 2
-        sign = np.where(positive == 1, 1.0, -1.0)
-        c, s = np.cos(self.yaw[box]), np.sin(self.yaw[box])
-        n = np.zeros((len(box), 3))
-        on_x, on_y, on_z = axis == 0, axis == 1, axis == 2
-        n[on_x] = np.stack([c[on_x], s[on_x], np.zeros(on_x.sum())], axis=-1)
-        n[on_y] = np.stack([-s[on_y], c[on_y], np.zeros(on_y.sum())], axis=-1)
-        n[on_z, 2] = 1.0
-        return n * sign[:, None]
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        zero, one = np.zeros_like(c), np.ones_like(c)
+        # (K, 6, 3): faces -x, +x, -y, +y, -z, +z of every box, looked up per hit.
+        table = np.stack(
+            [
+                np.stack([-c, -s, zero], -1),
+                np.stack([c, s, zero], -1),
+                np.stack([s, -c, zero], -1),
+                np.stack([-s, c, zero], -1),
+                np.stack([zero, zero, -one], -1),
+                np.stack([zero, zero, one], -1),
+            ],
+            axis=1,
+        )
+        return table[box, face]
 
     def to_local(self, box: np.ndarray, points: np.ndarray) -> np.ndarray:
         """(N, 3) ego-frame points expressed in the frames of boxes `box` (origin at the centre)."""
@@ -83,6 +89,53 @@ class Hits:
     face: np.ndarray
 
 
+# Windows with fewer rays than this are tested together in one vectorised batch: per-window numpy
+# call overhead, not arithmetic, dominates small windows (most boxes are small and far away).
+BATCH_WINDOW_RAYS = 2048
+
+
+def _window_size(window: Window) -> int:
+    rows, cols = window
+    n_rows = rows.stop - rows.start if isinstance(rows, slice) else rows.size
+    n_cols = cols.stop - cols.start if isinstance(cols, slice) else cols.size
+    return int(n_rows * n_cols)
+
+
+def _flat_indices(window: Window, n_cols: int) -> np.ndarray:
+    """Flat (row * n_cols + col) ray indices of a window."""
+    rows, cols = window
+    if isinstance(rows, slice):
+        rows = np.arange(rows.start, rows.stop)[:, None]
+    if isinstance(cols, slice):
+        cols = np.arange(cols.start, cols.stop)[None, :]
+    return (rows * n_cols + cols).ravel()
+
+
+def _slab(o_local, d_local, half_lo, half_hi):
+    """Slab test: entry distance, exit distance and per-axis entry distances. `half_lo/hi` are
+    the per-axis (-half - o) and (half - o) numerators, already in the rays' dtype."""
+    t_near = t_far = None
+    enters = []
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for axis in range(3):
+            inv = 1.0 / d_local[axis]
+            ta = half_lo[axis] * inv
+            tb = half_hi[axis] * inv
+            enter, leave = np.minimum(ta, tb), np.maximum(ta, tb)
+            enters.append(enter)
+            t_near = enter if t_near is None else np.maximum(t_near, enter)
+            t_far = leave if t_far is None else np.minimum(t_far, leave)
+    return t_near, t_far, enters
+
+
+def _entry_face(enters, d_local, hit, near_hit) -> np.ndarray:
+    """Face index (axis * 2 + positive side) where the rays `hit` entered: the slab entered last,
+    from its positive side when the ray runs towards -axis."""
+    axis = np.where(enters[0][hit] == near_hit, 0, np.where(enters[1][hit] == near_hit, 1, 2))
+    d_axis = np.choose(axis, [d_local[0][hit], d_local[1][hit], d_local[2][hit]])
+    return (axis * 2 + (d_axis < 0)).astype(np.int8)
+
+
 def cast(
     origin: np.ndarray,
     dirs: np.ndarray,
@@ -94,10 +147,12 @@ def cast(
 
     `windows` yields (box index, window) pairs: the box is tested against those rays only, so the
     windows must cover every ray that can hit the box (the callers' windows are conservative).
-    Boxes are visited nearest first, and a box whose window is already filled with nearer hits
-    is skipped: its horizontal distance bounds any hit distance from below.
+    Large windows are visited nearest box first, and a box whose window is already filled with
+    nearer hits is skipped (its horizontal distance bounds any hit distance from below); small
+    windows are then tested all at once. float32 rays stay float32 throughout.
     """
     grid = dirs.shape[:2]
+    n_cols = grid[1]
     t = np.full(grid, np.inf, dtype=np.float64)
     kind = np.full(grid, NO_HIT, dtype=np.int32)
     face = np.full(grid, -1, dtype=np.int8)
@@ -112,9 +167,12 @@ def cast(
     if not windows:
         return Hits(t=t, kind=kind, face=face)
     lower_bound = boxes.footprint_distance(origin[:2])
-    for k, window in sorted(windows, key=lambda kw: lower_bound[kw[0]]):
+    windows = [(k, w) for k, w in windows if lower_bound[k] <= max_t and _window_size(w) > 0]
+    large = [(k, w) for k, w in windows if _window_size(w) >= BATCH_WINDOW_RAYS]
+    small = [(k, w) for k, w in windows if _window_size(w) < BATCH_WINDOW_RAYS]
+    for k, window in sorted(large, key=lambda kw: lower_bound[kw[0]]):
         t_window = t[window]
-        if t_window.size == 0 or lower_bound[k] > max_t or t_window.max() <= lower_bound[k]:
+        if t_window.max() <= lower_bound[k]:
             continue
         # Python floats keep float32 rays in float32 (numpy scalars would promote to float64).
         c, s = float(np.cos(boxes.yaw[k])), float(np.sin(boxes.yaw[k]))
@@ -123,32 +181,49 @@ def cast(
         wx, wy = dx[window], dy[window]
         d_local = (c * wx + s * wy, -s * wx + c * wy, dz[window])
         half = [float(v) for v in boxes.half[k]]
-        t_near = t_far = None
-        enters = []
-        with np.errstate(divide="ignore", invalid="ignore"):
-            for axis in range(3):
-                inv = 1.0 / d_local[axis]
-                ta = (-half[axis] - o_local[axis]) * inv
-                tb = (half[axis] - o_local[axis]) * inv
-                enter, leave = np.minimum(ta, tb), np.maximum(ta, tb)
-                enters.append(enter)
-                t_near = enter if t_near is None else np.maximum(t_near, enter)
-                t_far = leave if t_far is None else np.minimum(t_far, leave)
+        lo = [-half[a] - o_local[a] for a in range(3)]
+        hi = [half[a] - o_local[a] for a in range(3)]
+        t_near, t_far, enters = _slab(o_local, d_local, lo, hi)
         hit = (t_near <= t_far) & (t_near > MIN_T) & (t_near < t_window) & (t_near <= max_t)
         if not hit.any():
             continue
         near_hit = t_near[hit]
-        # The entry face is the slab that was entered last; it was entered from its positive
-        # side when the ray runs towards -axis.
-        axis = np.where(enters[0][hit] == near_hit, 0, np.where(enters[1][hit] == near_hit, 1, 2))
-        d_axis = np.choose(axis, [d_local[0][hit], d_local[1][hit], d_local[2][hit]])
         t_window[hit] = near_hit
         kind_window = kind[window]
         kind_window[hit] = k
         face_window = face[window]
-        face_window[hit] = (axis * 2 + (d_axis < 0)).astype(np.int8)
+        face_window[hit] = _entry_face(enters, d_local, hit, near_hit)
         # Write back (a no-op for slice windows, needed for the LiDAR's index-array windows).
         t[window], kind[window], face[window] = t_window, kind_window, face_window
+    if small:
+        flat = [_flat_indices(w, n_cols) for _, w in small]
+        ray = np.concatenate(flat)
+        box = np.repeat(np.array([k for k, _ in small]), [len(f) for f in flat])
+        dtype = dirs.dtype
+        c, s = np.cos(boxes.yaw)[box], np.sin(boxes.yaw)[box]
+        rel = origin - boxes.center[box]
+        o_local = (c * rel[:, 0] + s * rel[:, 1], -s * rel[:, 0] + c * rel[:, 1], rel[:, 2])
+        cf, sf = c.astype(dtype), s.astype(dtype)
+        wx, wy, wz = dx.ravel()[ray], dy.ravel()[ray], dz.ravel()[ray]
+        d_local = (cf * wx + sf * wy, -sf * wx + cf * wy, wz)
+        half = boxes.half[box]
+        lo = [(-half[:, a] - o_local[a]).astype(dtype) for a in range(3)]
+        hi = [(half[:, a] - o_local[a]).astype(dtype) for a in range(3)]
+        t_near, t_far, enters = _slab(o_local, d_local, lo, hi)
+        t_flat, kind_flat, face_flat = t.reshape(-1), kind.reshape(-1), face.reshape(-1)
+        hit = (t_near <= t_far) & (t_near > MIN_T) & (t_near < t_flat[ray]) & (t_near <= max_t)
+        if hit.any():
+            near_hit = t_near[hit]
+            faces = _entry_face(enters, d_local, hit, near_hit)
+            ray_hit, box_hit = ray[hit], box[hit]
+            # Nearest hit per ray: sort by (ray, distance), keep the first of each ray.
+            order = np.lexsort((near_hit, ray_hit))
+            ray_hit, near_hit, box_hit, faces = ray_hit[order], near_hit[order], box_hit[order], faces[order]
+            first = np.ones(len(ray_hit), dtype=bool)
+            first[1:] = ray_hit[1:] != ray_hit[:-1]
+            t_flat[ray_hit[first]] = near_hit[first]
+            kind_flat[ray_hit[first]] = box_hit[first]
+            face_flat[ray_hit[first]] = faces[first]
     return Hits(t=t, kind=kind, face=face)
 
 
