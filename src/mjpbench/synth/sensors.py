@@ -39,35 +39,30 @@ def _hash_noise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def _shade_boxes(world: World, kind: np.ndarray, face: np.ndarray, points: np.ndarray, dirs: np.ndarray) -> np.ndarray:
     """(N, 3) colours of box hits: base colour, Lambert + ambient light, facade windows, leaf grain."""
-    color = world.part_color[kind].copy()
+    color = world.part_color[kind].astype(np.float32)
     normal = world.parts.normals(kind, face.astype(np.int64))
     light = 0.5 + 0.5 * np.clip(normal @ world.sun, 0.0, None) + 0.08 * normal[:, 2]
     texture = world.part_texture[kind]
-    facade = texture == look.FACADE
-    if facade.any():
-        local = world.parts.to_local(kind[facade], points[facade])
-        axis = face[facade] // 2
-        across = np.where(axis == 0, local[:, 1], local[:, 0])
+    facade = np.flatnonzero((texture == look.FACADE) & (face < 4))  # windows on the side faces
+    if len(facade):
+        k = kind[facade]
+        rel_x = points[facade, 0] - world.parts.center[k, 0]
+        rel_y = points[facade, 1] - world.parts.center[k, 1]
+        c, s = np.cos(world.parts.yaw[k]), np.sin(world.parts.yaw[k])
+        # The horizontal coordinate along the face: local y on the +-x faces, local x on +-y.
+        across = np.where(face[facade] < 2, c * rel_y - s * rel_x, c * rel_x + s * rel_y)
         z = points[facade, 2]
-        top = world.parts.center[kind[facade], 2] + world.parts.half[kind[facade], 2]
-        window = (
-            (axis < 2)
-            & (np.mod(across / 3.0, 1.0) > 0.25)
-            & (np.mod(across / 3.0, 1.0) < 0.75)
-            & (np.mod(z / 3.3, 1.0) > 0.35)
-            & (np.mod(z / 3.3, 1.0) < 0.8)
-            & (z > 1.8)
-            & (z < top - 0.6)
-        )
-        sub = color[facade]
-        sub[window] = 0.35 * sub[window] + 0.65 * np.array([0.16, 0.2, 0.26])
-        color[facade] = sub
+        top = world.parts.center[k, 2] + world.parts.half[k, 2]
+        u, v = np.mod(across / 3.0, 1.0), np.mod(z / 3.3, 1.0)
+        window = (u > 0.25) & (u < 0.75) & (v > 0.35) & (v < 0.8) & (z > 1.8) & (z < top - 0.6)
+        glass = facade[window]
+        color[glass] = 0.35 * color[glass] + 0.65 * np.array([0.16, 0.2, 0.26], dtype=np.float32)
     foliage = texture == look.FOLIAGE
     if foliage.any():
         p = np.floor(points[foliage] * 2.5)
         grain = _hash_noise(p[:, 0] + 7.0 * p[:, 2], p[:, 1])
         color[foliage] *= (0.7 + 0.6 * grain)[:, None]
-    return color * light[:, None]
+    return color * light[:, None].astype(np.float32)
 
 
 @functools.lru_cache(maxsize=12)
