@@ -52,6 +52,7 @@ def _register() -> None:
     from mjpbench.cli import eval as _eval  # noqa: F401
     from mjpbench.cli import measure as _measure  # noqa: F401
     from mjpbench.cli import train as _train  # noqa: F401
+    from mjpbench.cli import sweep as _sweep  # noqa: F401
 
 
 _register()

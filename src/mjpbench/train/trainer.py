@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -93,6 +93,7 @@ class TrainResult:
     final_eval: dict[str, Any] | None
     learning_curve: list[dict[str, Any]]
     seconds: float
+    model: MJPModel | None = None  # the trained model after the last stage run or loaded
 
 
 EventFn = Callable[[StageEvent], None]
@@ -286,7 +287,7 @@ def train_mjp(
         stages_run.append(1)
         on_event(StageEvent("done", 1, metrics=anchor_eval))
     if stop_after <= 1:
-        return TrainResult(run_dir, anchor, stages_run, skipped, anchor_eval, None, curve, time.perf_counter() - start)
+        return TrainResult(run_dir, anchor, stages_run, skipped, anchor_eval, None, curve, time.perf_counter() - start, model)
 
     # ---- stages 2..4: per run folder
     done = max((k for k in (2, 3, 4) if checkpoints.stage_path(run_dir, k).exists()), default=1)
@@ -311,4 +312,4 @@ def train_mjp(
         barrier(dist)
         stages_run.append(stage)
         on_event(StageEvent("done", stage, metrics=None if stage < 4 else final_eval))
-    return TrainResult(run_dir, anchor, stages_run, skipped, anchor_eval, final_eval, curve, time.perf_counter() - start)
+    return TrainResult(run_dir, anchor, stages_run, skipped, anchor_eval, final_eval, curve, time.perf_counter() - start, model)

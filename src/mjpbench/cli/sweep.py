@@ -1,0 +1,254 @@
+"""`mjpbench sweep ratio|views`, `mjpbench compare-methods`, `mjpbench run SPEC.toml` and
+`mjpbench results merge|list`: grids of runs into a results store (see `mjpbench.sweep`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from mjpbench.cli import app
+from mjpbench.errors import InputError
+
+sweep_app = typer.Typer(help="Ablation sweeps over the pruning ratio or the predictor's views.", no_args_is_help=True)
+app.add_typer(sweep_app, name="sweep")
+results_app = typer.Typer(help="Inspect and merge results stores.", no_args_is_help=True)
+
+DEFAULT_STORE = Path("results/store")
+QUICK_STORE = Path("runs/quick/store")
+DEFAULT_WORK = Path("runs")
+# --quick: the same grid shape at a budget of a few minutes (not results to quote).
+QUICK_BUDGET = dict(iters=(40, 10, 10, 10), train_samples=24, val_samples=8)
+
+StoreOpt = typer.Option(None, "--store", help="Results store folder (default results/store; runs/quick/store with --quick).")
+WorkOpt = typer.Option(DEFAULT_WORK, "--work", help="Folder for checkpoints, anchors and the scene cache.")
+JobsOpt = typer.Option(1, "--jobs", "-j", help="Runs in parallel processes on this machine.")
+ShardOpt = typer.Option(None, "--shard", help="i/n: run every n-th point starting at i (one machine's share).")
+QuickOpt = typer.Option(False, "--quick", help="A few-minute version: tiny budgets, coarse grid.")
+PresetOpt = typer.Option("small", "--preset", "-p", help="Preset name (small, paper, tiny).")
+SeedOpt = typer.Option("0", "--seeds", help="Comma-separated seeds.")
+
+
+def _ints(text: str, option: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise InputError(f"{option}: expected comma-separated integers, got {text!r}") from None
+
+
+def _floats(text: str, option: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise InputError(f"{option}: expected comma-separated numbers, got {text!r}") from None
+
+
+def _tasks(task: str) -> tuple[str, ...]:
+    if task == "both":
+        return ("det", "seg")
+    if task not in ("det", "seg"):
+        raise InputError(f"--task: must be det, seg or both, got {task!r}")
+    return (task,)
+
+
+def _spec(name: str, quick: bool, **fields):
+    from mjpbench.sweep.spec import Budget, MeasureOptions, SweepSpec
+
+    budget = Budget(**QUICK_BUDGET) if quick else Budget()
+    measure = MeasureOptions(samples=1, repeats=3) if quick else MeasureOptions()
+    return SweepSpec(name=f"{name}-quick" if quick else name, budget=budget, measure=measure, **fields)
+
+
+def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, quick: bool = False) -> None:
+    """Run a sweep with progress on stderr and a summary table on stdout."""
+    from mjpbench.sweep.runner import parse_shard, run_sweep
+
+    store = store or (QUICK_STORE if quick else DEFAULT_STORE)
+    shard_t = parse_shard(shard)
+    err = Console(stderr=True)
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  TextColumn("{task.fields[info]}"), console=err) as progress:
+        grid = progress.add_task(f"sweep {spec.name}", total=len(spec.runs()[shard_t[0]:: shard_t[1]]), info="")
+        stage_bar: dict[str, int] = {}
+
+        def on_event(event) -> None:
+            if event.kind in ("skip", "done", "failed"):
+                progress.advance(grid)
+            if event.kind == "start":
+                progress.update(grid, info=event.run_id)
+            elif event.kind == "failed":
+                progress.console.print(f"[red]failed[/red] {event.run_id}: {event.row.get('error')}")
+
+        def on_train(event) -> None:
+            if event.kind == "start":
+                for t in stage_bar.values():
+                    progress.remove_task(t)
+                stage_bar.clear()
+                stage_bar["bar"] = progress.add_task(f"  stage {event.stage}", total=event.total, info="")
+            elif event.kind == "step" and "bar" in stage_bar:
+                terms = " ".join(f"{k}={v:.3g}" for k, v in event.losses.items())
+                progress.update(stage_bar["bar"], completed=event.step, info=f"{terms} {event.its_per_s:.2f} it/s")
+
+        summary = run_sweep(spec, store, work, jobs=jobs, shard=shard_t, on_event=on_event,
+                            on_train_event=on_train if jobs == 1 else None)
+    _print_summary(spec, store, summary)
+    if summary.failed:
+        raise typer.Exit(1)
+
+
+def _print_summary(spec, store: Path, summary) -> None:
+    from mjpbench.store import load_rows
+
+    console = Console(highlight=False)
+    frame = load_rows(store)
+    ids = {k.run_id for k in spec.runs()}
+    frame = frame[frame["run_id"].isin(ids)] if not frame.empty else frame
+    table = Table(title=f"sweep {spec.name}: {summary.done} run, {summary.skipped} already done, {summary.failed} failed", title_justify="left")
+    for col in ("task", "method", "ratio", "views", "status", "GFLOPs (MACs)", "latency ms", "mAP / mIoU", "drop vox/tok"):
+        table.add_column(col)
+    for _, r in frame.iterrows():
+        metric = r.get("metric.mAP") if r["task"] == "det" else r.get("metric.mIoU")
+        table.add_row(
+            r["task"], r["method"], f"{r['ratio']:.2f}", str(r["views"]), r["status"],
+            _fmt(r.get("gflops"), ".2f"), _fmt(r.get("latency_ms_median"), ".1f"), _fmt(metric, ".4f"),
+            f"{_fmt(r.get('ratio_realized_voxels'), '.2f')}/{_fmt(r.get('ratio_realized_tokens'), '.2f')}",
+        )
+    console.print(table)
+    console.print(f"rows in {store}")
+
+
+def _fmt(value, spec: str) -> str:
+    try:
+        if value is None or value != value:  # NaN
+            return "-"
+        return format(float(value), spec)
+    except (TypeError, ValueError):
+        return "-"
+
+
+@sweep_app.command("ratio")
+def sweep_ratio(
+    start: float = typer.Option(0.0, "--from", help="First ratio."),
+    stop: float = typer.Option(0.6, "--to", help="Last ratio (inclusive)."),
+    step: float = typer.Option(0.1, "--step", help="Ratio step."),
+    task: str = typer.Option("det", "--task", help="det, seg or both."),
+    preset: str = PresetOpt,
+    method: str = typer.Option("mjp", "--method", help="Pruning method (see `mjpbench methods`)."),
+    views: int = typer.Option(1, "--views", help="Predictor views."),
+    seeds: str = SeedOpt,
+    store: Path = StoreOpt,
+    work: Path = WorkOpt,
+    jobs: int = JobsOpt,
+    shard: str = ShardOpt,
+    quick: bool = QuickOpt,
+) -> None:
+    """The cropping-ratio ablation (the paper's ratio figure): one run per ratio."""
+    from mjpbench.sweep.spec import ratio_range
+
+    if not 0.0 <= start < 1.0:
+        raise InputError(f"--from: must be in [0, 1), got {start}")
+    if not 0.0 <= stop < 1.0:
+        raise InputError(f"--to: must be in [0, 1), got {stop}")
+    if start > stop:
+        raise InputError(f"--from ({start}) is above --to ({stop})")
+    ratios = ratio_range(start, stop, 0.3 if quick and step < 0.3 else step, where="--step")
+    spec = _spec("ratio", quick, preset=preset, tasks=_tasks(task), methods=(method,), ratios=ratios,
+                 views=(views,), seeds=_ints(seeds, "--seeds"))
+    execute(spec, store, work, jobs, shard, quick)
+
+
+@sweep_app.command("views")
+def sweep_views(
+    views: str = typer.Option("1,2,4,6", "--views", help="Comma-separated view counts (1..6)."),
+    ratio: float = typer.Option(0.5, "--ratio", help="Drop ratio for every run (the paper: 0.5)."),
+    task: str = typer.Option("det", "--task", help="det, seg or both."),
+    preset: str = PresetOpt,
+    seeds: str = SeedOpt,
+    store: Path = StoreOpt,
+    work: Path = WorkOpt,
+    jobs: int = JobsOpt,
+    shard: str = ShardOpt,
+    quick: bool = QuickOpt,
+) -> None:
+    """The number-of-views ablation (the paper's views figure)."""
+    spec = _spec("views", quick, preset=preset, tasks=_tasks(task), methods=("mjp",), ratios=(ratio,),
+                 views=_ints(views, "--views"), seeds=_ints(seeds, "--seeds"))
+    execute(spec, store, work, jobs, shard, quick)
+
+
+@app.command("compare-methods")
+def compare_methods(
+    methods: str = typer.Option(None, "--methods", help="Comma-separated methods (default: every registered one)."),
+    ratio: float = typer.Option(0.5, "--ratio", help="The comparison ratio."),
+    task: str = typer.Option("both", "--task", help="det, seg or both."),
+    preset: str = PresetOpt,
+    seeds: str = SeedOpt,
+    store: Path = StoreOpt,
+    work: Path = WorkOpt,
+    jobs: int = JobsOpt,
+    shard: str = ShardOpt,
+    quick: bool = QuickOpt,
+) -> None:
+    """Table III: every method at the comparison ratio."""
+    from mjpbench.methods import METHODS
+
+    names = tuple(m.strip() for m in methods.split(",")) if methods else tuple(METHODS)
+    spec = _spec("methods", quick, preset=preset, tasks=_tasks(task), methods=names, ratios=(ratio,),
+                 views=(1,), seeds=_ints(seeds, "--seeds"))
+    execute(spec, store, work, jobs, shard, quick)
+
+
+@app.command("run")
+def run_spec(
+    spec_path: Path = typer.Argument(..., help="A sweep spec, e.g. sweeps/ratio.toml."),
+    store: Path = StoreOpt,
+    work: Path = WorkOpt,
+    jobs: int = JobsOpt,
+    shard: str = ShardOpt,
+) -> None:
+    """Run any grid from a TOML spec (see `mjpbench.sweep.spec` for the format)."""
+    from mjpbench.sweep.spec import load_spec
+
+    execute(load_spec(spec_path), store, work, jobs, shard)
+
+
+@app.command("methods")
+def list_methods() -> None:
+    """List the registered pruning methods."""
+    from mjpbench.methods import METHODS
+
+    table = Table(title="pruning methods", title_justify="left")
+    table.add_column("name")
+    table.add_column("kind")
+    table.add_column("what it does")
+    for m in METHODS.values():
+        table.add_row(m.name, m.kind, m.summary)
+    Console(highlight=False).print(table)
+
+
+app.add_typer(results_app, name="results")
+
+
+@results_app.command("merge")
+def results_merge(
+    sources: list[Path] = typer.Argument(..., help="Stores to merge (e.g. one per shard)."),
+    into: Path = typer.Option(DEFAULT_STORE, "--into", help="Target store."),
+) -> None:
+    """Join stores written by shards on several machines into one."""
+    from mjpbench.store import merge_stores
+
+    counts = merge_stores(sources, into)
+    typer.echo(f"{counts['copied']} rows copied; {into} holds {counts['rows']} rows")
+
+
+@results_app.command("list")
+def results_list(store: Path = typer.Option(DEFAULT_STORE, "--store", help="Results store.")) -> None:
+    """One line per stored run."""
+    from mjpbench.store import load_rows
+
+    frame = load_rows(store)
+    cols = [c for c in ("run_id", "status", "gflops", "metric.mAP", "metric.mIoU", "error") if c in frame.columns]
+    Console(highlight=False).print(frame[cols].to_string(index=False) if not frame.empty else f"{store}: no rows")

@@ -1,0 +1,86 @@
+"""`Pruner`: what every pruning method provides, and the registry that names them."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+
+from mjpbench.data.sample import Sample
+from mjpbench.errors import InputError
+from mjpbench.model.mjp_model import MJPModel
+from mjpbench.presets import Preset
+from mjpbench.train.distributed import DistInfo
+
+
+@dataclass
+class RunContext:
+    """Everything a method needs to produce its pruned model for one run."""
+
+    preset: Preset
+    task: str
+    ratio: float
+    views: int
+    seed: int
+    selection: str
+    run_dir: Path
+    anchors: Path
+    train_data: Sequence[Sample]
+    val_data: Sequence[Sample]
+    device: torch.device = torch.device("cpu")
+    dist: DistInfo = field(default_factory=DistInfo)
+    on_event: Callable[[Any], None] | None = None
+
+
+@dataclass
+class PrunedModel:
+    """A trained model and the forward that evaluates it (passed to `MJPModel.forward`)."""
+
+    model: MJPModel
+    ratio: float
+    mode: str  # "off" (nothing pruned) or "hard" (inference path)
+    selection: str = "topk"
+    knob: float | None = None  # the method's own setting, when it differs from the ratio
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+class Pruner(Protocol):
+    name: str
+    summary: str
+    kind: str  # "input" or "model"
+
+    def build(self, ctx: RunContext) -> PrunedModel: ...
+
+
+class MJPPruner:
+    """The paper's method: learned joint input pruning, four-stage training (`train_mjp`)."""
+
+    name = "mjp"
+    summary = "learned multi-modal joint input pruning (the paper): predictor + index multiplier, 4 stages"
+    kind = "input"
+
+    def build(self, ctx: RunContext) -> PrunedModel:
+        from mjpbench.train.trainer import TrainSpec, train_mjp
+
+        spec = TrainSpec(ctx.preset, ctx.task, ctx.ratio, ctx.views, ctx.seed, ctx.selection)
+        # r = 0 (top-k) prunes nothing: the run is the shared stage-1 anchor itself.
+        anchor_only = ctx.ratio == 0.0 and ctx.selection == "topk"
+        result = train_mjp(spec, ctx.run_dir, ctx.anchors, ctx.train_data, ctx.val_data, on_event=ctx.on_event,
+                           dist=ctx.dist, device=ctx.device, stop_after=1 if anchor_only else 4)
+        assert result.model is not None
+        model = result.model.eval()
+        mode = "off" if anchor_only else "hard"
+        return PrunedModel(model, ctx.ratio, mode, ctx.selection, info={"anchor": str(result.anchor)})
+
+
+METHODS: dict[str, Pruner] = {p.name: p for p in (MJPPruner(),)}
+
+
+def get_method(name: str) -> Pruner:
+    try:
+        return METHODS[name]
+    except KeyError:
+        raise InputError(f"method: unknown method {name!r} (choose from {', '.join(METHODS)})") from None

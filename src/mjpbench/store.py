@@ -1,0 +1,142 @@
+"""The results store: one tidy row per run (task, preset, method, ratio, views, seed).
+
+Layout: `<store>/rows/<run_id>.json`, one file per row, each written atomically, so a killed
+sweep leaves complete rows or none, shards running on several machines never write the same
+file, and merging stores is copying files. `load_rows` returns them as a pandas DataFrame in a
+fixed order; reports are pure functions of that frame.
+
+Row fields (flat, so a row is one line of a table):
+    run_id, status ("ok" | "failed"), error, task, preset, method, ratio, views, seed, selection,
+    knob (the method's own setting, e.g. a channel ratio), ratio_realized_voxels/_points/_tokens,
+    gflops (total, MACs), gflops.<module>, params, latency_ms_median, latency_ms_p90,
+    latency_ms.<module>, metric.<name> (mAP, NDS, mATE..mAAE, mIoU, iou.<class>, ap.<class>),
+    device, torch, git_sha, config_hash, seconds, finished_at
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from mjpbench.errors import InputError
+from mjpbench.fileio import atomic_write_text, dumps
+
+ROWS_DIR = "rows"
+KEY_COLUMNS: tuple[str, ...] = ("task", "preset", "method", "ratio", "views", "seed")
+FIRST_COLUMNS: tuple[str, ...] = ("run_id", "status", *KEY_COLUMNS, "selection", "knob")
+
+
+@dataclass(frozen=True)
+class RunKey:
+    """What names one run; equal keys are the same run (resume skips it when it is done)."""
+
+    task: str
+    preset: str
+    method: str
+    ratio: float
+    views: int
+    seed: int
+    variant: str = ""  # a hash of everything else the run depends on (options, budgets)
+
+    @property
+    def run_id(self) -> str:
+        base = f"{self.task}-{self.preset}-{self.method}-r{self.ratio:.2f}-v{self.views}-s{self.seed}"
+        return f"{base}-{self.variant}" if self.variant else base
+
+
+def check_writable(store: Path) -> Path:
+    """The store folder, created if needed; an `InputError` if it cannot be written."""
+    store = Path(store)
+    try:
+        (store / ROWS_DIR).mkdir(parents=True, exist_ok=True)
+        probe = store / ROWS_DIR / ".write-probe"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as err:
+        raise InputError(f"{store}: results folder is not writable ({err.strerror or err})") from None
+    return store
+
+
+def row_path(store: Path, run_id: str) -> Path:
+    return Path(store) / ROWS_DIR / f"{run_id}.json"
+
+
+def write_row(store: Path, row: dict[str, Any]) -> Path:
+    """Write (or replace) one row atomically."""
+    if "run_id" not in row:
+        raise ValueError("row has no run_id")
+    path = row_path(store, str(row["run_id"]))
+    atomic_write_text(path, dumps(row, indent=1) + "\n")
+    return path
+
+
+def read_row(path: Path) -> dict[str, Any]:
+    try:
+        row = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as err:
+        raise InputError(f"{path}: not a valid result row (JSON error at line {err.lineno})") from None
+    if not isinstance(row, dict) or "run_id" not in row:
+        raise InputError(f"{path}: not a result row (no run_id)")
+    return row
+
+
+def iter_rows(store: Path) -> Iterable[dict[str, Any]]:
+    folder = Path(store) / ROWS_DIR
+    if not folder.is_dir():
+        return
+    for path in sorted(folder.glob("*.json")):
+        yield read_row(path)
+
+
+def finished_ids(store: Path) -> set[str]:
+    """Run ids that completed successfully (a failed run is retried on resume)."""
+    return {r["run_id"] for r in iter_rows(store) if r.get("status") == "ok"}
+
+
+def rows_frame(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
+    """Rows as a DataFrame with a fixed column and row order (so reports are reproducible)."""
+    frame = pd.DataFrame(list(rows))
+    if frame.empty:
+        return pd.DataFrame(columns=list(FIRST_COLUMNS))
+    first = [c for c in FIRST_COLUMNS if c in frame.columns]
+    rest = sorted(c for c in frame.columns if c not in first)
+    frame = frame[first + rest]
+    order = [c for c in ("task", "preset", "method", "views", "ratio", "seed", "run_id") if c in frame.columns]
+    return frame.sort_values(order, kind="stable").reset_index(drop=True)
+
+
+def load_rows(store: Path) -> pd.DataFrame:
+    return rows_frame(iter_rows(store))
+
+
+def merge_stores(sources: Iterable[Path], target: Path) -> dict[str, int]:
+    """Copy every row of `sources` into `target`. A run present in several sources keeps its
+    successful row over a failed one (and the newest `finished_at` among equals)."""
+    check_writable(target)
+    best: dict[str, dict[str, Any]] = {r["run_id"]: r for r in iter_rows(target)}
+    copied = 0
+    for src in sources:
+        src = Path(src)
+        if not (src / ROWS_DIR).is_dir():
+            raise InputError(f"{src}: not a results store (no {ROWS_DIR}/ folder)")
+        for row in iter_rows(src):
+            old = best.get(row["run_id"])
+            if old is None or _rank(row) > _rank(old):
+                best[row["run_id"]] = row
+                write_row(target, row)
+                copied += 1
+    return {"rows": len(best), "copied": copied}
+
+
+def _rank(row: dict[str, Any]) -> tuple[int, str]:
+    return (1 if row.get("status") == "ok" else 0, str(row.get("finished_at", "")))
+
+
+def remove_store(store: Path) -> None:
+    shutil.rmtree(store, ignore_errors=True)

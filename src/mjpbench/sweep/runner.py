@@ -1,0 +1,230 @@
+"""Execute a sweep: every run of the grid becomes one row in the results store.
+
+Resumable: runs whose row says "ok" are skipped, so a killed sweep rerun loses nothing and
+repeats nothing; checkpoints are reused (the stage-1 anchor once per task, preset and seed). A
+failing run is recorded as a row with status "failed" and its error, and the sweep goes on.
+`jobs` > 1 runs points in parallel processes on one machine (anchors first, since runs share
+them); `shard` = (i, n) takes every n-th run from the i-th, so machines can split a grid into
+stores of their own that `merge_stores` joins.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import subprocess
+import time
+import traceback
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from mjpbench import store as result_store
+from mjpbench.errors import InputError
+from mjpbench.store import RunKey
+from mjpbench.sweep.spec import SweepSpec
+
+
+@dataclass
+class SweepEvent:
+    kind: str  # "skip" | "start" | "done" | "failed"
+    run_id: str
+    index: int
+    total: int
+    row: dict[str, Any] | None = None
+
+
+@dataclass
+class SweepSummary:
+    total: int
+    skipped: int
+    done: int
+    failed: int
+    rows: list[dict[str, Any]] = field(default_factory=list)
+
+
+def parse_shard(text: str | None) -> tuple[int, int]:
+    """"i/n" → (i, n) with 0 ≤ i < n."""
+    if text is None:
+        return (0, 1)
+    try:
+        i, n = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise InputError(f"--shard: expected i/n (e.g. 0/4), got {text!r}") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise InputError(f"--shard: need 0 <= i < n, got {text!r}")
+    return (i, n)
+
+
+def git_sha() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=Path(__file__).parent,
+                             capture_output=True, text=True, timeout=5)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _datasets(spec: SweepSpec, seed: int, cache: Path):
+    from mjpbench.data.dataset import SceneDataset
+
+    preset = spec.preset_obj()
+    if spec.train_data is not None:
+        train = SceneDataset.from_dataroot(spec.train_data, preset, split="train")
+        val = SceneDataset.from_dataroot(spec.val_data or spec.train_data, preset, split="val")
+    else:
+        train = SceneDataset.synthetic(preset, seed, "train", preset.train.train_samples, cache_dir=cache)
+        val = SceneDataset.synthetic(preset, seed, "val", preset.train.val_samples, cache_dir=cache)
+    return train, val
+
+
+def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callable[[Any], None] | None = None) -> dict[str, Any]:
+    """Train/build, evaluate and measure one run; return its row (status "ok")."""
+    from mjpbench.evaluation import evaluate_model
+    from mjpbench.measure.latency import device_name
+    from mjpbench.measure.run import measure_model
+    from mjpbench.methods import get_method
+    from mjpbench.methods.registry import RunContext
+
+    started = time.perf_counter()
+    preset = spec.preset_obj()
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    train_set, val_set = _datasets(spec, key.seed, work / "cache")
+    ctx = RunContext(preset=preset, task=key.task, ratio=key.ratio, views=key.views, seed=key.seed,
+                     selection=spec.selection, run_dir=work / "runs" / key.run_id, anchors=work / "anchors",
+                     train_data=train_set, val_data=val_set, device=device, on_event=on_train_event)
+    pruned = get_method(key.method).build(ctx)
+    report = evaluate_model(pruned.model, val_set, ratio=pruned.ratio, mode=pruned.mode,
+                            selection=pruned.selection, device=device)
+    measured = [val_set[i] for i in range(min(spec.measure.samples, len(val_set)))]
+    m = measure_model(preset, key.task, pruned.ratio if pruned.mode != "off" else 0.0, views=key.views,
+                      threshold=pruned.selection == "threshold", repeats=spec.measure.repeats,
+                      model=pruned.model, loaded=measured, device=str(device))
+    row: dict[str, Any] = {
+        "run_id": key.run_id, "status": "ok", "error": None, "sweep": spec.name,
+        "task": key.task, "preset": key.preset, "method": key.method, "ratio": key.ratio,
+        "views": key.views, "seed": key.seed, "selection": spec.selection, "knob": pruned.knob,
+        "ratio_realized_voxels": report.drop["voxels"], "ratio_realized_points": report.drop["points"],
+        "ratio_realized_tokens": report.drop["tokens"],
+        "gflops": m.flops.gflops, "params": m.params.get("total"),
+        "flops_counter": m.flops.counter, "flops_unsupported_ops": ",".join(sorted(m.flops.unsupported_ops)),
+        "device": device_name(device), "torch": torch.__version__, "git_sha": git_sha(),
+        "config_hash": key.variant, "eval_samples": report.samples,
+    }
+    for module, macs in m.flops.by_module.items():
+        row[f"gflops.{module}"] = macs / 1e9
+    if m.latency is not None:
+        row["latency_ms_median"] = m.latency.median_ms
+        row["latency_ms_p90"] = m.latency.p90_ms
+        for module, ms in m.latency.by_module_median_ms.items():
+            row[f"latency_ms.{module}"] = ms
+    row.update(_metric_columns(report.metrics))
+    row["seconds"] = round(time.perf_counter() - started, 1)
+    row["finished_at"] = _now()
+    return row
+
+
+def _metric_columns(metrics: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for name, value in metrics.items():
+        if name == "per_class":
+            for cls, errs in value.items():
+                for err_name, v in errs.items():
+                    out[f"metric.{err_name}.{cls}"] = v
+        elif name == "per_class_IoU":
+            for cls, v in value.items():
+                out[f"metric.iou.{cls}"] = v
+        else:
+            out[f"metric.{name}"] = value
+    return out
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def failed_row(key: RunKey, spec: SweepSpec, error: BaseException) -> dict[str, Any]:
+    last = traceback.format_exception_only(type(error), error)[-1].strip()
+    return {"run_id": key.run_id, "status": "failed", "error": last, "sweep": spec.name, "task": key.task,
+            "preset": key.preset, "method": key.method, "ratio": key.ratio, "views": key.views, "seed": key.seed,
+            "selection": spec.selection, "config_hash": key.variant, "git_sha": git_sha(), "torch": torch.__version__,
+            "finished_at": _now()}
+
+
+def _run_and_store(spec: SweepSpec, key: RunKey, store: Path, work: Path, threads: int | None) -> dict[str, Any]:
+    if threads:
+        torch.set_num_threads(threads)
+    try:
+        row = execute_run(spec, key, work)
+    except Exception as err:  # noqa: BLE001 - a failed run is a row, and the sweep goes on
+        row = failed_row(key, spec, err)
+    result_store.write_row(store, row)
+    return row
+
+
+def run_sweep(
+    spec: SweepSpec,
+    store: Path,
+    work: Path,
+    jobs: int = 1,
+    shard: tuple[int, int] = (0, 1),
+    on_event: Callable[[SweepEvent], None] | None = None,
+    on_train_event: Callable[[Any], None] | None = None,
+) -> SweepSummary:
+    """Run (or resume) the sweep's share of runs; rows go to `store`, checkpoints under `work`."""
+    on_event = on_event or (lambda _e: None)
+    if jobs < 1:
+        raise InputError(f"--jobs: must be at least 1, got {jobs}")
+    store = result_store.check_writable(store)
+    keys = spec.runs()[shard[0] :: shard[1]]
+    done_ids = result_store.finished_ids(store)
+    todo = [k for k in keys if k.run_id not in done_ids]
+    summary = SweepSummary(total=len(keys), skipped=len(keys) - len(todo), done=0, failed=0)
+    for i, k in enumerate(keys):
+        if k.run_id in done_ids:
+            on_event(SweepEvent("skip", k.run_id, i, len(keys)))
+
+    def record(row: dict[str, Any], index: int) -> None:
+        summary.rows.append(row)
+        if row["status"] == "ok":
+            summary.done += 1
+        else:
+            summary.failed += 1
+        on_event(SweepEvent("done" if row["status"] == "ok" else "failed", row["run_id"], index, len(keys), row))
+
+    index_of = {k.run_id: i for i, k in enumerate(keys)}
+    if jobs == 1:
+        for k in todo:
+            on_event(SweepEvent("start", k.run_id, index_of[k.run_id], len(keys)))
+            try:
+                row = execute_run(spec, k, work, on_train_event)
+            except Exception as err:  # noqa: BLE001 - recorded as a failed row
+                row = failed_row(k, spec, err)
+            result_store.write_row(store, row)
+            record(row, index_of[k.run_id])
+        return summary
+
+    # Parallel: the runs that share an anchor must not train it twice at once, so the first run
+    # of each (task, seed) goes in a first wave and everything else after it.
+    first_wave: list[RunKey] = []
+    seen: set[tuple[str, int]] = set()
+    for k in todo:
+        if (k.task, k.seed) not in seen:
+            seen.add((k.task, k.seed))
+            first_wave.append(k)
+    second_wave = [k for k in todo if k not in first_wave]
+    threads = max(1, (os.cpu_count() or 1) // jobs)
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        for wave in (first_wave, second_wave):
+            futures = {}
+            for k in wave:
+                on_event(SweepEvent("start", k.run_id, index_of[k.run_id], len(keys)))
+                futures[pool.submit(_run_and_store, spec, k, store, work, threads)] = k
+            for fut in as_completed(futures):
+                record(fut.result(), index_of[futures[fut].run_id])
+    return summary

@@ -1,0 +1,250 @@
+"""Sweep specs: a grid of runs, from a TOML file (`mjpbench run sweeps/NAME.toml`) or built by
+the `sweep` commands. Validation names the file and field at fault.
+
+```toml
+name = "ratio"            # required
+preset = "small"          # small | paper | tiny
+tasks = ["det"]           # det, seg
+methods = ["mjp"]
+views = [1]
+seeds = [0]
+selection = "topk"        # or "threshold"
+ratios = [0.0, 0.3, 0.5]  # or a range table:  [ratio]  from = 0.0  to = 0.6  step = 0.1
+
+[budget]                  # optional: override the preset's training budget
+iters = [600, 150, 150, 150]
+train_samples = 400
+val_samples = 50
+
+[measure]                 # optional
+samples = 2               # samples averaged for GFLOPs
+repeats = 10              # latency repeats after warm-up
+
+[data]                    # optional: nuScenes-format dataroots instead of synthetic scenes
+train = "/data/nuscenes"
+val = "/data/nuscenes"
+```
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from mjpbench.config_hash import config_hash
+from mjpbench.data.classes import PREDICTOR_VIEW_ORDER
+from mjpbench.errors import InputError
+from mjpbench.presets import PRESETS, Preset, get_preset
+from mjpbench.store import RunKey
+
+TASKS = ("det", "seg")
+SELECTIONS = ("topk", "threshold")
+
+
+def known_methods() -> tuple[str, ...]:
+    from mjpbench.methods import METHODS
+
+    return tuple(METHODS)
+
+
+@dataclass(frozen=True)
+class Budget:
+    iters: tuple[int, int, int, int] | None = None
+    train_samples: int | None = None
+    val_samples: int | None = None
+
+
+@dataclass(frozen=True)
+class MeasureOptions:
+    samples: int = 2
+    repeats: int = 10
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    name: str
+    preset: str = "small"
+    tasks: tuple[str, ...] = ("det",)
+    methods: tuple[str, ...] = ("mjp",)
+    ratios: tuple[float, ...] = (0.5,)
+    views: tuple[int, ...] = (1,)
+    seeds: tuple[int, ...] = (0,)
+    selection: str = "topk"
+    budget: Budget = field(default_factory=Budget)
+    measure: MeasureOptions = field(default_factory=MeasureOptions)
+    train_data: str | None = None
+    val_data: str | None = None
+
+    def __post_init__(self) -> None:
+        validate(self, source="sweep")
+
+    def preset_obj(self) -> Preset:
+        """The preset with this sweep's budget overrides applied."""
+        p = get_preset(self.preset)
+        t = p.train
+        if self.budget.iters is not None:
+            t = replace(t, stage_iters=self.budget.iters)
+        if self.budget.train_samples is not None:
+            t = replace(t, train_samples=self.budget.train_samples)
+        if self.budget.val_samples is not None:
+            t = replace(t, val_samples=self.budget.val_samples)
+        return replace(p, train=t)
+
+    @property
+    def variant(self) -> str:
+        """Hash of what, besides the run key, a run's result depends on."""
+        return config_hash({"preset": self.preset_obj(), "selection": self.selection, "measure": self.measure,
+                            "data": (self.train_data, self.val_data)}, length=8)
+
+    def runs(self) -> list[RunKey]:
+        """The grid in a fixed order: task, method, views, ratio, seed."""
+        return [
+            RunKey(task, self.preset, method, ratio, views, seed, self.variant)
+            for task in self.tasks
+            for method in self.methods
+            for views in self.views
+            for ratio in self.ratios
+            for seed in self.seeds
+        ]
+
+
+def ratio_range(start: float, stop: float, step: float, where: str = "ratio") -> tuple[float, ...]:
+    """Inclusive range start..stop by step, rounded to 1e-6 (no float drift in run ids)."""
+    if not step > 0:
+        raise InputError(f"{where}.step: must be positive, got {step}")
+    if start > stop:
+        raise InputError(f"{where}: from ({start}) is above to ({stop})")
+    n = int(math.floor((stop - start) / step + 1e-9)) + 1
+    return tuple(round(start + i * step, 6) for i in range(n))
+
+
+def validate(spec: SweepSpec, source: str) -> None:
+    def bad(fieldname: str, message: str) -> InputError:
+        return InputError(f"{source}: {fieldname}: {message}")
+
+    if not spec.name or not isinstance(spec.name, str):
+        raise bad("name", "must be a non-empty string")
+    if spec.preset not in PRESETS:
+        raise bad("preset", f"unknown preset {spec.preset!r} (choose from {', '.join(PRESETS)})")
+    for name, values in (("tasks", spec.tasks), ("methods", spec.methods), ("ratios", spec.ratios),
+                         ("views", spec.views), ("seeds", spec.seeds)):
+        if not values:
+            raise bad(name, "must not be empty")
+        if len(set(values)) != len(values):
+            raise bad(name, f"has duplicates: {list(values)}")
+    for t in spec.tasks:
+        if t not in TASKS:
+            raise bad("tasks", f"unknown task {t!r} (choose from {', '.join(TASKS)})")
+    methods = known_methods()
+    for m in spec.methods:
+        if m not in methods:
+            raise bad("methods", f"unknown method {m!r} (choose from {', '.join(methods)})")
+    for r in spec.ratios:
+        if not isinstance(r, (int, float)) or isinstance(r, bool) or not 0.0 <= r < 1.0:
+            raise bad("ratios", f"each ratio must be in [0, 1), got {r!r}")
+    for v in spec.views:
+        if not isinstance(v, int) or isinstance(v, bool) or not 1 <= v <= len(PREDICTOR_VIEW_ORDER):
+            raise bad("views", f"each view count must be an integer in 1..6, got {v!r}")
+    for s in spec.seeds:
+        if not isinstance(s, int) or isinstance(s, bool) or s < 0:
+            raise bad("seeds", f"each seed must be a non-negative integer, got {s!r}")
+    if spec.selection not in SELECTIONS:
+        raise bad("selection", f"must be 'topk' or 'threshold', got {spec.selection!r}")
+    b = spec.budget
+    if b.iters is not None and (len(b.iters) != 4 or any(not isinstance(i, int) or i < 1 for i in b.iters)):
+        raise bad("budget.iters", f"must be four positive integers (stages 1..4), got {list(b.iters)}")
+    for name in ("train_samples", "val_samples"):
+        v = getattr(b, name)
+        if v is not None and (not isinstance(v, int) or v < 1):
+            raise bad(f"budget.{name}", f"must be a positive integer, got {v!r}")
+    m = spec.measure
+    if not isinstance(m.samples, int) or m.samples < 1:
+        raise bad("measure.samples", f"must be a positive integer, got {m.samples!r}")
+    if not isinstance(m.repeats, int) or m.repeats < 1:
+        raise bad("measure.repeats", f"must be a positive integer, got {m.repeats!r}")
+
+
+_TOP_KEYS = {"name", "preset", "tasks", "methods", "ratios", "ratio", "views", "seeds", "selection", "budget", "measure", "data", "description"}
+_TABLE_KEYS = {"budget": {"iters", "train_samples", "val_samples"}, "measure": {"samples", "repeats"},
+               "ratio": {"from", "to", "step"}, "data": {"train", "val"}}
+
+
+def _list(doc: dict[str, Any], key: str, default: tuple, source: str) -> tuple:
+    if key not in doc:
+        return default
+    value = doc[key]
+    if not isinstance(value, list):
+        raise InputError(f"{source}: {key}: must be a list, got {type(value).__name__}")
+    return tuple(value)
+
+
+def parse_spec(doc: dict[str, Any], source: str) -> SweepSpec:
+    """A `SweepSpec` from a parsed TOML document; errors name `source` and the field."""
+    unknown = sorted(set(doc) - _TOP_KEYS)
+    if unknown:
+        raise InputError(f"{source}: {unknown[0]}: unknown field (known: {', '.join(sorted(_TOP_KEYS))})")
+    for table, keys in _TABLE_KEYS.items():
+        if table in doc:
+            if not isinstance(doc[table], dict):
+                raise InputError(f"{source}: {table}: must be a table")
+            extra = sorted(set(doc[table]) - keys)
+            if extra:
+                raise InputError(f"{source}: {table}.{extra[0]}: unknown field (known: {', '.join(sorted(keys))})")
+    if "name" not in doc:
+        raise InputError(f"{source}: name: missing")
+    if "ratios" in doc and "ratio" in doc:
+        raise InputError(f"{source}: ratio: give either 'ratios' or a [ratio] range, not both")
+    if "ratio" in doc:
+        r = doc["ratio"]
+        for k in ("from", "to"):
+            if k not in r:
+                raise InputError(f"{source}: ratio.{k}: missing")
+        ratios = ratio_range(float(r["from"]), float(r["to"]), float(r.get("step", 0.1)), where=f"{source}: ratio")
+    else:
+        ratios = _list(doc, "ratios", (0.5,), source)
+    budget_doc = doc.get("budget", {})
+    iters = budget_doc.get("iters")
+    budget = Budget(
+        iters=None if iters is None else tuple(iters),
+        train_samples=budget_doc.get("train_samples"),
+        val_samples=budget_doc.get("val_samples"),
+    )
+    measure_doc = doc.get("measure", {})
+    measure = MeasureOptions(samples=measure_doc.get("samples", 2), repeats=measure_doc.get("repeats", 10))
+    data = doc.get("data", {})
+    try:
+        return SweepSpec(
+            name=doc["name"],
+            preset=doc.get("preset", "small"),
+            tasks=_list(doc, "tasks", ("det",), source),
+            methods=_list(doc, "methods", ("mjp",), source),
+            ratios=ratios,
+            views=_list(doc, "views", (1,), source),
+            seeds=_list(doc, "seeds", (0,), source),
+            selection=doc.get("selection", "topk"),
+            budget=budget,
+            measure=measure,
+            train_data=data.get("train"),
+            val_data=data.get("val"),
+        )
+    except InputError as err:
+        # __post_init__ reports "sweep: field: ..."; name the file instead.
+        raise InputError(str(err).replace("sweep:", f"{source}:", 1)) from None
+
+
+def load_spec(path: Path) -> SweepSpec:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such sweep spec") from None
+    except OSError as err:
+        raise InputError(f"{path}: cannot read ({err.strerror})") from None
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise InputError(f"{path}: malformed TOML ({err})") from None
+    return parse_spec(doc, str(path))
