@@ -23,6 +23,10 @@ repeats = 10              # latency repeats after warm-up
 [data]                    # optional: nuScenes-format dataroots instead of synthetic scenes
 train = "/data/nuscenes"
 val = "/data/nuscenes"
+
+[[grid]]                  # optional, repeatable: the runs are the union of these sub-grids, each
+ratios = [0.5]            # taking tasks/methods/ratios/views/seeds from the top level unless it
+views = [1, 2, 4, 6]      # sets them (e.g. a ratio sweep at 1 view plus a views sweep at r = 0.5)
 ```
 """
 
@@ -64,6 +68,17 @@ class MeasureOptions:
 
 
 @dataclass(frozen=True)
+class Grid:
+    """One product grid of runs."""
+
+    tasks: tuple[str, ...]
+    methods: tuple[str, ...]
+    ratios: tuple[float, ...]
+    views: tuple[int, ...]
+    seeds: tuple[int, ...]
+
+
+@dataclass(frozen=True)
 class SweepSpec:
     name: str
     preset: str = "small"
@@ -77,6 +92,7 @@ class SweepSpec:
     measure: MeasureOptions = field(default_factory=MeasureOptions)
     train_data: str | None = None
     val_data: str | None = None
+    grids: tuple[Grid, ...] = ()  # empty: the one grid of the fields above
 
     def __post_init__(self) -> None:
         validate(self, source="sweep")
@@ -99,16 +115,22 @@ class SweepSpec:
         return config_hash({"preset": self.preset_obj(), "selection": self.selection, "measure": self.measure,
                             "data": (self.train_data, self.val_data)}, length=8)
 
+    def all_grids(self) -> tuple[Grid, ...]:
+        return self.grids or (Grid(self.tasks, self.methods, self.ratios, self.views, self.seeds),)
+
     def runs(self) -> list[RunKey]:
-        """The grid in a fixed order: task, method, views, ratio, seed."""
-        return [
-            RunKey(task, self.preset, method, ratio, views, seed, self.variant)
-            for task in self.tasks
-            for method in self.methods
-            for views in self.views
-            for ratio in self.ratios
-            for seed in self.seeds
-        ]
+        """Every run once, in a fixed order: per grid, task, method, views, ratio, seed."""
+        variant = self.variant
+        keys: dict[str, RunKey] = {}
+        for g in self.all_grids():
+            for task in g.tasks:
+                for method in g.methods:
+                    for views in g.views:
+                        for ratio in g.ratios:
+                            for seed in g.seeds:
+                                key = RunKey(task, self.preset, method, float(ratio), views, seed, variant)
+                                keys.setdefault(key.run_id, key)
+        return list(keys.values())
 
 
 def ratio_range(start: float, stop: float, step: float, where: str = "ratio") -> tuple[float, ...]:
@@ -129,6 +151,15 @@ def validate(spec: SweepSpec, source: str) -> None:
         raise bad("name", "must be a non-empty string")
     if spec.preset not in PRESETS:
         raise bad("preset", f"unknown preset {spec.preset!r} (choose from {', '.join(PRESETS)})")
+    for i, g in enumerate(spec.all_grids()):
+        _validate_grid(g, source if not spec.grids else f"{source}: grid[{i}]")
+    _validate_rest(spec, source)
+
+
+def _validate_grid(spec: Grid, source: str) -> None:
+    def bad(fieldname: str, message: str) -> InputError:
+        return InputError(f"{source}: {fieldname}: {message}")
+
     for name, values in (("tasks", spec.tasks), ("methods", spec.methods), ("ratios", spec.ratios),
                          ("views", spec.views), ("seeds", spec.seeds)):
         if not values:
@@ -151,6 +182,12 @@ def validate(spec: SweepSpec, source: str) -> None:
     for s in spec.seeds:
         if not isinstance(s, int) or isinstance(s, bool) or s < 0:
             raise bad("seeds", f"each seed must be a non-negative integer, got {s!r}")
+
+
+def _validate_rest(spec: SweepSpec, source: str) -> None:
+    def bad(fieldname: str, message: str) -> InputError:
+        return InputError(f"{source}: {fieldname}: {message}")
+
     if spec.selection not in SELECTIONS:
         raise bad("selection", f"must be 'topk' or 'threshold', got {spec.selection!r}")
     b = spec.budget
@@ -167,7 +204,9 @@ def validate(spec: SweepSpec, source: str) -> None:
         raise bad("measure.repeats", f"must be a positive integer, got {m.repeats!r}")
 
 
-_TOP_KEYS = {"name", "preset", "tasks", "methods", "ratios", "ratio", "views", "seeds", "selection", "budget", "measure", "data", "description"}
+_TOP_KEYS = {"name", "preset", "tasks", "methods", "ratios", "ratio", "views", "seeds", "selection", "budget", "measure",
+             "data", "description", "grid"}
+_GRID_KEYS = {"tasks", "methods", "ratios", "ratio", "views", "seeds"}
 _TABLE_KEYS = {"budget": {"iters", "train_samples", "val_samples"}, "measure": {"samples", "repeats"},
                "ratio": {"from", "to", "step"}, "data": {"train", "val"}}
 
@@ -187,7 +226,7 @@ def parse_spec(doc: dict[str, Any], source: str) -> SweepSpec:
     if unknown:
         raise InputError(f"{source}: {unknown[0]}: unknown field (known: {', '.join(sorted(_TOP_KEYS))})")
     for table, keys in _TABLE_KEYS.items():
-        if table in doc:
+        if table in doc and table != "ratio":
             if not isinstance(doc[table], dict):
                 raise InputError(f"{source}: {table}: must be a table")
             extra = sorted(set(doc[table]) - keys)
@@ -195,16 +234,24 @@ def parse_spec(doc: dict[str, Any], source: str) -> SweepSpec:
                 raise InputError(f"{source}: {table}.{extra[0]}: unknown field (known: {', '.join(sorted(keys))})")
     if "name" not in doc:
         raise InputError(f"{source}: name: missing")
-    if "ratios" in doc and "ratio" in doc:
-        raise InputError(f"{source}: ratio: give either 'ratios' or a [ratio] range, not both")
-    if "ratio" in doc:
-        r = doc["ratio"]
-        for k in ("from", "to"):
-            if k not in r:
-                raise InputError(f"{source}: ratio.{k}: missing")
-        ratios = ratio_range(float(r["from"]), float(r["to"]), float(r.get("step", 0.1)), where=f"{source}: ratio")
-    else:
-        ratios = _list(doc, "ratios", (0.5,), source)
+    ratios = _ratios(doc, (0.5,), source)
+    tasks = _list(doc, "tasks", ("det",), source)
+    methods = _list(doc, "methods", ("mjp",), source)
+    views = _list(doc, "views", (1,), source)
+    seeds = _list(doc, "seeds", (0,), source)
+    grids = []
+    grid_docs = doc.get("grid", [])
+    if not isinstance(grid_docs, list) or not all(isinstance(g, dict) for g in grid_docs):
+        raise InputError(f"{source}: grid: must be an array of tables ([[grid]])")
+    for i, g in enumerate(grid_docs):
+        where = f"{source}: grid[{i}]"
+        extra = sorted(set(g) - _GRID_KEYS)
+        if extra:
+            raise InputError(f"{where}.{extra[0]}: unknown field (known: {', '.join(sorted(_GRID_KEYS))})")
+        grids.append(Grid(
+            tasks=_list(g, "tasks", tasks, where), methods=_list(g, "methods", methods, where),
+            ratios=_ratios(g, ratios, where), views=_list(g, "views", views, where), seeds=_list(g, "seeds", seeds, where),
+        ))
     budget_doc = doc.get("budget", {})
     iters = budget_doc.get("iters")
     budget = Budget(
@@ -219,11 +266,12 @@ def parse_spec(doc: dict[str, Any], source: str) -> SweepSpec:
         return SweepSpec(
             name=doc["name"],
             preset=doc.get("preset", "small"),
-            tasks=_list(doc, "tasks", ("det",), source),
-            methods=_list(doc, "methods", ("mjp",), source),
+            tasks=tasks,
+            methods=methods,
             ratios=ratios,
-            views=_list(doc, "views", (1,), source),
-            seeds=_list(doc, "seeds", (0,), source),
+            views=views,
+            seeds=seeds,
+            grids=tuple(grids),
             selection=doc.get("selection", "topk"),
             budget=budget,
             measure=measure,
@@ -233,6 +281,25 @@ def parse_spec(doc: dict[str, Any], source: str) -> SweepSpec:
     except InputError as err:
         # __post_init__ reports "sweep: field: ..."; name the file instead.
         raise InputError(str(err).replace("sweep:", f"{source}:", 1)) from None
+
+
+def _ratios(doc: dict[str, Any], default: tuple, source: str) -> tuple:
+    if "ratios" in doc and "ratio" in doc:
+        raise InputError(f"{source}: ratio: give either 'ratios' or a [ratio] range, not both")
+    if "ratio" not in doc:
+        return _list(doc, "ratios", default, source)
+    r = doc["ratio"]
+    if not isinstance(r, dict):
+        raise InputError(f"{source}: ratio: must be a table with from, to, step")
+    extra = sorted(set(r) - _TABLE_KEYS["ratio"])
+    if extra:
+        raise InputError(f"{source}: ratio.{extra[0]}: unknown field (known: from, step, to)")
+    for k in ("from", "to"):
+        if k not in r:
+            raise InputError(f"{source}: ratio.{k}: missing")
+        if not isinstance(r[k], (int, float)) or isinstance(r[k], bool):
+            raise InputError(f"{source}: ratio.{k}: must be a number, got {r[k]!r}")
+    return ratio_range(float(r["from"]), float(r["to"]), float(r.get("step", 0.1)), where=f"{source}: ratio")
 
 
 def load_spec(path: Path) -> SweepSpec:

@@ -1,0 +1,86 @@
+from pathlib import Path
+
+import pytest
+
+from mjpbench.errors import InputError
+from mjpbench.sweep.spec import load_spec, parse_spec, ratio_range
+
+SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
+
+
+def test_ratio_range_is_inclusive_and_drift_free():
+    assert ratio_range(0.0, 0.6, 0.1) == (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)
+    assert ratio_range(0.5, 0.5, 0.1) == (0.5,)
+    with pytest.raises(InputError, match="above"):
+        ratio_range(0.6, 0.0, 0.1)
+    with pytest.raises(InputError, match="step"):
+        ratio_range(0.0, 0.6, 0.0)
+
+
+def test_grid_order_and_unique_run_ids():
+    spec = parse_spec({"name": "t", "preset": "tiny", "tasks": ["det", "seg"], "ratios": [0.0, 0.5], "views": [1, 2]}, "t.toml")
+    ids = [k.run_id for k in spec.runs()]
+    assert len(ids) == 8 == len(set(ids))
+    assert ids[0].startswith("det-tiny-mjp-r0.00-v1-s0-")
+    assert ids[-1].startswith("seg-tiny-mjp-r0.50-v2-s0-")
+
+
+def test_sub_grids_are_unioned_without_duplicates():
+    doc = {"name": "p", "preset": "tiny", "grid": [{"ratio": {"from": 0.0, "to": 0.6, "step": 0.3}},
+                                                    {"ratios": [0.3], "views": [1, 6]}]}
+    keys = parse_spec(doc, "p.toml").runs()
+    assert [(k.ratio, k.views) for k in keys] == [(0.0, 1), (0.3, 1), (0.6, 1), (0.3, 6)]
+
+
+def test_budget_changes_the_variant_and_the_preset():
+    a = parse_spec({"name": "a", "preset": "tiny"}, "a")
+    b = parse_spec({"name": "a", "preset": "tiny", "budget": {"iters": [1, 1, 1, 1]}}, "b")
+    assert a.variant != b.variant
+    assert b.preset_obj().train.stage_iters == (1, 1, 1, 1)
+
+
+@pytest.mark.parametrize(
+    "doc, message",
+    [
+        ({"preset": "tiny"}, r"t\.toml: name: missing"),
+        ({"name": "x", "colour": 1}, r"t\.toml: colour: unknown field"),
+        ({"name": "x", "ratios": [1.0]}, r"t\.toml: ratios: each ratio must be in \[0, 1\)"),
+        ({"name": "x", "methods": ["nope"]}, r"t\.toml: methods: unknown method 'nope'"),
+        ({"name": "x", "tasks": ["det", "det"]}, r"t\.toml: tasks: has duplicates"),
+        ({"name": "x", "views": [7]}, r"t\.toml: views: each view count must be an integer in 1\.\.6"),
+        ({"name": "x", "preset": "huge"}, r"t\.toml: preset: unknown preset 'huge'"),
+        ({"name": "x", "budget": {"iters": [1, 2]}}, r"t\.toml: budget\.iters"),
+        ({"name": "x", "budget": {"epochs": 3}}, r"t\.toml: budget\.epochs: unknown field"),
+        ({"name": "x", "ratio": {"from": 0.5, "to": 0.1}}, r"from \(0\.5\) is above to \(0\.1\)"),
+        ({"name": "x", "ratio": {"to": 0.1}}, r"t\.toml: ratio\.from: missing"),
+        ({"name": "x", "grid": [{"colour": 1}]}, r"t\.toml: grid\[0\]\.colour: unknown field"),
+        ({"name": "x", "grid": [{"ratios": [2.0]}]}, r"grid\[0\]: ratios"),
+    ],
+)
+def test_bad_specs_name_file_and_field(doc, message):
+    with pytest.raises(InputError, match=message):
+        parse_spec(doc, "t.toml")
+
+
+def test_malformed_toml_names_the_file(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("name = \n")
+    with pytest.raises(InputError, match=r"bad\.toml: malformed TOML"):
+        load_spec(path)
+    with pytest.raises(InputError, match="no such sweep spec"):
+        load_spec(tmp_path / "missing.toml")
+
+
+@pytest.mark.parametrize("name", ["ratio", "views", "methods", "ci", "paper"])
+def test_committed_specs_parse(name):
+    spec = load_spec(SWEEPS / f"{name}.toml")
+    assert spec.name == name
+    assert spec.runs()
+
+
+def test_paper_spec_is_the_papers_grid():
+    spec = load_spec(SWEEPS / "paper.toml")
+    keys = spec.runs()
+    det = [(k.ratio, k.views) for k in keys if k.task == "det"]
+    assert det == [(r, 1) for r in (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)] + [(0.5, 2), (0.5, 4), (0.5, 6)]
+    assert spec.preset == "paper"
