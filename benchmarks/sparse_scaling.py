@@ -49,13 +49,15 @@ def load_points(preset: Preset, real: bool, seed: int) -> tuple[torch.Tensor, st
         files = sorted((REAL_SAMPLE / "samples" / "LIDAR_TOP").glob("*.pcd.bin"))
         if not files:
             raise SystemExit(f"no real sample at {REAL_SAMPLE}")
-        return torch.from_numpy(np.fromfile(files[0], dtype=np.float32).reshape(-1, 5)), f"real nuScenes {files[0].name}"
+        points = torch.from_numpy(np.fromfile(files[0], dtype=np.float32).reshape(-1, 5))
+        return points, f"real nuScenes {files[0].name}"
     try:
         from mjpbench.synth import generate_sample
     except ImportError:
         return ground_and_boxes(seed), "random ground plane + boxes (mjpbench.synth not available)"
     sample = generate_sample(preset, seed=seed, index=0)
-    return torch.from_numpy(np.ascontiguousarray(sample.points, dtype=np.float32)), f"synthetic scene seed={seed} index=0"
+    points = torch.from_numpy(np.ascontiguousarray(sample.points, dtype=np.float32))
+    return points, f"synthetic scene seed={seed} index=0"
 
 
 def ground_and_boxes(seed: int, n: int = 30000) -> torch.Tensor:
@@ -193,7 +195,8 @@ def main() -> None:
         paper = get_preset("paper").model
         pv = voxelize([points], paper.point_range, paper.voxel_size, paper.max_points_per_voxel)
         paper_encoder = SparseEncoder.from_config(paper).eval()
-        times = interleaved({"paper": encoder_call(paper_encoder, vfe, pv, False)}, args.paper_repeats, warmup=1)["paper"]
+        paper_call = encoder_call(paper_encoder, vfe, pv, False)
+        times = interleaved({"paper": paper_call}, args.paper_repeats, warmup=1)["paper"]
         print(
             f"paper preset, one sample: {len(pv)} voxels on {pv.spatial_shape}, output "
             f"({paper_encoder.out_channels}, {paper_encoder.output_shape[1]}, {paper_encoder.output_shape[2]}), "

@@ -163,7 +163,8 @@ def test_bad_configs_raise_input_error():
     with pytest.raises(InputError, match="^model.sparse_channels:"):
         SparseEncoder.from_config(replace(SMALL.model, sparse_channels=((8, 8, 16), (16, 32))))
     with pytest.raises(InputError, match="residual block"):
-        SparseEncoder.from_config(replace(SMALL.model, sparse_channels=((8, 12, 16), (16, 16, 32), (32, 32, 64), (64, 64))))
+        widths = ((8, 12, 16), (16, 16, 32), (32, 32, 64), (64, 64))
+        SparseEncoder.from_config(replace(SMALL.model, sparse_channels=widths))
     assert isinstance(ModelConfig(), ModelConfig)
 
 

@@ -260,7 +260,8 @@ def test_batchnorm_training_stats_are_weighted_by_site_weights():
     assert torch.allclose(bn_hard.running_var, 0.7 + 0.3 * kept.var(0, unbiased=True), atol=1e-5)
     bn_soft.eval()
     soft_eval = bn_soft(SparseFeatures(feats * w[:, None], coords, SHAPE, 2, weight=w))
-    eval_ref = (feats - bn_soft.running_mean) / torch.sqrt(bn_soft.running_var + bn_soft.eps) * bn_soft.weight + bn_soft.bias
+    normalised = (feats - bn_soft.running_mean) / torch.sqrt(bn_soft.running_var + bn_soft.eps)
+    eval_ref = normalised * bn_soft.weight + bn_soft.bias
     assert torch.allclose(soft_eval.features, eval_ref * w[:, None], atol=1e-5)
 
 

@@ -33,7 +33,8 @@ def reference_voxelize(points: list[torch.Tensor], point_range, voxel_size, max_
         seen: dict[tuple[int, int, int], int] = {}
         first_of_sample = len(coords)
         for p in cloud.tolist():
-            c = [math.floor(np.float32(np.float32(p[a]) - np.float32(point_range[a])) / np.float32(voxel_size[a])) for a in range(3)]
+            f32 = np.float32
+            c = [math.floor(f32(f32(p[a]) - f32(point_range[a])) / f32(voxel_size[a])) for a in range(3)]
             if not (0 <= c[0] < nx and 0 <= c[1] < ny and 0 <= c[2] < nz):
                 p2v.append(-1)
                 continue

@@ -138,7 +138,9 @@ def _linear_keys(coords: Tensor, shape: Sequence[int], border: Sequence[int]) ->
     return ((b * z + cz + border[0]) * y + cy + border[1]) * x + cx + border[2]
 
 
-def build_submanifold_map(coords: Tensor, spatial_shape: Sequence[int], kernel_size: int | Sequence[int] = 3) -> KernelMap:
+def build_submanifold_map(
+    coords: Tensor, spatial_shape: Sequence[int], kernel_size: int | Sequence[int] = 3
+) -> KernelMap:
     """Kernel map of a submanifold conv (output sites = input sites, odd kernel, 'same' padding).
 
     Output site i at c and offset k (displacement d = k - centre) read input c + d when active.
@@ -220,7 +222,9 @@ def build_strided_map(
         out_axes.append(torch.div(num, stride[axis], rounding_mode="floor"))
     kz, ky, kx = kernel_size
     valid = (
-        valid_axes[0].view(kz, 1, 1, n_sites) & valid_axes[1].view(1, ky, 1, n_sites) & valid_axes[2].view(1, 1, kx, n_sites)
+        valid_axes[0].view(kz, 1, 1, n_sites)
+        & valid_axes[1].view(1, ky, 1, n_sites)
+        & valid_axes[2].view(1, 1, kx, n_sites)
     ).reshape(-1, n_sites)
     oz, oy, ox = out_shape
     batch = coords[:, 0].view(1, 1, 1, n_sites)
@@ -284,7 +288,9 @@ class _SparseConvFunction(torch.autograd.Function):
 
     @staticmethod
     @torch.autograd.function.once_differentiable
-    def backward(ctx: torch.autograd.function.FunctionCtx, grad_out: Tensor) -> tuple[Tensor | None, Tensor | None, None]:
+    def backward(
+        ctx: torch.autograd.function.FunctionCtx, grad_out: Tensor
+    ) -> tuple[Tensor | None, Tensor | None, None]:
         features, weight = ctx.saved_tensors  # type: ignore[attr-defined]
         kmap: KernelMap = ctx.kmap  # type: ignore[attr-defined]
         need_in, need_w = ctx.needs_input_grad[0], ctx.needs_input_grad[1]  # type: ignore[attr-defined]
@@ -328,7 +334,9 @@ def gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap) -> Te
 class _SparseConvBase(nn.Module):
     """Weights, init and bookkeeping shared by submanifold and strided sparse convs."""
 
-    def __init__(self, in_channels: int, out_channels: int, kernel_size: Triple, bias: bool, indice_key: str | None) -> None:
+    def __init__(
+        self, in_channels: int, out_channels: int, kernel_size: Triple, bias: bool, indice_key: str | None
+    ) -> None:
         super().__init__()
         self.in_channels = in_channels
         self.out_channels = out_channels
@@ -368,7 +376,10 @@ class _SparseConvBase(nn.Module):
                 if cached.in_coords is not x.coords:
                     raise RuntimeError(f"indice_key {key!r} reused on different sites: give each stage its own key")
                 if cached.signature != self._signature():
-                    raise RuntimeError(f"indice_key {key!r} reused by a different kind of conv: {cached.signature} vs {self._signature()}")
+                    raise RuntimeError(
+                        f"indice_key {key!r} reused by a different kind of conv: "
+                        f"{cached.signature} vs {self._signature()}"
+                    )
                 return cached
         kmap = build()
         if key is not None:
@@ -386,14 +397,22 @@ class _SparseConvBase(nn.Module):
         return out
 
     def extra_repr(self) -> str:
-        return f"{self.in_channels}, {self.out_channels}, kernel_size={self.kernel_size}, indice_key={self.indice_key!r}"
+        return (
+            f"{self.in_channels}, {self.out_channels}, kernel_size={self.kernel_size}, "
+            f"indice_key={self.indice_key!r}"
+        )
 
 
 class SubMConv3d(_SparseConvBase):
     """Submanifold sparse conv: outputs only at the input's active sites (stride 1, same padding)."""
 
     def __init__(
-        self, in_channels: int, out_channels: int, kernel_size: int | Sequence[int] = 3, bias: bool = False, indice_key: str | None = None
+        self,
+        in_channels: int,
+        out_channels: int,
+        kernel_size: int | Sequence[int] = 3,
+        bias: bool = False,
+        indice_key: str | None = None,
     ) -> None:
         super().__init__(in_channels, out_channels, _triple(kernel_size), bias, indice_key)
         if any(k % 2 == 0 for k in self.kernel_size):

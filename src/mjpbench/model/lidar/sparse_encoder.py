@@ -133,7 +133,9 @@ class SparseEncoder(nn.Module):
                     blocks.append(SparseBasicBlock(width, indice_key=f"subm{i + 1}"))
                 channels = width
             self.encoder_layers.add_module(f"encoder_layer{i + 1}", SparseSequential(*blocks))
-        conv_out = SparseConv3d(channels, output_channels, (3, 1, 1), stride=(2, 1, 1), padding=0, indice_key="spconv_down2")
+        conv_out = SparseConv3d(
+            channels, output_channels, (3, 1, 1), stride=(2, 1, 1), padding=0, indice_key="spconv_down2"
+        )
         self.output_shape: Triple = conv_out.output_shape(shape)
         self.conv_out = _conv_bn_relu(conv_out, output_channels)
         self.output_channels = output_channels
@@ -146,7 +148,10 @@ class SparseEncoder(nn.Module):
         last stage's width (BEVFusion: 128); checks that the BEV output is `bev_size`."""
         nz, ny, nx = grid_shape(cfg.point_range, cfg.voxel_size)
         channels = cfg.sparse_channels
-        if len(channels) != len(BEVFUSION_PADDINGS) or any(len(c) != len(p) for c, p in zip(channels, BEVFUSION_PADDINGS)):
+        layout_ok = len(channels) == len(BEVFUSION_PADDINGS) and all(
+            len(c) == len(p) for c, p in zip(channels, BEVFUSION_PADDINGS)
+        )
+        if not layout_ok:
             raise InputError(
                 f"model.sparse_channels: expected BEVFusion's layout of stages with 3, 3, 3, 2 entries, got {channels}"
             )
@@ -170,7 +175,9 @@ class SparseEncoder(nn.Module):
         """Dense BEV features (B, out_channels, H, W) from voxel features on the grid."""
         z, y, w = x.spatial_shape
         if (y, w) != self.sparse_shape[1:] or z > self.sparse_shape[0]:
-            raise ValueError(f"input grid {x.spatial_shape} does not fit the encoder's sparse shape {self.sparse_shape}")
+            raise ValueError(
+                f"input grid {x.spatial_shape} does not fit the encoder's sparse shape {self.sparse_shape}"
+            )
         # Sites in (batch, z, y, x) order make every kernel map monotone in both indices (a
         # per-offset shift of a sorted key list), so gathers and scatters walk memory forwards;
         # strided convs keep that order (their outputs come sorted from torch.unique).

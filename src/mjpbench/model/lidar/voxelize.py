@@ -60,7 +60,9 @@ class Voxels:
         Points of dropped voxels get `point_to_voxel == -1`; kept points are re-indexed.
         """
         if keep.dtype != torch.bool or keep.shape != (len(self),):
-            raise ValueError(f"keep must be a bool tensor of shape ({len(self)},), got {keep.dtype} {tuple(keep.shape)}")
+            raise ValueError(
+                f"keep must be a bool tensor of shape ({len(self)},), got {keep.dtype} {tuple(keep.shape)}"
+            )
         new_index = torch.cumsum(keep, 0) - 1
         remap = torch.where(keep, new_index, torch.full_like(new_index, -1))
         has_voxel = self.point_to_voxel >= 0
@@ -130,7 +132,8 @@ def voxelize(
         raise InputError("points: the batch holds no point cloud")
     channels = {int(p.shape[1]) if p.dim() == 2 else -1 for p in points}
     if len(channels) != 1 or min(channels) < 3:
-        raise InputError(f"points: every cloud must be (N, C) with the same C >= 3, got shapes {[tuple(p.shape) for p in points]}")
+        shapes = [tuple(p.shape) for p in points]
+        raise InputError(f"points: every cloud must be (N, C) with the same C >= 3, got shapes {shapes}")
     nz, ny, nx = grid_shape(point_range, voxel_size)
     batch_size = len(points)
     pts = torch.cat(list(points), 0)
