@@ -247,3 +247,29 @@ def test_all_ones_keep_weight_equals_no_pruning():
     ones = SparseFeatures(sparse.features, sparse.coords, sparse.spatial_shape, 2, weight=torch.ones(300))
     with torch.no_grad():
         assert torch.allclose(enc(ones), enc(sparse), atol=1e-6)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_cuda_forward_backward_and_soft_path_match_cpu():
+    cpu_enc = tiny_encoder(9).double().train()
+    cuda_enc = copy.deepcopy(cpu_enc).cuda()
+    sparse = tiny_input(400, seed=10)
+    keep = torch.rand(400, generator=torch.Generator().manual_seed(11)) > 0.5
+    w = keep.double()
+    feats = sparse.features.double() * w[:, None]
+    cpu_out = cpu_enc(SparseFeatures(feats, sparse.coords, sparse.spatial_shape, 2, weight=w))
+    cuda_out = cuda_enc(SparseFeatures(feats.cuda(), sparse.coords.cuda(), sparse.spatial_shape, 2, weight=w.cuda()))
+    assert torch.allclose(cuda_out.cpu(), cpu_out, atol=1e-8)
+    cpu_out.square().sum().backward()
+    cuda_out.square().sum().backward()
+    for p_cpu, p_cuda in zip(cpu_enc.parameters(), cuda_enc.parameters()):
+        assert torch.allclose(p_cuda.grad.cpu(), p_cpu.grad, atol=1e-8, rtol=1e-6)
+    # Voxelization on the device gives the same voxels as on the CPU.
+    gen = torch.Generator().manual_seed(12)
+    points = synthetic_points(800, gen)
+    cfg = SMALL.model
+    on_cpu = voxelize([points], cfg.point_range, cfg.voxel_size, cfg.max_points_per_voxel)
+    on_cuda = voxelize([points.cuda()], cfg.point_range, cfg.voxel_size, cfg.max_points_per_voxel)
+    assert torch.equal(on_cuda.coords.cpu(), on_cpu.coords)
+    assert torch.equal(on_cuda.features.cpu(), on_cpu.features)
+    assert torch.equal(on_cuda.point_to_voxel.cpu(), on_cpu.point_to_voxel)
