@@ -9,7 +9,8 @@ pruning and with 50 % of the sample's tokens dropped by top-k, for two keep patt
 
 and for both hard layouts of the ragged batch ("padded" to the longest image with a key mask,
 "packed" rows with a per-image attention loop; "auto" picks one by the padding waste).
-Variants run interleaved in rotating order, repeat after repeat, so machine load hits them alike; figures are the median and p90 per variant, and the ratio to the unpruned median.
+Variants run interleaved in rotating order, repeat after repeat, so machine load hits them
+alike; figures are the median and p90 per variant, and the ratio to the unpruned median.
 MACs come from torch.utils.flop_counter (FLOPs / 2) with attention run as explicit matmuls
 (`explicit_attention`), since the counter has no formula for the CPU flash-attention kernel.
 

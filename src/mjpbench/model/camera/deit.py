@@ -15,9 +15,11 @@ Keep masks `keep` (B*N, T) act on the patch tokens; the CLS token is always kept
     padding in attention; every op runs batched, padding rows are wasted work;
   - "packed": tokens of all images concatenated (S, C) so LayerNorm, QKV, projection and MLP
     touch only real rows, attention loops over the images;
-  - "auto" (default) picks "padded" while padding adds at most `PAD_WASTE_LIMIT` of the rows,
-    else "packed". Every image with equal counts (always so for one image) needs neither.
-  `benchmarks/deit_token_skip.py` times them side by side.
+  - "auto" (default): "padded" when every image kept the same count (always so for one image),
+    where it needs no padding and no mask and runs as one batch; "packed" otherwise. On CPU
+    (`benchmarks/deit_token_skip.py`, small preset, 1 thread, 6 cameras at 50 % dropped) the
+    packed layout was as fast as padding for an even drop and faster for an uneven one
+    (0.86 vs 1.03 of the unpruned time when cameras keep 7..89 of 96 tokens).
 * soft (training): every token stays; attention is the DynamicViT policy-weighted softmax
   attn_ij = exp(a_ij) w_ij / sum_k exp(a_ik) w_ik with w_ij = m_j for j != i and w_ii = 1 (a token
   always attends to itself), and outputs are multiplied by m. For binary m a kept token's
@@ -41,11 +43,6 @@ from torch.nn import functional as F
 from mjpbench.errors import InputError
 
 HardLayout = Literal["auto", "padded", "packed"]
-
-# "auto" pads while the padded batch has at most this many extra rows per real row: beyond it the
-# wasted token-wise work costs more than the packed layout's per-image attention loop (measured
-# with benchmarks/deit_token_skip.py on the small preset).
-PAD_WASTE_LIMIT = 0.25
 
 
 def policy_softmax(logits: Tensor, policy: Tensor) -> Tensor:
@@ -295,7 +292,7 @@ class DeiT(nn.Module):
         total = int(lengths.sum())
         layout = self.hard_layout
         if layout == "auto":
-            layout = "padded" if images_n * max_len <= (1.0 + PAD_WASTE_LIMIT) * total else "packed"
+            layout = "padded" if images_n * max_len == total else "packed"
 
         if layout == "padded":
             # Slot (i, p): CLS of image i at p = 0, its (p-1)-th kept patch below lengths[i].
