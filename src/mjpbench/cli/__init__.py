@@ -53,6 +53,7 @@ def _register() -> None:
     from mjpbench.cli import measure as _measure  # noqa: F401
     from mjpbench.cli import train as _train  # noqa: F401
     from mjpbench.cli import sweep as _sweep  # noqa: F401
+    from mjpbench.cli import report as _report  # noqa: F401
 
 
 _register()

@@ -1,0 +1,151 @@
+"""From store rows to the numbers a report shows: which rows count, and their mean ± std.
+
+Only rows with status "ok" are ever averaged; failed rows are listed, never mixed in. Several
+rows of one (task, method, ratio, views) point are runs with different seeds: a cell is their
+mean and, when there are several, their sample standard deviation (ddof = 1).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import pandas as pd
+
+from mjpbench.errors import InputError
+
+# Store metrics that are fractions in [0, 1] and the paper prints in percent.
+PERCENT_METRICS: tuple[str, ...] = ("metric.mAP", "metric.NDS", "metric.mIoU")
+DROP_COLUMNS: tuple[str, ...] = ("ratio_realized_voxels", "ratio_realized_points", "ratio_realized_tokens")
+
+
+@dataclass(frozen=True)
+class Stat:
+    """A cell: the mean over `n` runs and, when n > 1, the sample std; mean None = no value."""
+
+    mean: float | None
+    std: float | None = None
+    n: int = 0
+
+    def scaled(self, factor: float) -> Stat:
+        """The same statistic in other units (e.g. fraction → percent)."""
+        if self.mean is None:
+            return self
+        return Stat(self.mean * factor, None if self.std is None else self.std * factor, self.n)
+
+
+MISSING = Stat(None, None, 0)
+
+
+def stat(values: Iterable[object]) -> Stat:
+    """Mean and sample std of the finite numbers in `values` (None and NaN are skipped).
+
+    >>> stat([1.0, 3.0])
+    Stat(mean=2.0, std=1.4142135623730951, n=2)
+    """
+    numbers = [float(v) for v in values if _is_number(v)]
+    if not numbers:
+        return MISSING
+    n = len(numbers)
+    mean = math.fsum(numbers) / n
+    if n == 1:
+        return Stat(mean, None, 1)
+    var = math.fsum((v - mean) ** 2 for v in numbers) / (n - 1)
+    return Stat(mean, math.sqrt(var), n)
+
+
+def _is_number(value: object) -> bool:
+    if value is None or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(float(value))  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return False
+
+
+def column(frame: pd.DataFrame, name: str) -> list[object]:
+    """A column's values as a list; all None when the rows do not have that column."""
+    if name not in frame.columns:
+        return [None] * len(frame)
+    return frame[name].tolist()
+
+
+@dataclass(frozen=True)
+class Selection:
+    """The rows a report is built from: `ok` (status "ok") and `failed`, of one preset."""
+
+    preset: str
+    ok: pd.DataFrame
+    failed: pd.DataFrame
+    source: str  # the store (or other origin) named in messages
+
+
+def select_rows(frame: pd.DataFrame, source: str, preset: str | None = None, sweep: str | None = None) -> Selection:
+    """Rows of one preset (and optionally one sweep), split into ok and failed.
+
+    A report never mixes presets (they are different models): with `preset` None the rows must
+    hold exactly one. Raises `InputError` when no rows are left.
+    """
+    if frame.empty:
+        raise InputError(f"{source}: no result rows")
+    rows = frame
+    if sweep is not None:
+        sweeps = sorted({str(s) for s in column(rows, "sweep") if s is not None and s == s})
+        rows = rows[[s == sweep for s in column(rows, "sweep")]]
+        if rows.empty:
+            raise InputError(f"--sweep: no rows of sweep {sweep!r} in {source} (it holds: {', '.join(sweeps) or 'none'})")
+    presets = sorted({str(p) for p in column(rows, "preset")})
+    if preset is None:
+        if len(presets) > 1:
+            raise InputError(f"--preset: {source} holds rows of several presets ({', '.join(presets)}); choose one")
+        preset = presets[0]
+    elif preset not in presets:
+        raise InputError(f"--preset: no rows of preset {preset!r} in {source} (it holds: {', '.join(presets)})")
+    rows = rows[[str(p) == preset for p in column(rows, "preset")]]
+    status = column(rows, "status")
+    ok = rows[[s == "ok" for s in status]].reset_index(drop=True)
+    failed = rows[[s != "ok" for s in status]].reset_index(drop=True)
+    return Selection(preset, ok, failed, source)
+
+
+def ratio_key(value: object) -> float:
+    """Ratios as grouping keys: rounded so 0.1 + 0.2 and 0.3 are one point."""
+    return round(float(value), 6)  # type: ignore[arg-type]
+
+
+def subset(frame: pd.DataFrame, **equal: object) -> pd.DataFrame:
+    """Rows whose columns equal the given values (ratio compared after `ratio_key`)."""
+    mask = [True] * len(frame)
+    for name, want in equal.items():
+        values = column(frame, name)
+        if name == "ratio":
+            target = ratio_key(want)
+            mask = [m and ratio_key(v) == target for m, v in zip(mask, values)]
+        else:
+            mask = [m and v == want for m, v in zip(mask, values)]
+    return frame[mask].reset_index(drop=True)
+
+
+def primary_views(frame: pd.DataFrame) -> int | None:
+    """The predictor view count the main tables use: 1 (the paper's front view) when present,
+    else the smallest present."""
+    views = sorted({int(v) for v in column(frame, "views") if _is_number(v)})
+    if not views:
+        return None
+    return 1 if 1 in views else views[0]
+
+
+def sorted_ratios(frame: pd.DataFrame) -> list[float]:
+    return sorted({ratio_key(v) for v in column(frame, "ratio") if _is_number(v)})
+
+
+def mixed_configs(frame: pd.DataFrame) -> list[str]:
+    """The distinct config hashes of a group's rows, when there are several (a warning: rows of
+    different budgets or options are being averaged together)."""
+    hashes = sorted({str(h) for h in column(frame, "config_hash") if h is not None and h == h})
+    return hashes if len(hashes) > 1 else []
+
+
+def devices(frame: pd.DataFrame) -> list[str]:
+    return sorted({str(d) for d in column(frame, "device") if d is not None and d == d})

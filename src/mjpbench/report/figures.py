@@ -1,0 +1,163 @@
+"""The paper's figures from the rows: accuracy vs ratio, the views ablation, and a Pareto plot.
+
+Figures are built on matplotlib's object API (no pyplot global state) under matplotlib's default
+style, so a user's matplotlibrc cannot change them, and `png_bytes` writes PNGs without the
+"Software" metadata (which names the matplotlib version): the same rows give byte-identical files.
+"""
+
+from __future__ import annotations
+
+import io
+
+import matplotlib
+import matplotlib.style
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+import pandas as pd
+
+from mjpbench.report.aggregate import Selection, Stat, column, primary_views, sorted_ratios, stat, subset
+from mjpbench.report.paper_tables import MAIN_METHOD, METHOD_LABELS, _method_order, views_rows
+
+DPI = 100
+MARKERS: tuple[str, ...] = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">")
+TASK_METRIC: dict[str, tuple[str, str]] = {"det": ("metric.mAP", "mAP (%)"), "seg": ("metric.mIoU", "mIoU (%)")}
+
+
+def png_bytes(fig: Figure) -> bytes:
+    """The figure as PNG bytes, reproducibly (fixed dpi, no Software metadata)."""
+    buf = io.BytesIO()
+    with matplotlib.style.context("default"):
+        FigureCanvasAgg(fig)
+        fig.savefig(buf, format="png", dpi=DPI, metadata={"Software": None})
+    return buf.getvalue()
+
+
+def _new_figure(width: float, height: float) -> Figure:
+    with matplotlib.style.context("default"):
+        fig = Figure(figsize=(width, height), dpi=DPI, layout="constrained")
+        FigureCanvasAgg(fig)
+    return fig
+
+
+def _series(frame: pd.DataFrame, x_col: str, y_col: str, scale: float = 1.0) -> tuple[list[float], list[Stat]]:
+    """Mean (± std) of `y_col` at each distinct `x_col` value, in x order."""
+    if x_col == "ratio":
+        xs = sorted_ratios(frame)
+    else:
+        xs = sorted({float(v) for v in column(frame, x_col)})
+    points = [(x, stat(column(subset(frame, **{x_col: x if x_col == "ratio" else int(x)}), y_col)).scaled(scale))
+              for x in xs]
+    points = [(x, s) for x, s in points if s.mean is not None]
+    return [p[0] for p in points], [p[1] for p in points]
+
+
+def _plot(ax: Axes, xs: list[float], ys: list[Stat], label: str, marker: str) -> None:
+    means = [s.mean for s in ys]
+    errs = [s.std or 0.0 for s in ys]
+    if any(errs):
+        ax.errorbar(xs, means, yerr=errs, marker=marker, capsize=3, label=label)
+    else:
+        ax.plot(xs, means, marker=marker, label=label)
+
+
+def _empty(ax: Axes, text: str) -> None:
+    ax.text(0.5, 0.5, text, ha="center", va="center", transform=ax.transAxes)
+
+
+def ratio_figure(sel: Selection) -> Figure | str:
+    """mAP (det) and mIoU (seg) of MJP against the pruning ratio, one line per task."""
+    lines = []
+    for task, (metric, name) in TASK_METRIC.items():
+        rows = subset(sel.ok, task=task, method=MAIN_METHOD)
+        views = primary_views(rows)
+        if views is None:
+            continue
+        xs, ys = _series(subset(rows, views=views), "ratio", metric, 100.0)
+        if len(xs) >= 2:
+            lines.append((task, name, [x * 100 for x in xs], ys))
+    if not lines:
+        return "Ratio figure omitted: no task has mjp rows at two or more ratios."
+    fig = _new_figure(6.0, 4.0)
+    ax = fig.add_subplot()
+    for i, (task, name, xs, ys) in enumerate(lines):
+        _plot(ax, xs, ys, f"{task}: {name.split(' ')[0]}", MARKERS[i])
+    ax.set_xlabel("pruning ratio r (%)")
+    ax.set_ylabel("accuracy (%)")
+    ax.set_title(f"Accuracy vs pruning ratio (mjp, preset {sel.preset})")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    return fig
+
+
+def views_figure(sel: Selection) -> Figure | str:
+    """Four panels against the predictor's view count: mAP, mIoU, GFLOPs and latency."""
+    rows, ratio = views_rows(sel)
+    if rows.empty:
+        return "Views figure omitted: no mjp rows with two or more predictor view counts at one ratio."
+    fig = _new_figure(9.0, 6.5)
+    axes = fig.subplots(2, 2)
+    panels = [
+        (axes[0][0], "metric.mAP", "mAP (%)", 100.0, ("det",)),
+        (axes[0][1], "metric.mIoU", "mIoU (%)", 100.0, ("seg",)),
+        (axes[1][0], "gflops", "GFLOPs (MACs)", 1.0, ("det", "seg")),
+        (axes[1][1], "latency_ms_median", "latency (ms, median)", 1.0, ("det", "seg")),
+    ]
+    for ax, metric, name, scale, tasks in panels:
+        drawn = 0
+        for i, task in enumerate(tasks):
+            xs, ys = _series(subset(rows, task=task), "views", metric, scale)
+            if xs:
+                _plot(ax, xs, ys, task, MARKERS[i])
+                drawn += 1
+        if not drawn:
+            _empty(ax, f"no {'/'.join(tasks)} rows")
+        elif len(tasks) > 1:
+            ax.legend()
+        ax.set_xlabel("predictor views")
+        ax.set_ylabel(name)
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"Predictor views (mjp, r = {ratio:.2f}, preset {sel.preset})")
+    return fig
+
+
+def pareto_figure(sel: Selection) -> Figure | str:
+    """Accuracy against GFLOPs, one marker and line per method over its ratios; det and seg panels."""
+    views = primary_views(sel.ok)
+    rows = subset(sel.ok, views=views) if views is not None else sel.ok
+    if rows.empty:
+        return "Pareto figure omitted: no successful rows."
+    fig = _new_figure(10.0, 4.2)
+    axes = fig.subplots(1, 2)
+    methods = _method_order({str(m) for m in column(rows, "method")})
+    for ax, (task, (metric, name)) in zip(axes, TASK_METRIC.items()):
+        drawn = 0
+        for i, method in enumerate(methods):
+            group = subset(rows, task=task, method=method)
+            points = []
+            for ratio in sorted_ratios(group):
+                at = subset(group, ratio=ratio)
+                g, acc = stat(column(at, "gflops")), stat(column(at, metric)).scaled(100.0)
+                if g.mean is not None and acc.mean is not None:
+                    points.append((g.mean, acc.mean, ratio))
+            if not points:
+                continue
+            points.sort()
+            ax.plot([p[0] for p in points], [p[1] for p in points], marker=MARKERS[i % len(MARKERS)],
+                    label=METHOD_LABELS.get(method, method))
+            for gx, ay, ratio in points:
+                ax.annotate(f"{ratio:g}", (gx, ay), textcoords="offset points", xytext=(4, 4), fontsize=7)
+            drawn += 1
+        if drawn:
+            ax.legend(fontsize=8)
+        else:
+            _empty(ax, f"no {task} rows")
+        ax.set_xlabel("GFLOPs (MACs)")
+        ax.set_ylabel(name)
+        ax.set_title(f"{task}: {name.split(' ')[0]} vs GFLOPs")
+        ax.grid(True, alpha=0.3)
+    fig.suptitle(f"Accuracy vs compute (preset {sel.preset}, views {views}; labels: ratio r)")
+    return fig
+
+
+FIGURES = {"ratio.png": ratio_figure, "views.png": views_figure, "pareto.png": pareto_figure}

@@ -1,0 +1,60 @@
+"""Every output file of `mjpbench report` as bytes, from the store rows alone.
+
+`report_outputs` is pure: it reads nothing but the DataFrame and writes nothing; the CLI writes
+the returned files (atomically) into the output folder. Equal rows, in any order, give equal bytes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pandas as pd
+
+from mjpbench.report.document import Report, build_report, select
+from mjpbench.report.figures import FIGURES, png_bytes
+from mjpbench.report.latex import render_latex, render_main
+from mjpbench.report.markdown import render_markdown
+
+MARKDOWN_FILE = "tables.md"
+LATEX_FILE = "tables.tex"
+LATEX_MAIN_FILE = "main.tex"
+
+
+@dataclass(frozen=True)
+class ReportOutputs:
+    report: Report
+    files: dict[str, bytes]  # file name (inside the output folder) -> content, in writing order
+    notes: tuple[str, ...]  # tables and figures omitted, and why
+
+
+def report_outputs(
+    frame: pd.DataFrame,
+    source: str,
+    *,
+    preset: str | None = None,
+    sweep: str | None = None,
+    with_paper: bool = False,
+    markdown: bool = True,
+    latex: bool = True,
+    figures: bool = True,
+) -> ReportOutputs:
+    """The report's files. `source` names the rows' origin in error messages (the store path).
+
+    Raises `InputError` when there are no rows (or none of the chosen preset / sweep)."""
+    sel = select(frame, source, preset, sweep)
+    report = build_report(sel, with_paper)
+    files: dict[str, bytes] = {}
+    notes = list(report.omitted)
+    if markdown:
+        files[MARKDOWN_FILE] = render_markdown(report).encode()
+    if latex:
+        files[LATEX_FILE] = render_latex(report).encode()
+        files[LATEX_MAIN_FILE] = render_main(LATEX_FILE.removesuffix(".tex")).encode()
+    if figures:
+        for name, make in FIGURES.items():
+            fig = make(sel)
+            if isinstance(fig, str):
+                notes.append(fig)
+            else:
+                files[name] = png_bytes(fig)
+    return ReportOutputs(report, files, tuple(notes))

@@ -1,0 +1,417 @@
+"""The tables that mirror the paper, built from selected store rows.
+
+- Table I (detection): MJP at every ratio present (ratio 0 = the anchor), GFLOPs, latency,
+  mAP, NDS, mATE..mAAE.
+- Table II (segmentation): the same rows for the seg task, mIoU and the six map classes.
+- Table III (methods): every method at the comparison ratio, mAP from det rows, mIoU from seg
+  rows, GFLOPs / latency averaged over the two tasks (see `_task_mean`).
+- Views: MJP at the views-ablation ratio for each predictor view count.
+- Failed runs: listed, never averaged.
+
+Every builder returns a `Table`, or a `str` saying why the table is omitted (missing data is a
+note, not an error). Paper rows (`--with-paper`) come from `paper_reference`, in their own block
+with source `PAPER_SOURCE`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pandas as pd
+
+from mjpbench.data.classes import MAP_LAYERS
+from mjpbench.report import paper_reference as paper
+from mjpbench.report.aggregate import (
+    DROP_COLUMNS,
+    MISSING,
+    Selection,
+    Stat,
+    column,
+    devices,
+    mixed_configs,
+    primary_views,
+    sorted_ratios,
+    stat,
+    subset,
+)
+from mjpbench.report.table import Cell, Column, Table
+
+MAIN_METHOD = "mjp"
+# Table III's order: the paper's four baselines, MJP, then the input-pruning baselines it lacks.
+METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "mjp", "random", "geometric", "oracle")
+METHOD_LABELS: dict[str, str] = {
+    "weight": "Weight",
+    "filter": "Filter",
+    "structural": "Structural",
+    "learned": "Learning",
+    "mjp": "MJP",
+    "random": "Random drop",
+    "geometric": "Geometric ROI",
+    "oracle": "Oracle (GT)",
+}
+# The paper's comparison and views-ablation ratio; preferred when several ratios qualify.
+PAPER_COMPARISON_RATIO = 0.5
+MAP_CLASS_HEADERS: dict[str, str] = {
+    "drivable_area": "Drivable",
+    "ped_crossing": "Ped. Cross",
+    "walkway": "Walkway",
+    "stop_line": "Stopline",
+    "carpark_area": "Carpark",
+    "divider": "Divider",
+}
+DET_ERRORS: tuple[str, ...] = ("mATE", "mASE", "mAOE", "mAVE", "mAAE")
+
+SOURCE_COLUMN = Column("source", "Source", "Source")
+GFLOPS_COLUMN = Column("gflops", "GFLOPs (MACs)", "GFLOPs (MACs)", "sig")
+LATENCY_COLUMN = Column("latency", "Latency (ms)", "Latency (ms)", "ms")
+DROP_COLUMNS_OUT: tuple[Column, ...] = (
+    Column("drop_voxels", "Drop vox. (%)", r"Drop vox.\ (\%)", "pct"),
+    Column("drop_points", "Drop pts (%)", r"Drop pts (\%)", "pct"),
+    Column("drop_tokens", "Drop tok. (%)", r"Drop tok.\ (\%)", "pct"),
+)
+STATS_NOTE = "Cells: mean over runs (seeds); ± sample standard deviation when a cell has more than one run."
+GFLOPS_NOTE = ("GFLOPs (MACs): one multiply-accumulate counted as one FLOP (the fvcore/mmcv convention), "
+               "averaged over the measured evaluation samples.")
+DROP_NOTE = ("Drop: the realized fraction of non-empty LiDAR voxels, LiDAR points and camera tokens removed; "
+             "r is the target ratio.")
+
+
+@dataclass(frozen=True)
+class BuildOptions:
+    with_paper: bool = False
+
+
+def _source(sel: Selection) -> str:
+    return f"ours ({sel.preset})"
+
+
+def _latency_note(frame: pd.DataFrame) -> str:
+    where = "; ".join(devices(frame)) or "unknown device"
+    return (f"Latency: median of batch-1 forwards on {where}, voxelization included, and the predictor for "
+            "pruned rows (absolute times on shared CPUs mean little: compare rows measured alike).")
+
+
+def _ratio_label(ratio: float) -> str:
+    return "MJP (Anchor)" if ratio == 0 else f"MJP ({ratio * 100:g}% Pruned)"
+
+
+def _metric(frame: pd.DataFrame, name: str, scale: float = 1.0) -> Stat:
+    return stat(column(frame, name)).scaled(scale)
+
+
+def _drops(frame: pd.DataFrame) -> list[Stat]:
+    return [_metric(frame, c, 100.0) for c in DROP_COLUMNS]
+
+
+def _mix_notes(label: str, frame: pd.DataFrame) -> list[str]:
+    hashes = mixed_configs(frame)
+    if not hashes:
+        return []
+    return [f"Warning: {label} averages rows of {len(hashes)} configurations (config_hash {', '.join(hashes)}); "
+            "select one sweep with --sweep to separate them."]
+
+
+def _task_rows(sel: Selection, task: str) -> tuple[pd.DataFrame, int | None]:
+    rows = subset(sel.ok, task=task, method=MAIN_METHOD)
+    views = primary_views(rows)
+    if views is None:
+        return rows, None
+    return subset(rows, views=views), views
+
+
+def _paper_cells(row: paper.PaperRow, columns: tuple[Column, ...], value_keys: dict[str, str]) -> tuple[Cell, ...]:
+    cells: list[Cell] = []
+    for i, col in enumerate(columns):
+        if i == 0:  # the label column (Model / Method)
+            cells.append(row.label)
+        elif col.key == "source":
+            cells.append(paper.PAPER_SOURCE)
+        elif col.key == "ratio":
+            cells.append(MISSING if row.ratio is None else Stat(row.ratio, None, 1))
+        elif col.key in value_keys and value_keys[col.key] in row.values:
+            cells.append(Stat(row.values[value_keys[col.key]], None, 1))
+        elif col.kind == "text":
+            cells.append("")
+        else:
+            cells.append(MISSING)
+    return tuple(cells)
+
+
+def _assemble(key: str, title: str, caption: str, columns: list[Column], ours: list[tuple[Cell, ...]],
+              paper_rows: tuple[paper.PaperRow, ...], value_keys: dict[str, str], options: BuildOptions,
+              notes: list[str]) -> Table:
+    rows = list(ours)
+    blocks: tuple[int, ...] = ()
+    if options.with_paper:
+        if rows:
+            blocks = (len(rows),)
+        rows += [_paper_cells(p, tuple(columns), value_keys) for p in paper_rows]
+        notes = [*notes, f"Rows marked '{paper.PAPER_SOURCE}' are the paper's published numbers "
+                         f"({paper_rows[0].where}; RTX 4090 timings), cited for comparison, not measured here."]
+    return Table(key, title, caption, tuple(columns), tuple(rows), blocks, tuple(notes))
+
+
+def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
+    """Table I: MJP on the det task at every ratio present, at the primary predictor views."""
+    rows, views = _task_rows(sel, "det")
+    if rows.empty and not options.with_paper:
+        return "Table I (detection) omitted: no successful det rows of method mjp."
+    columns = [Column("model", "Model", "Model")]
+    if options.with_paper:
+        columns.append(SOURCE_COLUMN)
+    columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, LATENCY_COLUMN,
+                Column("mAP", "mAP", "mAP", "pct"), Column("NDS", "NDS", "NDS", "pct"),
+                *(Column(e, e, e, "err") for e in DET_ERRORS), *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
+    body: list[tuple[Cell, ...]] = []
+    notes: list[str] = []
+    for ratio in sorted_ratios(rows):
+        group = subset(rows, ratio=ratio)
+        cells: list[Cell] = [_ratio_label(ratio)]
+        if options.with_paper:
+            cells.append(_source(sel))
+        cells += [Stat(ratio, None, 1), _metric(group, "gflops"), _metric(group, "latency_ms_median"),
+                  _metric(group, "metric.mAP", 100.0), _metric(group, "metric.NDS", 100.0),
+                  *(_metric(group, f"metric.{e}") for e in DET_ERRORS), *_drops(group), str(len(group))]
+        body.append(tuple(cells))
+        notes += _mix_notes(f"det r={ratio:.2f}", group)
+    caption = (f"Preset {sel.preset}, method mjp, predictor views {views}. "
+               "mAP and NDS in %; mATE..mAAE as the nuScenes devkit reports them. "
+               f"{GFLOPS_NOTE} {_latency_note(rows)} {DROP_NOTE} {STATS_NOTE}")
+    if rows.empty:
+        caption = "No successful det rows of method mjp here; only the paper's reported rows."
+    value_keys = {"gflops": "gflops", "latency": "latency_ms_median", "mAP": "mAP", "NDS": "NDS",
+                  **{e: e for e in DET_ERRORS}}
+    return _assemble("detection", "Table I: 3D detection", caption, columns, body, paper.DETECTION, value_keys,
+                     options, notes)
+
+
+def segmentation_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
+    """Table II: MJP on the seg task at every ratio present, mIoU and the six map classes."""
+    rows, views = _task_rows(sel, "seg")
+    if rows.empty and not options.with_paper:
+        return "Table II (segmentation) omitted: no successful seg rows of method mjp."
+    columns = [Column("model", "Model", "Model")]
+    if options.with_paper:
+        columns.append(SOURCE_COLUMN)
+    columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, LATENCY_COLUMN,
+                Column("mIoU", "mIoU", "mIoU", "pct"),
+                *(Column(f"iou.{c}", MAP_CLASS_HEADERS[c], MAP_CLASS_HEADERS[c], "pct") for c in MAP_LAYERS),
+                *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
+    body: list[tuple[Cell, ...]] = []
+    notes: list[str] = []
+    for ratio in sorted_ratios(rows):
+        group = subset(rows, ratio=ratio)
+        cells: list[Cell] = [_ratio_label(ratio)]
+        if options.with_paper:
+            cells.append(_source(sel))
+        cells += [Stat(ratio, None, 1), _metric(group, "gflops"), _metric(group, "latency_ms_median"),
+                  _metric(group, "metric.mIoU", 100.0),
+                  *(_metric(group, f"metric.iou.{c}", 100.0) for c in MAP_LAYERS), *_drops(group), str(len(group))]
+        body.append(tuple(cells))
+        notes += _mix_notes(f"seg r={ratio:.2f}", group)
+    caption = (f"Preset {sel.preset}, method mjp, predictor views {views}. "
+               "IoUs in % (BEVFusion's protocol: best over thresholds 0.35..0.65, mean over the six classes). "
+               f"{GFLOPS_NOTE} {_latency_note(rows)} {DROP_NOTE} {STATS_NOTE}")
+    if rows.empty:
+        caption = "No successful seg rows of method mjp here; only the paper's reported rows."
+    value_keys = {"gflops": "gflops", "latency": "latency_ms_median", "mIoU": "mIoU",
+                  **{f"iou.{c}": f"iou.{c}" for c in MAP_LAYERS}}
+    return _assemble("segmentation", "Table II: map segmentation", caption, columns, body, paper.SEGMENTATION,
+                     value_keys, options, notes)
+
+
+def _pick_ratio(counts: dict[float, int]) -> float:
+    """The ratio with the most distinct methods (or views); ties go to the paper's 0.5, then the
+    smallest ratio."""
+    best = max(counts.values())
+    tied = sorted(r for r, n in counts.items() if n == best)
+    return PAPER_COMPARISON_RATIO if PAPER_COMPARISON_RATIO in tied else tied[0]
+
+
+def _sweep_rows(frame: pd.DataFrame, prefix: str) -> pd.DataFrame:
+    """Rows of a sweep named `prefix` or `prefix-...` (e.g. "methods-quick")."""
+    names = column(frame, "sweep")
+    mask = [isinstance(s, str) and (s == prefix or s.startswith(prefix + "-")) for s in names]
+    return frame[mask].reset_index(drop=True)
+
+
+def _task_mean(frame: pd.DataFrame, name: str, scale: float = 1.0) -> Stat:
+    """Table III's "average performance across the tasks": for each seed, the mean of that seed's
+    det and seg values (a task with several rows for the seed contributes their mean); then the
+    mean (± std) of those per-seed values over seeds. With both tasks at every seed this equals
+    the mean of the two per-task means."""
+    per_seed: dict[int, list[float]] = {}
+    for seed in sorted({int(s) for s in column(frame, "seed")}):
+        values: list[float] = []
+        for task in ("det", "seg"):
+            task_stat = stat(column(subset(frame, seed=seed, task=task), name))
+            if task_stat.mean is not None:
+                values.append(task_stat.mean)
+        if values:
+            per_seed[seed] = values
+    return stat(sum(v) / len(v) for v in per_seed.values()).scaled(scale)
+
+
+def _method_order(methods: set[str]) -> list[str]:
+    known = [m for m in METHOD_ORDER if m in methods]
+    return known + sorted(methods - set(known))
+
+
+def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
+    """Table III: each method at the comparison ratio (rows of the "methods" sweep when the store
+    has them, else the ratio at which most methods ran)."""
+    pool = _sweep_rows(sel.ok, "methods")
+    from_sweep = not pool.empty
+    if not from_sweep:
+        pool = sel.ok
+    views = primary_views(pool)
+    pool = subset(pool, views=views) if views is not None else pool
+    counts = {r: len({str(m) for m in column(subset(pool, ratio=r), "method")}) for r in sorted_ratios(pool)}
+    if not from_sweep:
+        counts = {r: n for r, n in counts.items() if n >= 2}
+    if not counts and not options.with_paper:
+        return "Table III (methods) omitted: no 'methods' sweep rows and no ratio with two or more methods."
+    columns = [Column("method", "Method", "Method")]
+    if options.with_paper:
+        columns.append(SOURCE_COLUMN)
+    columns += [Column("ratio", "r", "$r$", "ratio"), Column("mAP", "mAP", "mAP", "pct"),
+                Column("mIoU", "mIoU", "mIoU", "pct"), GFLOPS_COLUMN, LATENCY_COLUMN, *DROP_COLUMNS_OUT,
+                Column("runs", "Runs (det/seg)", "Runs (det/seg)")]
+    body: list[tuple[Cell, ...]] = []
+    notes: list[str] = []
+    ratio = _pick_ratio(counts) if counts else None
+    rows = subset(pool, ratio=ratio) if ratio is not None else pool.iloc[0:0]
+    for method in _method_order({str(m) for m in column(rows, "method")}):
+        group = subset(rows, method=method)
+        det, seg = subset(group, task="det"), subset(group, task="seg")
+        cells: list[Cell] = [METHOD_LABELS.get(method, method)]
+        if options.with_paper:
+            cells.append(_source(sel))
+        cells += [Stat(float(ratio), None, 1) if ratio is not None else MISSING,
+                  _metric(det, "metric.mAP", 100.0), _metric(seg, "metric.mIoU", 100.0),
+                  _task_mean(group, "gflops"), _task_mean(group, "latency_ms_median"),
+                  *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS), f"{len(det)}/{len(seg)}"]
+        body.append(tuple(cells))
+        if det.empty or seg.empty:
+            only = "det" if seg.empty else "seg"
+            notes.append(f"{METHOD_LABELS.get(method, method)}: only {only} rows, so GFLOPs, latency and drops are "
+                         f"the {only} task's alone.")
+        notes += _mix_notes(f"{method} r={ratio:.2f}" if ratio is not None else method, group)
+    where = "the 'methods' sweep" if from_sweep else "the ratio at which the most methods ran"
+    ratio_text = f"r = {ratio:.2f}" if ratio is not None else "no ratio"
+    caption = (f"Methods at {ratio_text} (preset {sel.preset}, predictor views {views}; rows from {where}). "
+               "mAP (%) from det rows, mIoU (%) from seg rows. GFLOPs, latency and drops average the two tasks "
+               "as the paper reports the average performance across them: for each seed the mean of its det and "
+               "seg runs, then the mean over seeds. "
+               f"{GFLOPS_NOTE} {_latency_note(rows)} {DROP_NOTE} {STATS_NOTE}")
+    if not counts:
+        caption = ("No 'methods' sweep rows and no ratio with two or more methods here; "
+                   "only the paper's reported rows.")
+    value_keys = {"gflops": "gflops", "latency": "latency_ms_median", "mAP": "mAP", "mIoU": "mIoU"}
+    return _assemble("methods", "Table III: pruning methods", caption, columns, body, paper.METHODS, value_keys,
+                     options, notes)
+
+
+def views_rows(sel: Selection) -> tuple[pd.DataFrame, float | None]:
+    """MJP rows of the views ablation: the "views" sweep's rows if any, else the ratio at which the
+    most predictor view counts ran (at least two)."""
+    pool = _sweep_rows(sel.ok, "views")
+    if pool.empty:
+        pool = sel.ok
+    pool = subset(pool, method=MAIN_METHOD)
+    counts = {r: len({int(v) for v in column(subset(pool, ratio=r), "views")}) for r in sorted_ratios(pool)}
+    counts = {r: n for r, n in counts.items() if n >= 2}
+    if not counts:
+        return pool.iloc[0:0], None
+    ratio = _pick_ratio(counts)
+    return subset(pool, ratio=ratio), ratio
+
+
+def views_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
+    """The views ablation as a table: mAP, mIoU, GFLOPs and latency per predictor view count."""
+    rows, ratio = views_rows(sel)
+    if rows.empty and not options.with_paper:
+        return "Views table omitted: no mjp rows with two or more predictor view counts at one ratio."
+    columns = [Column("views", "Views", "Views")]
+    if options.with_paper:
+        columns.append(SOURCE_COLUMN)
+    columns += [Column("ratio", "r", "$r$", "ratio"), Column("mAP", "mAP", "mAP", "pct"),
+                Column("mIoU", "mIoU", "mIoU", "pct"), GFLOPS_COLUMN, LATENCY_COLUMN, *DROP_COLUMNS_OUT,
+                Column("runs", "Runs (det/seg)", "Runs (det/seg)")]
+    body: list[tuple[Cell, ...]] = []
+    notes: list[str] = []
+    for views in sorted({int(v) for v in column(rows, "views")}):
+        group = subset(rows, views=views)
+        det, seg = subset(group, task="det"), subset(group, task="seg")
+        cells: list[Cell] = [str(views)]
+        if options.with_paper:
+            cells.append(_source(sel))
+        cells += [Stat(float(ratio), None, 1) if ratio is not None else MISSING,
+                  _metric(det, "metric.mAP", 100.0), _metric(seg, "metric.mIoU", 100.0),
+                  _task_mean(group, "gflops"), _task_mean(group, "latency_ms_median"),
+                  *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS), f"{len(det)}/{len(seg)}"]
+        body.append(tuple(cells))
+        notes += _mix_notes(f"views={views}", group)
+    caption = (f"Preset {sel.preset}, method mjp"
+               f"{f', r = {ratio:.2f}' if ratio is not None else ''}. mAP (%) from det rows, mIoU (%) from seg "
+               "rows; GFLOPs, latency and drops averaged over the two tasks as in Table III. "
+               f"{GFLOPS_NOTE} {_latency_note(rows)} {STATS_NOTE}")
+    if rows.empty:
+        caption = ("No mjp rows with two or more view counts at one ratio here; "
+                   "only the paper's reported end points.")
+    table = Table("views", "Predictor views ablation", caption, tuple(columns), tuple(body), (), tuple(notes))
+    if not options.with_paper:
+        return table
+    v = paper.VIEWS
+    paper_rows: list[tuple[Cell, ...]] = []
+    for i, count in enumerate(v.views):
+        values = {"ratio": v.ratio, "mAP": v.mAP[i], "mIoU": v.mIoU[i], "gflops": v.gflops[i], "latency": v.latency_ms[i]}
+        cells = []
+        for col in columns:
+            if col.key == "views":
+                cells.append(str(count))
+            elif col.key == "source":
+                cells.append(paper.PAPER_SOURCE)
+            elif col.key in values:
+                cells.append(Stat(values[col.key], None, 1))
+            elif col.kind == "text":
+                cells.append("")
+            else:
+                cells.append(MISSING)
+        paper_rows.append(tuple(cells))
+    blocks = (len(body),) if body else ()
+    notes.append(f"Rows marked '{paper.PAPER_SOURCE}': the end points the paper's text quotes "
+                 f"(§Views): {v.statement}")
+    return Table("views", table.title, caption, tuple(columns), tuple(body) + tuple(paper_rows), blocks, tuple(notes))
+
+
+def failed_table(sel: Selection) -> Table | None:
+    """Failed runs, by run id, with their error (None when there are none)."""
+    if sel.failed.empty:
+        return None
+    frame = sel.failed.sort_values("run_id", kind="stable").reset_index(drop=True)
+    columns = (Column("run_id", "Run", "Run"), Column("task", "Task", "Task"), Column("method", "Method", "Method"),
+               Column("ratio", "r", "$r$", "ratio"), Column("views", "Views", "Views"), Column("seed", "Seed", "Seed"),
+               Column("error", "Error", "Error"))
+    rows = []
+    for rec in frame.to_dict("records"):
+        ratio = rec.get("ratio")
+        rows.append((str(rec.get("run_id")), str(rec.get("task", "")), str(rec.get("method", "")),
+                     Stat(float(ratio), None, 1) if ratio is not None and ratio == ratio else MISSING,
+                     _int_text(rec.get("views")), _int_text(rec.get("seed")), _error_text(rec.get("error"))))
+    return Table("failed", "Failed runs", f"Runs recorded as failed (preset {sel.preset}); never averaged into the tables.",
+                 columns, tuple(rows))
+
+
+def _int_text(value: object) -> str:
+    try:
+        return str(int(value))  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return ""
+
+
+def _error_text(value: object) -> str:
+    if value is None or value != value:
+        return "(no error recorded)"
+    return " ".join(str(value).split())
+
