@@ -25,7 +25,9 @@ Keep masks `keep` (B*N, T) act on the patch tokens; the CLS token is always kept
   always attends to itself), and outputs are multiplied by m. For binary m a kept token's
   output equals the hard path's, because dropped keys get weight exactly 0.
 
-Attention reshapes with -1 and exposes `num_heads` / `head_dim`, so a structural pruner (Torch-
+The unpruned and hard paths use torch's fused `scaled_dot_product_attention`; the soft path needs
+the explicit softmax, and `explicit_attention(model)` switches the others to it too, for FLOP
+counters without a formula for the fused kernel. Attention reshapes with -1 and exposes `num_heads` / `head_dim`, so a structural pruner (Torch-
 Pruning) can remove heads and update those attributes.
 """
 
@@ -33,7 +35,6 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from typing import Literal
 
 import torch
