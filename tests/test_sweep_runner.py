@@ -1,0 +1,159 @@
+"""The sweep runner end to end on the tiny preset, with stand-in methods so no training runs:
+rows, resume after an interruption, failed runs recorded, CLI exit codes and messages."""
+
+import json
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from mjpbench.cli import app
+from mjpbench.methods import registry
+from mjpbench.methods.registry import PrunedModel
+from mjpbench.model.mjp_model import MJPModel
+from mjpbench.store import load_rows, row_path
+from mjpbench.sweep.runner import SweepEvent, parse_shard, run_sweep
+from mjpbench.sweep.spec import parse_spec
+
+runner = CliRunner()
+TINY_BUDGET = {"iters": [1, 1, 1, 1], "train_samples": 1, "val_samples": 1}
+
+
+class UntrainedMJP:
+    """A fresh tiny model at the run's ratio: exercises evaluation, measurement and rows only."""
+
+    name = "untrained"
+    summary = "test stand-in"
+    kind = "input"
+
+    def build(self, ctx):
+        torch.manual_seed(ctx.seed)
+        model = MJPModel(ctx.preset, ctx.task, ctx.views).eval()
+        return PrunedModel(model, ctx.ratio, "off" if ctx.ratio == 0 else "hard", ctx.selection)
+
+
+class Broken:
+    name = "broken"
+    summary = "always fails"
+    kind = "input"
+
+    def build(self, ctx):
+        raise RuntimeError("out of cheese")
+
+
+@pytest.fixture(autouse=True)
+def stand_in_methods(monkeypatch):
+    monkeypatch.setitem(registry.METHODS, "untrained", UntrainedMJP())
+    monkeypatch.setitem(registry.METHODS, "broken", Broken())
+
+
+def _spec(methods=("untrained",), ratios=(0.0, 0.5)):
+    return parse_spec({"name": "t", "preset": "tiny", "methods": list(methods), "ratios": list(ratios),
+                       "budget": TINY_BUDGET, "measure": {"samples": 1, "repeats": 1}}, "t.toml")
+
+
+def test_sweep_writes_rows_then_resumes_only_what_is_missing(tmp_path):
+    store, work = tmp_path / "store", tmp_path / "work"
+    spec = _spec()
+    first = run_sweep(spec, store, work)
+    assert (first.done, first.skipped, first.failed) == (2, 0, 0)
+    frame = load_rows(store)
+    assert list(frame["ratio"]) == [0.0, 0.5]
+    pruned = frame[frame["ratio"] == 0.5].iloc[0]
+    anchor = frame[frame["ratio"] == 0.0].iloc[0]
+    assert pruned["gflops"] < anchor["gflops"]
+    assert abs(pruned["ratio_realized_voxels"] - 0.5) < 0.01 and abs(pruned["ratio_realized_tokens"] - 0.5) < 0.01
+    assert anchor["ratio_realized_voxels"] == 0.0
+    for column in ("metric.mAP", "metric.NDS", "latency_ms_median", "gflops.sparse_encoder", "torch", "git_sha", "config_hash"):
+        assert column in frame.columns
+
+    # Interrupted sweep: the second row never got written.
+    row_path(store, pruned["run_id"]).unlink()
+    events: list[SweepEvent] = []
+    second = run_sweep(spec, store, work, on_event=events.append)
+    assert (second.done, second.skipped) == (1, 1)
+    assert [e.kind for e in events] == ["skip", "start", "done"]
+    again = load_rows(store)
+    assert sorted(again["run_id"]) == sorted(frame["run_id"])  # nothing lost, nothing duplicated
+
+
+def test_a_failed_run_is_a_row_and_the_sweep_goes_on(tmp_path):
+    summary = run_sweep(_spec(methods=("broken", "untrained"), ratios=(0.5,)), tmp_path / "s", tmp_path / "w")
+    assert (summary.done, summary.failed) == (1, 1)
+    frame = load_rows(tmp_path / "s")
+    failed = frame[frame["status"] == "failed"].iloc[0]
+    assert failed["method"] == "broken" and "out of cheese" in failed["error"]
+
+
+def test_shards_partition_the_grid(tmp_path):
+    spec = _spec(ratios=(0.0, 0.3, 0.5))
+    ids = [k.run_id for k in spec.runs()]
+    assert parse_shard("1/2") == (1, 2)
+    assert ids[0::2] + ids[1::2] != ids or len(ids) < 2
+    assert sorted(ids[0::2] + ids[1::2]) == sorted(ids)
+
+
+@pytest.mark.parametrize("text", ["2/2", "a/b", "1", "-1/2"])
+def test_bad_shard(text):
+    from mjpbench.errors import InputError
+
+    with pytest.raises(InputError, match="--shard"):
+        parse_shard(text)
+
+
+def test_run_command_from_toml_and_results_list(tmp_path):
+    spec = tmp_path / "grid.toml"
+    spec.write_text('name = "g"\npreset = "tiny"\nmethods = ["untrained"]\nratios = [0.5]\n'
+                    '[budget]\niters = [1, 1, 1, 1]\ntrain_samples = 1\nval_samples = 1\n[measure]\nsamples = 1\nrepeats = 1\n')
+    store = tmp_path / "store"
+    result = runner.invoke(app, ["run", str(spec), "--store", str(store), "--work", str(tmp_path / "w")])
+    assert result.exit_code == 0, result.output
+    assert "sweep g: 1 run, 0 already done, 0 failed" in result.stdout
+    rows = list((store / "rows").glob("*.json"))
+    assert len(rows) == 1 and json.loads(rows[0].read_text())["status"] == "ok"
+    listed = runner.invoke(app, ["results", "list", "--store", str(store)])
+    assert listed.exit_code == 0 and "ok" in listed.stdout
+
+
+def test_failed_runs_make_the_command_exit_non_zero(tmp_path):
+    spec = tmp_path / "grid.toml"
+    spec.write_text('name = "g"\npreset = "tiny"\nmethods = ["broken"]\nratios = [0.5]\n')
+    result = runner.invoke(app, ["run", str(spec), "--store", str(tmp_path / "s"), "--work", str(tmp_path / "w")])
+    assert result.exit_code == 1
+    assert "out of cheese" in result.output
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["sweep", "ratio", "--from", "0.6", "--to", "0.1"], "--from (0.6) is above --to (0.1)"),
+        (["sweep", "ratio", "--to", "1.0"], "--to: must be in [0, 1)"),
+        (["sweep", "ratio", "--method", "nope"], "methods: unknown method 'nope'"),
+        (["sweep", "ratio", "--task", "both2"], "--task: must be det, seg or both"),
+        (["sweep", "views", "--views", "1,9"], "views: each view count must be an integer in 1..6"),
+        (["compare-methods", "--methods", "mjp,zzz"], "unknown method 'zzz'"),
+    ],
+)
+def test_bad_sweep_options_exit_2_with_one_line(tmp_path, args, message):
+    result = runner.invoke(app, [*args, "--store", str(tmp_path / "s"), "--work", str(tmp_path / "w")])
+    assert result.exit_code == 2
+    assert message in result.output
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "s").exists()
+
+
+def test_malformed_spec_exits_2_and_writes_nothing(tmp_path):
+    spec = tmp_path / "bad.toml"
+    spec.write_text("name = [\n")
+    result = runner.invoke(app, ["run", str(spec), "--store", str(tmp_path / "s")])
+    assert result.exit_code == 2 and "bad.toml: malformed TOML" in result.output
+    assert not (tmp_path / "s").exists()
+
+
+def test_unwritable_store_exits_2(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    spec = tmp_path / "g.toml"
+    spec.write_text('name = "g"\npreset = "tiny"\nmethods = ["untrained"]\nratios = [0.5]\n')
+    result = runner.invoke(app, ["run", str(spec), "--store", str(blocker / "store")])
+    assert result.exit_code == 2 and "not writable" in result.output
