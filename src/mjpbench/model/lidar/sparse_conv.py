@@ -91,7 +91,7 @@ class KernelMap:
         return sum(self.pair_counts)
 
 
-@dataclass
+@dataclass(eq=False)
 class SparseFeatures:
     """Features on the active sites of a 3D grid (spconv's SparseConvTensor).
 
@@ -127,7 +127,7 @@ class SparseFeatures:
         b, cz, cy, cx = self.coords.unbind(1)
         flat = ((b * z + cz) * y + cy) * x + cx
         grid = self.features.new_zeros((self.batch_size * z * y * x, channels))
-        grid = grid.index_copy(0, flat, self.features)
+        grid.index_copy_(0, flat, self.features)
         return grid.view(self.batch_size, z, y, x, channels).permute(0, 4, 1, 2, 3)
 
 
