@@ -273,3 +273,19 @@ def test_cuda_forward_backward_and_soft_path_match_cpu():
     assert torch.equal(on_cuda.coords.cpu(), on_cpu.coords)
     assert torch.equal(on_cuda.features.cpu(), on_cpu.features)
     assert torch.equal(on_cuda.point_to_voxel.cpu(), on_cpu.point_to_voxel)
+
+
+@pytest.mark.parametrize("grad", [False, True])
+def test_torch_flop_counter_sees_exactly_the_pair_macs(grad):
+    from torch.utils.flop_counter import FlopCounterMode
+
+    enc = tiny_encoder().eval()
+    sparse = tiny_input(300)
+    with torch.set_grad_enabled(grad), FlopCounterMode(display=False) as counter:
+        enc(sparse)
+    # BN, ReLU and the VFE cost no counted FLOPs; every GEMM is a sparse-conv pair GEMM (2 FLOPs/MAC).
+    assert enc.last_macs > 0
+    assert counter.get_total_flops() == 2 * enc.last_macs
+    assert enc.last_macs == sum(
+        c.last_num_pairs * c.in_channels * c.out_channels for c in enc.sparse_convs()
+    )
