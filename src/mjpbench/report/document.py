@@ -10,6 +10,8 @@ from dataclasses import dataclass
 
 import pandas as pd
 
+from mjpbench.fileio import dumps
+
 from mjpbench.report import paper_reference as paper
 from mjpbench.report.aggregate import Selection, select_rows
 from mjpbench.report.paper_tables import (
@@ -40,9 +42,12 @@ def canonical(frame: pd.DataFrame) -> pd.DataFrame:
     if frame.empty:
         return frame
     frame = frame[sorted(frame.columns)]
-    if "run_id" in frame.columns:
-        frame = frame.sort_values("run_id", kind="stable")
-    return frame.reset_index(drop=True)
+    # Ties in run_id (frames concatenated from several stores) are broken by the whole row's
+    # content, so no order of the input leaks into the output.
+    content = [dumps(rec) for rec in frame.to_dict("records")]
+    run_ids = [str(r) for r in frame["run_id"]] if "run_id" in frame.columns else [""] * len(frame)
+    order = sorted(range(len(frame)), key=lambda i: (run_ids[i], content[i]))
+    return frame.iloc[order].reset_index(drop=True)
 
 
 def build_report(sel: Selection, with_paper: bool = False) -> Report:

@@ -55,10 +55,9 @@ def _series(frame: pd.DataFrame, x_col: str, y_col: str, scale: float = 1.0) -> 
 def _plot(ax: Axes, xs: list[float], ys: list[Stat], label: str, marker: str) -> None:
     means = [s.mean for s in ys]
     errs = [s.std or 0.0 for s in ys]
+    (line,) = ax.plot(xs, means, marker=marker, label=label)
     if any(errs):
-        ax.errorbar(xs, means, yerr=errs, marker=marker, capsize=3, label=label)
-    else:
-        ax.plot(xs, means, marker=marker, label=label)
+        ax.errorbar(xs, means, yerr=errs, fmt="none", ecolor=line.get_color(), capsize=3)
 
 
 def _empty(ax: Axes, text: str) -> None:

@@ -1,0 +1,447 @@
+"""Report tables, renderers and figures from hand-built store rows: exact cells, paper rows kept
+apart, failed runs listed and never averaged, omissions as notes, byte-identical reruns."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mjpbench.errors import InputError
+from mjpbench.report import (
+    Stat,
+    build_report,
+    detection_table,
+    failed_table,
+    format_cell,
+    latex_escape,
+    methods_table,
+    ratio_figure,
+    render_latex,
+    render_markdown,
+    report_outputs,
+    segmentation_table,
+    select,
+    stat,
+    views_figure,
+    views_table,
+)
+from mjpbench.report import paper_reference as paper
+from mjpbench.report.figures import pareto_figure
+from mjpbench.report.paper_tables import BuildOptions, _pick_ratio
+from mjpbench.report.table import Table
+from mjpbench.store import rows_frame, write_row, load_rows
+
+PAPER_TEX = Path(__file__).resolve().parents[2] / "shared" / "paper" / "mjp-paper.tex"
+DEVICE = "cpu (x86_64, 2 threads)"
+
+
+def make_row(task: str, method: str = "mjp", ratio: float = 0.0, views: int = 1, seed: int = 0, *,
+             status: str = "ok", preset: str = "small", sweep: str = "ratio", config: str = "c0ffee00",
+             **values: Any) -> dict[str, Any]:
+    """A store row as the sweep runner writes it; `values` override metric / measure fields, given
+    with '__' for '.' (metric__mAP -> metric.mAP)."""
+    run_id = f"{task}-{preset}-{method}-r{ratio:.2f}-v{views}-s{seed}-{config}-{sweep}"
+    row: dict[str, Any] = {"run_id": run_id, "status": status, "task": task, "preset": preset, "method": method,
+                           "ratio": ratio, "views": views, "seed": seed, "sweep": sweep, "config_hash": config,
+                           "selection": "topk", "knob": None, "error": None}
+    if status == "ok":
+        row.update({"device": DEVICE, "torch": "2.13.0+cpu", "git_sha": "abc123", "gflops": 10.0,
+                    "latency_ms_median": 100.0, "latency_ms_p90": 120.0, "ratio_realized_voxels": ratio,
+                    "ratio_realized_points": ratio, "ratio_realized_tokens": ratio, "gflops.head": 1.0})
+        if task == "det":
+            row.update({"metric.mAP": 0.5, "metric.NDS": 0.6, "metric.mATE": 0.3, "metric.mASE": 0.25,
+                        "metric.mAOE": 0.4, "metric.mAVE": 0.5, "metric.mAAE": 0.2, "metric.AP.car": 0.7})
+        else:
+            row.update({"metric.mIoU": 0.4, **{f"metric.iou.{c}": 0.4 for c in
+                        ("drivable_area", "ped_crossing", "walkway", "stop_line", "carpark_area", "divider")}})
+    row.update({k.replace("__", "."): v for k, v in values.items()})
+    return row
+
+
+def frame_of(*rows: dict[str, Any]) -> pd.DataFrame:
+    return rows_frame(rows)
+
+
+def ratio_store_rows() -> list[dict[str, Any]]:
+    """A det + seg ratio sweep (two seeds at r=0), a failed run, and rows Table I must ignore."""
+    return [
+        make_row("det", ratio=0.0, seed=0, gflops=10.0, latency_ms_median=100.0, metric__mAP=0.60, metric__NDS=0.70,
+                 metric__mATE=0.25),
+        make_row("det", ratio=0.0, seed=1, gflops=10.0, latency_ms_median=104.0, metric__mAP=0.62, metric__NDS=0.70,
+                 metric__mATE=0.27),
+        make_row("det", ratio=0.5, seed=0, gflops=6.5, latency_ms_median=70.0, metric__mAP=0.55, metric__NDS=0.66,
+                 ratio_realized_voxels=0.5, ratio_realized_points=0.612, ratio_realized_tokens=0.5),
+        make_row("det", ratio=0.5, seed=1, status="failed", error="RuntimeError: out of memory | at step 3",
+                 gflops=999.0),
+        make_row("det", ratio=0.5, views=4, sweep="views", gflops=7.0, metric__mAP=0.9),  # not the primary views
+        make_row("det", method="random", ratio=0.5, gflops=6.4, metric__mAP=0.1),  # not mjp
+        make_row("seg", ratio=0.0, gflops=12.0, latency_ms_median=110.0, metric__mIoU=0.45,
+                 metric__iou__drivable_area=0.80, metric__iou__divider=0.301),
+        make_row("seg", ratio=0.3, gflops=9.0, latency_ms_median=90.0, metric__mIoU=0.44),
+    ]
+
+
+@pytest.fixture
+def sel():
+    return select(frame_of(*ratio_store_rows()), "store")
+
+
+# --- numbers and formatting -------------------------------------------------------------------
+
+def test_stat_mean_and_sample_std_skip_missing():
+    s = stat([1.0, None, float("nan"), 3.0])
+    assert s.mean == 2.0 and s.std == pytest.approx(np.sqrt(2.0)) and s.n == 2
+    assert stat([5.0]) == Stat(5.0, None, 1)
+    assert stat([None, float("nan")]).mean is None
+
+
+def test_cells_format_by_kind():
+    assert format_cell(Stat(652.4, None, 1), "sig") == "652.4"
+    assert format_cell(Stat(0.17445029, None, 1), "sig") == "0.1745"
+    assert format_cell(Stat(3452.62, None, 1), "sig") == "3452.6"
+    assert format_cell(Stat(7.1, 0.1414, 2), "sig") == "7.100 ± 0.141"
+    assert format_cell(Stat(66.8, 0.31, 2), "pct") == "66.8 ± 0.3"
+    assert format_cell(Stat(0.2424, None, 1), "err") == "0.242"
+    assert format_cell(Stat(None, None, 0), "pct") == "–"
+    assert format_cell(Stat(None, None, 0), "pct", missing="--") == "--"
+
+
+# --- Table I / II -------------------------------------------------------------------------------
+
+def test_detection_table_exact_cells(sel):
+    table = detection_table(sel)
+    assert isinstance(table, Table)
+    assert [table.text(i, "model") for i in range(len(table.rows))] == ["MJP (Anchor)", "MJP (50% Pruned)"]
+    assert table.text(0, "ratio") == "0.00" and table.text(1, "ratio") == "0.50"
+    # Anchor: two seeds, mean ± sample std.
+    assert table.text(0, "mAP") == "61.0 ± 1.4"
+    assert table.text(0, "NDS") == "70.0 ± 0.0"
+    assert table.text(0, "mATE") == "0.260 ± 0.014"
+    assert table.text(0, "latency") == "102.0 ± 2.8"
+    assert table.text(0, "gflops") == "10.00 ± 0.00"
+    assert table.text(0, "runs") == "2"
+    # r = 0.5: the failed seed-1 run (gflops 999) is not averaged in; views 4 and method random are not rows.
+    assert table.text(1, "gflops") == "6.500"
+    assert table.text(1, "mAP") == "55.0"
+    assert table.text(1, "runs") == "1"
+    assert (table.text(1, "drop_voxels"), table.text(1, "drop_points"), table.text(1, "drop_tokens")) == ("50.0", "61.2", "50.0")
+    assert [c.header for c in table.columns][:4] == ["Model", "r", "GFLOPs (MACs)", "Latency (ms)"]
+    assert "predictor views 1" in table.caption and DEVICE in table.caption
+    assert "± sample standard deviation" in table.caption
+
+
+def test_segmentation_table_exact_cells(sel):
+    table = segmentation_table(sel)
+    assert isinstance(table, Table)
+    headers = [c.header for c in table.columns]
+    assert headers[:5] == ["Model", "r", "GFLOPs (MACs)", "Latency (ms)", "mIoU"]
+    assert headers[5:11] == ["Drivable", "Ped. Cross", "Walkway", "Stopline", "Carpark", "Divider"]
+    assert table.text(0, "model") == "MJP (Anchor)" and table.text(1, "model") == "MJP (30% Pruned)"
+    assert table.text(0, "mIoU") == "45.0" and table.text(0, "iou.drivable_area") == "80.0"
+    assert table.text(0, "iou.divider") == "30.1" and table.text(0, "gflops") == "12.00"
+    assert table.text(1, "latency") == "90.0" and table.text(1, "drop_tokens") == "30.0"
+
+
+def test_missing_task_is_a_note_not_an_error():
+    s = select(frame_of(make_row("det"), make_row("det", ratio=0.5)), "store")
+    assert isinstance(segmentation_table(s), str)
+    report = build_report(s)
+    assert [t.key for t in report.tables] == ["detection"]
+    assert any(n.startswith("Table II (segmentation) omitted") for n in report.omitted)
+    assert any(n.startswith("Table III (methods) omitted") for n in report.omitted)
+    md = render_markdown(report)
+    assert "## Omitted" in md and "Table II (segmentation) omitted" in md
+
+
+def test_mixed_configurations_are_flagged():
+    s = select(frame_of(make_row("det", config="aaaa0000"), make_row("det", seed=1, config="bbbb1111")), "store")
+    table = detection_table(s)
+    assert any("2 configurations" in n and "aaaa0000, bbbb1111" in n for n in table.notes)
+
+
+# --- Table III and views ----------------------------------------------------------------------
+
+def methods_rows() -> list[dict[str, Any]]:
+    rows = []
+    for seed, bump in ((0, 0.0), (1, 0.2)):
+        rows += [make_row("det", "mjp", 0.5, seed=seed, sweep="methods", gflops=6.0 + bump, latency_ms_median=60.0,
+                          metric__mAP=0.45, ratio_realized_voxels=0.5, ratio_realized_tokens=0.5),
+                 make_row("seg", "mjp", 0.5, seed=seed, sweep="methods", gflops=8.0 + bump, latency_ms_median=80.0,
+                          metric__mIoU=0.358, ratio_realized_voxels=0.5, ratio_realized_tokens=0.4)]
+    rows.append(make_row("det", "filter", 0.5, sweep="methods", gflops=2.0, metric__mAP=0.139,
+                         ratio_realized_voxels=0.0, ratio_realized_points=0.0, ratio_realized_tokens=0.0))
+    rows.append(make_row("det", "mjp", 0.3, sweep="ratio", gflops=7.0, metric__mAP=0.5))  # not the methods sweep
+    return rows
+
+
+def test_methods_table_averages_tasks_per_seed():
+    table = methods_table(select(frame_of(*methods_rows()), "store"))
+    assert isinstance(table, Table)
+    assert [table.text(i, "method") for i in range(len(table.rows))] == ["Filter", "MJP"]  # the paper's order
+    mjp = 1
+    assert table.text(mjp, "ratio") == "0.50"
+    assert table.text(mjp, "mAP") == "45.0 ± 0.0" and table.text(mjp, "mIoU") == "35.8 ± 0.0"
+    # Per seed (det + seg) / 2 = 7.0 and 7.2, then mean ± std over seeds.
+    assert table.text(mjp, "gflops") == "7.100 ± 0.141"
+    assert table.text(mjp, "latency") == "70.0 ± 0.0"
+    assert table.text(mjp, "drop_tokens") == "45.0 ± 0.0"
+    assert table.text(mjp, "runs") == "2/2"
+    # Filter has det rows only: its mIoU is missing and a note says its costs are det's alone.
+    assert table.text(0, "mIoU") == "–" and table.text(0, "gflops") == "2.000" and table.text(0, "runs") == "1/0"
+    assert any(n.startswith("Filter: only det rows") for n in table.notes)
+    assert "average" in table.caption and "'methods' sweep" in table.caption
+
+
+def test_methods_table_without_methods_sweep_uses_ratio_with_most_methods():
+    rows = [make_row("det", "mjp", 0.3), make_row("det", "random", 0.3, metric__mAP=0.2),
+            make_row("det", "mjp", 0.5), make_row("det", "mjp", 0.0)]
+    table = methods_table(select(frame_of(*rows), "store"))
+    assert isinstance(table, Table)
+    assert [table.text(i, "method") for i in range(2)] == ["MJP", "Random drop"]
+    assert {table.text(i, "ratio") for i in range(2)} == {"0.30"}
+    assert isinstance(methods_table(select(frame_of(make_row("det"), make_row("det", ratio=0.5)), "s")), str)
+
+
+def test_pick_ratio_prefers_most_then_paper_ratio_then_smallest():
+    assert _pick_ratio({0.3: 2, 0.5: 3}) == 0.5
+    assert _pick_ratio({0.3: 4, 0.5: 3}) == 0.3
+    assert _pick_ratio({0.3: 2, 0.5: 2, 0.6: 2}) == 0.5
+    assert _pick_ratio({0.3: 2, 0.6: 2}) == 0.3
+
+
+def views_rows_list() -> list[dict[str, Any]]:
+    rows = []
+    for views, g, acc in ((1, 6.0, 0.46), (2, 6.5, 0.47), (6, 8.0, 0.49)):
+        rows.append(make_row("det", ratio=0.5, views=views, sweep="views", gflops=g, metric__mAP=acc,
+                             latency_ms_median=90.0 + views))
+        rows.append(make_row("seg", ratio=0.5, views=views, sweep="views", gflops=g + 2, metric__mIoU=acc - 0.14,
+                             latency_ms_median=100.0 + views))
+    rows.append(make_row("det", ratio=0.0, views=1, seed=5, sweep="ratio"))  # not at the views ratio
+    return rows
+
+
+def test_views_table_rows_per_view_count():
+    table = views_table(select(frame_of(*views_rows_list()), "store"))
+    assert isinstance(table, Table)
+    assert [table.text(i, "views") for i in range(len(table.rows))] == ["1", "2", "6"]
+    assert table.text(0, "mAP") == "46.0" and table.text(2, "mIoU") == "35.0"
+    assert table.text(0, "gflops") == "7.000"  # (6 + 8) / 2
+    assert table.text(2, "latency") == "101.0"  # (96 + 106) / 2
+    assert table.text(1, "ratio") == "0.50"
+
+
+# --- the paper's rows --------------------------------------------------------------------------
+
+def test_with_paper_adds_labelled_rows_in_their_own_block(sel):
+    ours = detection_table(sel)
+    both = detection_table(sel, BuildOptions(with_paper=True))
+    assert isinstance(ours, Table) and isinstance(both, Table)
+    assert len(both.rows) == len(ours.rows) + 2 and both.blocks == (len(ours.rows),)
+    for i in range(len(ours.rows)):  # our cells are unchanged by adding the paper's rows
+        for col in ours.columns:
+            assert both.text(i, col.key) == ours.text(i, col.key)
+        assert both.text(i, "source") == "ours (small)"
+    anchor, pruned = len(ours.rows), len(ours.rows) + 1
+    assert both.text(anchor, "source") == paper.PAPER_SOURCE == "paper (nuScenes val, reported)"
+    assert (both.text(anchor, "model"), both.text(anchor, "gflops"), both.text(anchor, "mAP")) == ("Ours (Anchor)", "652.4", "68.4")
+    assert (both.text(pruned, "latency"), both.text(pruned, "NDS"), both.text(pruned, "mAOE")) == ("97.3", "70.8", "0.353")
+    assert both.text(pruned, "drop_voxels") == "–" and both.text(pruned, "runs") == ""
+
+    seg = segmentation_table(sel, BuildOptions(with_paper=True))
+    assert seg.text(2, "mIoU") == "62.2" and seg.text(3, "iou.ped_crossing") == "59.2" and seg.text(3, "ratio") == "0.30"
+    methods = methods_table(sel, BuildOptions(with_paper=True))  # ours: MJP and random at r = 0.5, then the paper's
+    assert [methods.text(i, "method") for i in range(7)] == [
+        "MJP", "Random drop", "Weight", "Filter", "Structural", "Learning", "Ours (MJP)"]
+    assert methods.blocks == (2,) and methods.text(1, "source") == "ours (small)"
+    assert methods.text(6, "gflops") == "423.4" and methods.text(3, "latency") == "49.4" and methods.text(2, "ratio") == "–"
+    only_paper = methods_table(select(frame_of(make_row("det")), "s"), BuildOptions(with_paper=True))
+    assert len(only_paper.rows) == 5 and only_paper.blocks == () and "only the paper's" in only_paper.caption
+
+
+def test_views_table_with_paper_has_the_quoted_end_points():
+    table = views_table(select(frame_of(*views_rows_list()), "store"), BuildOptions(with_paper=True))
+    paper_rows = [i for i in range(len(table.rows)) if table.text(i, "source") == paper.PAPER_SOURCE]
+    assert [table.text(i, "views") for i in paper_rows] == ["1", "6"]
+    assert [table.text(i, "mAP") for i in paper_rows] == ["46.6", "48.9"]
+    assert [table.text(i, "mIoU") for i in paper_rows] == ["32.2", "33.1"]
+    assert [table.text(i, "gflops") for i in paper_rows] == ["423.8", "511.5"]
+    assert [table.text(i, "latency") for i in paper_rows] == ["97.3", "123.9"]
+
+
+def _paper_row_numbers(tex: str, label: str, table_label: str) -> list[float]:
+    block = tex[: tex.index(r"\label{" + table_label + "}")]
+    block = block[block.rindex(r"\begin{tabular}"):]
+    line = next(ln for ln in block.splitlines() if ln.strip().startswith(label))
+    cells = line.split("&")[2:]  # drop the label and the input modality
+    return [float(re.sub(r"\\bf|\\\\", "", c).strip()) for c in cells]
+
+
+@pytest.mark.skipif(not PAPER_TEX.is_file(), reason=f"paper source not found at {PAPER_TEX}")
+def test_paper_reference_matches_the_tex_tables():
+    tex = PAPER_TEX.read_text()
+    det_keys = ["gflops", "latency_ms_median", "mAP", "NDS", "mATE", "mASE", "mAOE", "mAVE", "mAAE"]
+    for row, label in zip(paper.DETECTION, ("Ours (Anchor)", r"Ours (50\% Pruned)")):
+        assert [row.values[k] for k in det_keys] == _paper_row_numbers(tex, label, "table:sota_3d")
+    seg_keys = ["gflops", "latency_ms_median", "mIoU", "iou.drivable_area", "iou.ped_crossing", "iou.walkway",
+                "iou.stop_line", "iou.carpark_area", "iou.divider"]
+    for row, label in zip(paper.SEGMENTATION, ("Ours (Anchor)", r"Ours (30\% Pruned)")):
+        assert [row.values[k] for k in seg_keys] == _paper_row_numbers(tex, label, "table:sota_map")
+    block = tex[tex.index(r"\begin{tabular}{c|c|c|c|c}"): tex.index(r"\label{table:deletion_method}")]
+    for row in paper.METHODS:
+        line = next(ln for ln in block.splitlines() if ln.strip().startswith(row.label))
+        numbers = [float(re.sub(r"\\bf|\\\\", "", c).strip()) for c in line.split("&")[1:]]
+        assert [row.values[k] for k in ("mAP", "mIoU", "gflops", "latency_ms_median")] == numbers
+    for quoted in ("46.6 to 48.9", "32.2 to 33.1", "423.8 to 511.5", "97.3 to 123.9"):
+        assert quoted in tex
+    assert paper.VIEWS.mAP == (46.6, 48.9) and paper.VIEWS.latency_ms == (97.3, 123.9)
+
+
+# --- failed runs, selection ----------------------------------------------------------------------
+
+def test_failed_runs_are_listed_with_their_error(sel):
+    table = failed_table(sel)
+    assert table is not None and len(table.rows) == 1
+    assert table.text(0, "run_id") == "det-small-mjp-r0.50-v1-s1-c0ffee00-ratio"
+    assert table.text(0, "error") == "RuntimeError: out of memory | at step 3"
+    md = render_markdown(build_report(sel))
+    assert r"RuntimeError: out of memory \| at step 3" in md  # the pipe is escaped in the Markdown cell
+    assert "1 failed" in md
+    assert failed_table(select(frame_of(make_row("det")), "s")) is None
+
+
+def test_selection_errors_name_the_option():
+    with pytest.raises(InputError, match=r"^results/x: no result rows$"):
+        select(rows_frame([]), "results/x")
+    two = frame_of(make_row("det", preset="small"), make_row("det", preset="tiny"))
+    with pytest.raises(InputError, match=r"--preset: .*several presets \(small, tiny\)"):
+        select(two, "store")
+    assert select(two, "store", preset="tiny").preset == "tiny"
+    with pytest.raises(InputError, match=r"--preset: no rows of preset 'paper'"):
+        select(two, "store", preset="paper")
+    with pytest.raises(InputError, match=r"--sweep: no rows of sweep 'views'.*holds: ratio"):
+        select(two, "store", sweep="views")
+    s = select(frame_of(*ratio_store_rows()), "store", sweep="views")
+    assert len(s.ok) == 1 and int(s.ok["views"][0]) == 4
+
+
+# --- renderers -------------------------------------------------------------------------------
+
+def test_markdown_tables_have_headers_and_right_aligned_numbers(sel):
+    md = render_markdown(build_report(sel, with_paper=True))
+    assert "## Table I: 3D detection" in md and "## Table II: map segmentation" in md
+    assert "| Model | Source | r | GFLOPs (MACs) | Latency (ms) | mAP | NDS |" in md
+    assert "| MJP (Anchor) | ours (small) | 0.00 | 10.00 ± 0.00 | 102.0 ± 2.8 | 61.0 ± 1.4 |" in md
+    assert "| Ours (Anchor) | paper (nuScenes val, reported) | 0.00 | 652.4 | 141.2 | 68.4 | 72.2 |" in md
+    assert "| --- | --- | ---: | ---: |" in md
+    assert "at 60%" in md  # the paper's ratio-ablation statements
+
+
+def test_latex_is_booktabs_with_everything_escaped(sel):
+    tex = render_latex(build_report(sel, with_paper=True))
+    assert tex.count(r"\begin{table}") == tex.count(r"\end{table}") == 5  # I, II, III, views (paper), failed
+    assert tex.count(r"\toprule") == tex.count(r"\bottomrule") == 5
+    assert r"\midrule" in tex and r"\caption{" in tex and r"\label{tab:mjpbench-detection}" in tex
+    # Comment lines, and the "%" that ends \resizebox's opening line, are LaTeX comments on purpose.
+    body = [ln.removesuffix("{%") for ln in tex.splitlines() if not ln.startswith("%")]
+    for line in body:
+        assert re.search(r"(?<!\\)_", line) is None, line  # every underscore escaped
+        assert re.search(r"(?<!\\)%", line) is None, line
+        assert re.search(r"(?<!\\)&", line) is None or line.rstrip().endswith("\\\\"), line  # & only in rows
+    assert r"x86\_64" in tex and r"Ours (50\% Pruned)" in tex and r"$\pm$" in tex
+    assert r"out of memory \textbar{} at step 3" in tex
+    assert all(ord(ch) < 128 for ch in tex)
+
+
+def test_latex_escape_specials():
+    assert latex_escape("a_b 50% & {x} #1 $ ~ ^ \\") == (
+        r"a\_b 50\% \& \{x\} \#1 \$ \textasciitilde{} \textasciicircum{} \textbackslash{}")
+    assert latex_escape("3 ± 1 – ü") == r"3 $\pm$ 1 -- ?"
+
+
+@pytest.mark.skipif(shutil.which("pdflatex") is None, reason="pdflatex not installed")
+def test_latex_compiles_with_pdflatex(tmp_path, sel):
+    out = report_outputs(frame_of(*ratio_store_rows(), *methods_rows()), "store", with_paper=True, figures=False)
+    for name, data in out.files.items():
+        (tmp_path / name).write_bytes(data)
+    proc = subprocess.run(["pdflatex", "-interaction=nonstopmode", "-halt-on-error", "main.tex"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stdout[-2000:]
+    assert (tmp_path / "main.pdf").stat().st_size > 1000
+
+
+# --- figures ---------------------------------------------------------------------------------
+
+def test_ratio_figure_plots_the_means(sel):
+    fig = ratio_figure(sel)
+    assert not isinstance(fig, str)
+    ax = fig.axes[0]
+    lines = {ln.get_label(): ln for ln in ax.get_lines() if not ln.get_label().startswith("_")}  # not error caps
+    assert set(lines) == {"det: mAP", "seg: mIoU"}
+    assert list(lines["det: mAP"].get_xdata()) == [0.0, 50.0]
+    assert list(lines["det: mAP"].get_ydata()) == pytest.approx([61.0, 55.0])
+    assert list(lines["seg: mIoU"].get_xdata()) == [0.0, 30.0]
+    assert list(lines["seg: mIoU"].get_ydata()) == pytest.approx([45.0, 44.0])
+    assert isinstance(ratio_figure(select(frame_of(make_row("det")), "s")), str)
+
+
+def test_views_figure_has_four_panels():
+    s = select(frame_of(*views_rows_list()), "store")
+    fig = views_figure(s)
+    assert not isinstance(fig, str) and len(fig.axes) == 4
+    map_ax, miou_ax, gflops_ax, latency_ax = fig.axes
+    assert list(map_ax.get_lines()[0].get_ydata()) == pytest.approx([46.0, 47.0, 49.0])
+    assert list(miou_ax.get_lines()[0].get_xdata()) == [1.0, 2.0, 6.0]
+    assert [ln.get_label() for ln in gflops_ax.get_lines()] == ["det", "seg"]
+    assert list(latency_ax.get_lines()[1].get_ydata()) == pytest.approx([101.0, 102.0, 106.0])
+    assert isinstance(views_figure(select(frame_of(make_row("det")), "s")), str)
+
+
+def test_pareto_figure_one_line_per_method_per_task():
+    s = select(frame_of(*ratio_store_rows()), "store")
+    fig = pareto_figure(s)
+    det_ax, seg_ax = fig.axes
+    det = {ln.get_label(): ln for ln in det_ax.get_lines()}
+    assert set(det) == {"MJP", "Random drop"}
+    assert list(det["MJP"].get_xdata()) == [6.5, 10.0]  # sorted by GFLOPs
+    assert list(det["MJP"].get_ydata()) == pytest.approx([55.0, 61.0])
+    assert [ln.get_label() for ln in seg_ax.get_lines()] == ["MJP"]
+
+
+# --- purity: the same rows give the same bytes ---------------------------------------------------
+
+def test_outputs_are_byte_identical_for_equal_rows_in_any_order(tmp_path):
+    rows = ratio_store_rows() + methods_rows() + views_rows_list()
+    frame = frame_of(*rows)
+    first = report_outputs(frame, "store", with_paper=True)
+    again = report_outputs(frame, "store", with_paper=True)
+    shuffled = frame.sample(frac=1.0, random_state=3)
+    shuffled = shuffled[list(reversed(shuffled.columns))]
+    third = report_outputs(shuffled, "store", with_paper=True)
+    assert set(first.files) == {"tables.md", "tables.tex", "main.tex", "ratio.png", "views.png", "pareto.png"}
+    assert first.files == again.files == third.files
+    assert first.files["ratio.png"].startswith(b"\x89PNG\r\n\x1a\n")
+    assert b"Software" not in first.files["ratio.png"]
+
+    # Row files written to a store in another order load to the same report.
+    for order, name in ((rows, "a"), (list(reversed(rows)), "b")):
+        for row in order:
+            write_row(tmp_path / name, row)
+    a = report_outputs(load_rows(tmp_path / "a"), "store", with_paper=True)
+    b = report_outputs(load_rows(tmp_path / "b"), "store", with_paper=True)
+    assert a.files == b.files == first.files
+
+
+def test_format_selection_flags():
+    frame = frame_of(*ratio_store_rows())
+    assert set(report_outputs(frame, "s", latex=False, figures=False).files) == {"tables.md"}
+    assert set(report_outputs(frame, "s", markdown=False, figures=False).files) == {"tables.tex", "main.tex"}
+    out = report_outputs(frame, "s", markdown=False, latex=False)
+    assert set(out.files) == {"ratio.png", "pareto.png"}  # views omitted: one view count per ratio
+    assert any(n.startswith("Views figure omitted") for n in out.notes)
