@@ -1,0 +1,131 @@
+"""Four-stage training on the tiny preset: resume, the shared anchor, determinism, scale-out."""
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from mjpbench.cli import app
+from mjpbench.data.dataset import SceneDataset
+from mjpbench.errors import InputError
+from mjpbench.presets import TINY
+from mjpbench.train.losses import penalty_loss, sparsity_loss
+from mjpbench.model.mjp_model import KeepMasks
+from mjpbench.train.trainer import TrainSpec, train_mjp
+
+PRESET = replace(TINY, train=replace(TINY.train, stage_iters=(1, 1, 1, 1), batch_size=2, train_samples=2, val_samples=1))
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cache")
+    train = SceneDataset.synthetic(PRESET, 0, "train", 2, cache_dir=cache)
+    val = SceneDataset.synthetic(PRESET, 0, "val", 1, cache_dir=cache)
+    return [train[i] for i in range(2)], [val[0]]
+
+
+def _states_equal(a, b):
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_rerun_resumes_and_the_anchor_is_shared_across_ratios(tmp_path, data):
+    train, val = data
+    anchors = tmp_path / "anchors"
+    first = train_mjp(TrainSpec(PRESET, "det", 0.5), tmp_path / "r50", anchors, train, val)
+    assert first.stages_run == [1, 2, 3, 4] and first.stages_skipped == []
+    assert {p.name for p in (tmp_path / "r50").iterdir()} >= {"stage2.pt", "stage3.pt", "stage4.pt"}
+    assert first.anchor.exists() and first.anchor.parent.parent == anchors
+    drop = first.final_eval["drop"]
+    assert abs(drop["voxels"] - 0.5) < 0.01 and abs(drop["tokens"] - 0.5) < 0.01
+
+    again = train_mjp(TrainSpec(PRESET, "det", 0.5), tmp_path / "r50", anchors, train, val)
+    assert again.stages_run == [] and again.stages_skipped == [1, 2, 3, 4]
+    assert _states_equal(again.model.state_dict(), first.model.state_dict())
+
+    other = train_mjp(TrainSpec(PRESET, "det", 0.3), tmp_path / "r30", anchors, train, val)
+    assert other.stages_run == [2, 3, 4] and other.stages_skipped == [1]
+
+
+def test_same_seed_gives_identical_weights_and_metrics(tmp_path, data):
+    train, val = data
+    a = train_mjp(TrainSpec(PRESET, "seg", 0.3), tmp_path / "a", tmp_path / "anchors_a", train, val)
+    b = train_mjp(TrainSpec(PRESET, "seg", 0.3), tmp_path / "b", tmp_path / "anchors_b", train, val)
+    assert _states_equal(a.model.state_dict(), b.model.state_dict())
+    assert a.final_eval["metrics"] == b.final_eval["metrics"]
+
+
+def test_a_run_folder_of_another_spec_is_refused(tmp_path, data):
+    train, val = data
+    train_mjp(TrainSpec(PRESET, "det", 0.5), tmp_path / "run", tmp_path / "anchors", train, val, stop_after=2)
+    with pytest.raises(InputError, match="holds checkpoints of another run"):
+        train_mjp(TrainSpec(PRESET, "det", 0.4), tmp_path / "run", tmp_path / "anchors", train, val)
+
+
+def test_loss_terms_on_hand_built_values():
+    keep = KeepMasks(voxels=torch.tensor([1.0, 0.0, 0.0, 1.0]), tokens=torch.tensor([[1.0, 1.0, 1.0, 0.0]]))
+    # voxels drop 0.5, tokens 0.25; target 0.5 → ((0)^2 + (0.25)^2) / 2
+    assert sparsity_loss(keep, 0.5).item() == pytest.approx(0.03125)
+    assert penalty_loss(torch.tensor(3.0), torch.tensor(2.0), 0.5).item() == pytest.approx(0.5)
+    assert penalty_loss(torch.tensor(1.0), torch.tensor(2.0), 0.5).item() == 0.0
+
+
+def test_spec_validation():
+    with pytest.raises(InputError, match="ratio"):
+        TrainSpec(PRESET, "det", 1.0)
+    with pytest.raises(InputError, match="task"):
+        TrainSpec(PRESET, "cls", 0.5)
+    with pytest.raises(InputError, match="views"):
+        TrainSpec(PRESET, "det", 0.5, views=0)
+
+
+def test_train_command_writes_run_json(tmp_path):
+    args = ["train", "--preset", "tiny", "--task", "det", "--ratio", "0.5", "--iters", "1,1,1,1",
+            "--out", str(tmp_path / "run"), "--anchors", str(tmp_path / "anchors"), "--cache", str(tmp_path / "cache"),
+            "--stop-after", "2", "--json"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.stdout)
+    assert summary["stages_run"] == [1, 2]
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["stages_run"] == [1, 2]
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--ratio", "1.0"], "ratio: must be in [0, 1)"),
+        (["--task", "cls"], "task: must be one of det, seg"),
+        (["--views", "7"], "views"),
+        (["--preset", "huge"], "unknown preset 'huge'"),
+        (["--iters", "1,2"], "--iters: expected four positive integers"),
+    ],
+)
+def test_train_bad_input_exits_2(tmp_path, extra, message):
+    result = runner.invoke(app, ["train", "--out", str(tmp_path / "r"), *extra])
+    assert result.exit_code == 2, result.output
+    assert message in result.output and "Traceback" not in result.output
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_torchrun_two_processes_end_with_identical_weights(tmp_path):
+    worker = Path(__file__).with_name("ddp_worker.py")
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-addr", "127.0.0.1",
+           "--master-port", str(_free_port()), str(worker), str(tmp_path)]
+    proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    r0 = torch.load(tmp_path / "rank0.pt")
+    r1 = torch.load(tmp_path / "rank1.pt")
+    assert _states_equal(r0, r1)
