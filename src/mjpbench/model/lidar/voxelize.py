@@ -25,7 +25,7 @@ from torch import Tensor
 from mjpbench.errors import InputError
 
 
-@dataclass
+@dataclass(eq=False)
 class Voxels:
     """Non-empty voxels of a batch of point clouds.
 
