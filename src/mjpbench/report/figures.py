@@ -142,8 +142,9 @@ def pareto_figure(sel: Selection) -> Figure | str:
             if not points:
                 continue
             points.sort()
+            # Colour and marker follow the method, so it looks the same in both panels.
             ax.plot([p[0] for p in points], [p[1] for p in points], marker=MARKERS[i % len(MARKERS)],
-                    label=METHOD_LABELS.get(method, method))
+                    color=f"C{i % 10}", label=METHOD_LABELS.get(method, method))
             for gx, ay, ratio in points:
                 ax.annotate(f"{ratio:g}", (gx, ay), textcoords="offset points", xytext=(4, 4), fontsize=7)
             drawn += 1
