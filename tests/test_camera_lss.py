@@ -173,3 +173,25 @@ def test_soft_path_passes_gradient_to_keep_weights() -> None:
     weights = torch.ones(1, 96, requires_grad=True)
     lss(torch.randn(1, 96, 8), geometry, weights, hard=False).sum().backward()
     assert weights.grad is not None and float(weights.grad[0, 2 * 16 + 7].abs()) > 0
+
+
+def test_camera_branch_trained_softly_matches_hard_skipping() -> None:
+    # DeiT + LSS in train mode with straight-through top-k weights: the forward pass equals hard
+    # removal of the same tokens, and the task gradient reaches the token scores.
+    from mjpbench.model.camera.deit import DeiT
+    from mjpbench.model.keep import select_keep, straight_through_keep
+
+    torch.manual_seed(5)
+    deit = DeiT((256, 96), PATCH, dim=8, depth=1, num_heads=2).train()
+    lss = _lss().train()
+    geometry = lss.geometry(*_forward_camera(batch=1, cams=2))
+    images = torch.randn(2, 3, 96, 256)
+    scores = torch.randn(1, 2, 96, requires_grad=True)
+    weights = straight_through_keep(scores, 0.5, temperature=0.5).reshape(2, 96)
+    soft = lss(deit(images, weights, hard=False)[0], geometry, weights, hard=False)
+    hard_keep = select_keep(scores.detach(), 0.5).reshape(2, 96)
+    hard = lss(deit(images, hard_keep, hard=True)[0], geometry, hard_keep, hard=True)
+    assert float(hard.abs().sum()) > 0
+    assert torch.allclose(soft, hard, atol=1e-5)
+    soft.square().sum().backward()
+    assert scores.grad is not None and float(scores.grad.abs().sum()) > 0
