@@ -191,7 +191,7 @@ def test_camera_branch_trained_softly_matches_hard_skipping() -> None:
     soft = lss(deit(images, weights, hard=False)[0], geometry, weights, hard=False)
     hard_keep = select_keep(scores.detach(), 0.5).reshape(2, 96)
     hard = lss(deit(images, hard_keep, hard=True)[0], geometry, hard_keep, hard=True)
-    assert float(hard.abs().sum()) > 0
+    assert float(hard.detach().abs().sum()) > 0
     assert torch.allclose(soft, hard, atol=1e-5)
     soft.square().sum().backward()
     assert scores.grad is not None and float(scores.grad.abs().sum()) > 0
