@@ -235,6 +235,10 @@ def test_views_table_rows_per_view_count():
     assert table.text(0, "gflops") == "7.000"  # (6 + 8) / 2
     assert table.text(2, "latency") == "101.0"  # (96 + 106) / 2
     assert table.text(1, "ratio") == "0.50"
+    assert table.notes == ()  # every view count has both tasks
+    lone = views_table(select(frame_of(*views_rows_list()[:-2]), "store"))  # drop 6 views' seg row (and the r=0 row)
+    assert lone.text(2, "runs") == "1/0" and lone.notes == ("6 views: only det rows, so GFLOPs, latency and drops "
+                                                            "are the det task's alone.",)
 
 
 # --- the paper's rows --------------------------------------------------------------------------

@@ -121,7 +121,7 @@ def subset(frame: pd.DataFrame, **equal: object) -> pd.DataFrame:
         values = column(frame, name)
         if name == "ratio":
             target = ratio_key(want)
-            mask = [m and ratio_key(v) == target for m, v in zip(mask, values)]
+            mask = [m and _is_number(v) and ratio_key(v) == target for m, v in zip(mask, values)]
         else:
             mask = [m and v == want for m, v in zip(mask, values)]
     return frame[mask].reset_index(drop=True)
@@ -130,10 +130,15 @@ def subset(frame: pd.DataFrame, **equal: object) -> pd.DataFrame:
 def primary_views(frame: pd.DataFrame) -> int | None:
     """The predictor view count the main tables use: 1 (the paper's front view) when present,
     else the smallest present."""
-    views = sorted({int(v) for v in column(frame, "views") if _is_number(v)})
+    views = int_values(frame, "views")
     if not views:
         return None
     return 1 if 1 in views else views[0]
+
+
+def int_values(frame: pd.DataFrame, name: str) -> list[int]:
+    """The distinct integer values of a column (views, seed), sorted; missing values skipped."""
+    return sorted({int(v) for v in column(frame, name) if _is_number(v)})  # type: ignore[call-overload]
 
 
 def sorted_ratios(frame: pd.DataFrame) -> list[float]:

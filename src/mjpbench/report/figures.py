@@ -16,7 +16,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 import pandas as pd
 
-from mjpbench.report.aggregate import Selection, Stat, column, primary_views, sorted_ratios, stat, subset
+from mjpbench.report.aggregate import Selection, Stat, column, int_values, primary_views, sorted_ratios, stat, subset
 from mjpbench.report.paper_tables import MAIN_METHOD, METHOD_LABELS, _method_order, views_rows
 
 DPI = 100
@@ -45,7 +45,7 @@ def _series(frame: pd.DataFrame, x_col: str, y_col: str, scale: float = 1.0) -> 
     if x_col == "ratio":
         xs = sorted_ratios(frame)
     else:
-        xs = sorted({float(v) for v in column(frame, x_col)})
+        xs = [float(v) for v in int_values(frame, x_col)]
     points = [(x, stat(column(subset(frame, **{x_col: x if x_col == "ratio" else int(x)}), y_col)).scaled(scale))
               for x in xs]
     points = [(x, s) for x, s in points if s.mean is not None]

@@ -28,6 +28,7 @@ from mjpbench.report.aggregate import (
     Stat,
     column,
     devices,
+    int_values,
     mixed_configs,
     primary_views,
     sorted_ratios,
@@ -241,7 +242,7 @@ def _task_mean(frame: pd.DataFrame, name: str, scale: float = 1.0) -> Stat:
     mean (± std) of those per-seed values over seeds. With both tasks at every seed this equals
     the mean of the two per-task means."""
     per_seed: dict[int, list[float]] = {}
-    for seed in sorted({int(s) for s in column(frame, "seed")}):
+    for seed in int_values(frame, "seed"):
         values: list[float] = []
         for task in ("det", "seg"):
             task_stat = stat(column(subset(frame, seed=seed, task=task), name))
@@ -319,7 +320,7 @@ def views_rows(sel: Selection) -> tuple[pd.DataFrame, float | None]:
     if pool.empty:
         pool = sel.ok
     pool = subset(pool, method=MAIN_METHOD)
-    counts = {r: len({int(v) for v in column(subset(pool, ratio=r), "views")}) for r in sorted_ratios(pool)}
+    counts = {r: len(int_values(subset(pool, ratio=r), "views")) for r in sorted_ratios(pool)}
     counts = {r: n for r, n in counts.items() if n >= 2}
     if not counts:
         return pool.iloc[0:0], None
@@ -340,7 +341,7 @@ def views_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table
                 Column("runs", "Runs (det/seg)", "Runs (det/seg)")]
     body: list[tuple[Cell, ...]] = []
     notes: list[str] = []
-    for views in sorted({int(v) for v in column(rows, "views")}):
+    for views in int_values(rows, "views"):
         group = subset(rows, views=views)
         det, seg = subset(group, task="det"), subset(group, task="seg")
         cells: list[Cell] = [str(views)]
@@ -351,6 +352,9 @@ def views_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table
                   _task_mean(group, "gflops"), _task_mean(group, "latency_ms_median"),
                   *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS), f"{len(det)}/{len(seg)}"]
         body.append(tuple(cells))
+        if det.empty or seg.empty:
+            only = "det" if seg.empty else "seg"
+            notes.append(f"{views} views: only {only} rows, so GFLOPs, latency and drops are the {only} task's alone.")
         notes += _mix_notes(f"views={views}", group)
     caption = (f"Preset {sel.preset}, method mjp"
                f"{f', r = {ratio:.2f}' if ratio is not None else ''}. mAP (%) from det rows, mIoU (%) from seg "
