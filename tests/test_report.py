@@ -392,6 +392,9 @@ def test_ratio_figure_plots_the_means(sel):
     assert list(lines["det: mAP"].get_ydata()) == pytest.approx([61.0, 55.0])
     assert list(lines["seg: mIoU"].get_xdata()) == [0.0, 30.0]
     assert list(lines["seg: mIoU"].get_ydata()) == pytest.approx([45.0, 44.0])
+    assert "bars: ± std" in ax.get_title()  # the anchor has two seeds
+    single = ratio_figure(select(frame_of(make_row("det"), make_row("det", ratio=0.5)), "s"))
+    assert "std" not in single.axes[0].get_title()
     assert isinstance(ratio_figure(select(frame_of(make_row("det")), "s")), str)
 
 

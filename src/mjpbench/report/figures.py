@@ -52,12 +52,17 @@ def _series(frame: pd.DataFrame, x_col: str, y_col: str, scale: float = 1.0) -> 
     return [p[0] for p in points], [p[1] for p in points]
 
 
-def _plot(ax: Axes, xs: list[float], ys: list[Stat], label: str, marker: str) -> None:
+ERRORBAR_NOTE = "points: mean over seeds; bars: ± std"
+
+
+def _plot(ax: Axes, xs: list[float], ys: list[Stat], label: str, marker: str) -> bool:
+    """One line of means; error bars where a point has several runs. True if bars were drawn."""
     means = [s.mean for s in ys]
     errs = [s.std or 0.0 for s in ys]
     (line,) = ax.plot(xs, means, marker=marker, label=label)
     if any(errs):
         ax.errorbar(xs, means, yerr=errs, fmt="none", ecolor=line.get_color(), capsize=3)
+    return any(errs)
 
 
 def _empty(ax: Axes, text: str) -> None:
@@ -79,11 +84,12 @@ def ratio_figure(sel: Selection) -> Figure | str:
         return "Ratio figure omitted: no task has mjp rows at two or more ratios."
     fig = _new_figure(6.0, 4.0)
     ax = fig.add_subplot()
+    bars = False
     for i, (task, name, xs, ys) in enumerate(lines):
-        _plot(ax, xs, ys, f"{task}: {name.split(' ')[0]}", MARKERS[i])
+        bars |= _plot(ax, xs, ys, f"{task}: {name.split(' ')[0]}", MARKERS[i])
     ax.set_xlabel("pruning ratio r (%)")
     ax.set_ylabel("accuracy (%)")
-    ax.set_title(f"Accuracy vs pruning ratio (mjp, preset {sel.preset})")
+    ax.set_title(f"Accuracy vs pruning ratio (mjp, preset {sel.preset})" + (f"\n{ERRORBAR_NOTE}" if bars else ""))
     ax.grid(True, alpha=0.3)
     ax.legend()
     return fig
@@ -102,12 +108,13 @@ def views_figure(sel: Selection) -> Figure | str:
         (axes[1][0], "gflops", "GFLOPs (MACs)", 1.0, ("det", "seg")),
         (axes[1][1], "latency_ms_median", "latency (ms, median)", 1.0, ("det", "seg")),
     ]
+    bars = False
     for ax, metric, name, scale, tasks in panels:
         drawn = 0
         for i, task in enumerate(tasks):
             xs, ys = _series(subset(rows, task=task), "views", metric, scale)
             if xs:
-                _plot(ax, xs, ys, task, MARKERS[i])
+                bars |= _plot(ax, xs, ys, task, MARKERS[i])
                 drawn += 1
         if not drawn:
             _empty(ax, f"no {'/'.join(tasks)} rows")
@@ -116,7 +123,7 @@ def views_figure(sel: Selection) -> Figure | str:
         ax.set_xlabel("predictor views")
         ax.set_ylabel(name)
         ax.grid(True, alpha=0.3)
-    fig.suptitle(f"Predictor views (mjp, r = {ratio:.2f}, preset {sel.preset})")
+    fig.suptitle(f"Predictor views (mjp, r = {ratio:.2f}, preset {sel.preset})" + (f"; {ERRORBAR_NOTE}" if bars else ""))
     return fig
 
 
@@ -156,7 +163,7 @@ def pareto_figure(sel: Selection) -> Figure | str:
         ax.set_ylabel(name)
         ax.set_title(f"{task}: {name.split(' ')[0]} vs GFLOPs")
         ax.grid(True, alpha=0.3)
-    fig.suptitle(f"Accuracy vs compute (preset {sel.preset}, views {views}; labels: ratio r)")
+    fig.suptitle(f"Accuracy vs compute (preset {sel.preset}, views {views}; means over seeds; labels: ratio r)")
     return fig
 
 
