@@ -166,3 +166,37 @@ def test_bad_image_or_mask_shape_is_an_input_error() -> None:
         model(torch.zeros(2, 3, 32, 48))
     with pytest.raises(InputError, match=r"^keep: "):
         model(torch.zeros(2, 3, 32, 64), torch.ones(2, 7))
+
+
+def test_torch_pruning_removes_heads_and_every_path_still_agrees() -> None:
+    # The structural-pruning baseline prunes heads with Torch-Pruning; the pruned model must still
+    # run its dense, hard and soft paths, and hard must still equal soft.
+    tp = pytest.importorskip("torch_pruning")
+    model = DeiT(IMAGE, patch_size=16, dim=32, depth=2, num_heads=4).eval()
+    images, keep = _inputs()
+    attention = [m for m in model.modules() if isinstance(m, Attention)]
+    ignored = [model.patch_embed.proj, model.norm] + [b.mlp.fc2 for b in model.blocks] + [b.attn.proj for b in model.blocks]
+    pruner = tp.pruner.MetaPruner(
+        model,
+        images,
+        importance=tp.importance.MagnitudeImportance(p=2),
+        output_transform=lambda out: out[0],
+        num_heads={a.qkv: a.num_heads for a in attention},
+        prune_num_heads=True,
+        prune_head_dims=False,
+        head_pruning_ratio=0.5,
+        pruning_ratio=0.5,
+        ignored_layers=ignored,
+        unwrapped_parameters=[(model.cls_token, 2), (model.pos_embed, 2)],
+    )
+    pruner.step()
+    for a in attention:
+        a.num_heads = pruner.num_heads[a.qkv]
+        a.head_dim = a.qkv.out_features // (3 * a.num_heads)
+    assert [(a.num_heads, a.head_dim) for a in attention] == [(2, 8), (2, 8)]
+    with torch.no_grad():
+        dense, _ = model(images)
+        hard, _ = model(images, keep, hard=True)
+        soft, _ = model(images, keep.float(), hard=False)
+    assert dense.shape == hard.shape == (4, 8, 32)
+    assert torch.allclose(hard[keep], soft[keep], atol=1e-5)
