@@ -149,6 +149,12 @@ def test_segmentation_table_exact_cells(sel):
     assert table.text(1, "latency") == "90.0" and table.text(1, "drop_tokens") == "30.0"
 
 
+def test_threshold_rows_are_not_called_the_anchor():
+    s = select(frame_of(make_row("det", selection="threshold"), make_row("det", ratio=0.5, selection="threshold")), "s")
+    table = detection_table(s)
+    assert [table.text(i, "model") for i in range(2)] == ["MJP (threshold keep, r = 0.00)", "MJP (threshold keep, r = 0.50)"]
+
+
 def test_missing_task_is_a_note_not_an_error():
     s = select(frame_of(make_row("det"), make_row("det", ratio=0.5)), "store")
     assert isinstance(segmentation_table(s), str)

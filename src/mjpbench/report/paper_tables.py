@@ -92,7 +92,11 @@ def _latency_note(frame: pd.DataFrame) -> str:
             "pruned rows (absolute times on shared CPUs mean little: compare rows measured alike).")
 
 
-def _ratio_label(ratio: float) -> str:
+def _ratio_label(ratio: float, group: pd.DataFrame) -> str:
+    """The paper's row names. Rows kept by the 0.5 threshold (selection "threshold") prune what
+    the predictor says rather than exactly r, so r = 0 is no anchor there."""
+    if "threshold" in {str(v) for v in column(group, "selection")}:
+        return f"MJP (threshold keep, r = {ratio:.2f})"
     return "MJP (Anchor)" if ratio == 0 else f"MJP ({ratio * 100:g}% Pruned)"
 
 
@@ -167,7 +171,7 @@ def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> T
     notes: list[str] = []
     for ratio in sorted_ratios(rows):
         group = subset(rows, ratio=ratio)
-        cells: list[Cell] = [_ratio_label(ratio)]
+        cells: list[Cell] = [_ratio_label(ratio, group)]
         if options.with_paper:
             cells.append(_source(sel))
         cells += [Stat(ratio, None, 1), _metric(group, "gflops"), _metric(group, "latency_ms_median"),
@@ -202,7 +206,7 @@ def segmentation_table(sel: Selection, options: BuildOptions = BuildOptions()) -
     notes: list[str] = []
     for ratio in sorted_ratios(rows):
         group = subset(rows, ratio=ratio)
-        cells: list[Cell] = [_ratio_label(ratio)]
+        cells: list[Cell] = [_ratio_label(ratio, group)]
         if options.with_paper:
             cells.append(_source(sel))
         cells += [Stat(ratio, None, 1), _metric(group, "gflops"), _metric(group, "latency_ms_median"),
