@@ -15,7 +15,8 @@ from mjpbench.errors import InputError
 from mjpbench.metrics import evaluate_detection
 from mjpbench.metrics.detection.boxes import DetectionBoxes
 from mjpbench.metrics.detection.config import TP_METRIC_SHORT, TP_METRICS
-from mjpbench.metrics.io import atomic_write_text, evaluate_segmentation_npz, json_ready
+from mjpbench.fileio import atomic_write_text, json_ready
+from mjpbench.metrics.io import evaluate_segmentation_npz
 from mjpbench.metrics.nuscenes_gt import nuscenes_gt_results
 
 eval_app = typer.Typer(help="Evaluate detection results (nuScenes mAP/NDS) or map segmentation (mIoU).", no_args_is_help=True)

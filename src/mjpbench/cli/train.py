@@ -112,8 +112,11 @@ def train(
                 bars[event.stage] = progress.add_task(f"stage {event.stage}", total=event.total, info="")
             elif event.kind == "step":
                 terms = " ".join(f"{k}={v:.4g}" for k, v in event.losses.items())
-                progress.update(bars[event.stage], completed=event.step,
-                                info=f"{terms} lr={event.lr:.2e} {event.its_per_s:.2f} it/s")
+                info = f"{terms} lr={event.lr:.2e} {event.its_per_s:.2f} it/s"
+                progress.update(bars[event.stage], completed=event.step, info=info)
+                if show and not console.is_terminal:
+                    # Logs (files, CI) get plain lines: a progress bar only renders on a terminal.
+                    progress.console.print(f"stage {event.stage} {event.step}/{event.total} {info}")
             elif event.kind == "eval" and show:
                 key = "mAP" if "mAP" in event.metrics else "mIoU"
                 progress.console.print(f"stage 1 step {event.step}: val {key} = {event.metrics[key]:.4f}")
@@ -136,7 +139,7 @@ def train(
     }
     if not dist.is_main:
         return
-    from mjpbench.metrics.io import atomic_write_text, json_ready
+    from mjpbench.fileio import atomic_write_text, json_ready
 
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "run.json", json.dumps(json_ready(summary), indent=1))

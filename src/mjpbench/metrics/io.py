@@ -22,8 +22,6 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any, Iterator
@@ -32,6 +30,7 @@ import numpy as np
 
 from mjpbench.data.classes import ATTRIBUTES, DETECTION_CLASSES
 from mjpbench.errors import InputError
+from mjpbench.fileio import atomic_write_text, json_ready  # noqa: F401 - re-exported
 from mjpbench.metrics.detection.boxes import NO_ATTRIBUTE, UNKNOWN_NUM_PTS, DetectionBoxes
 from mjpbench.metrics.detection.utils import quaternion_yaw, yaw_to_quaternion
 from mjpbench.metrics.segmentation import SegmentationMeter
@@ -297,36 +296,9 @@ def detection_results_dict(boxes: DetectionBoxes, meta: dict | None = None, incl
     return {"meta": meta or {}, "results": results}
 
 
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write a file so readers never see it half-written (temp file + os.replace)."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_detection_results(path: str | Path, boxes: DetectionBoxes, meta: dict | None = None) -> None:
     """Write `boxes` as a results JSON file, atomically."""
     atomic_write_text(path, json.dumps(detection_results_dict(boxes, meta)))
-
-
-def json_ready(obj: Any) -> Any:
-    """A copy of nested dicts/lists/floats with NaN and infinities replaced by None (JSON null)."""
-    if isinstance(obj, dict):
-        return {str(k): json_ready(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [json_ready(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj
 
 
 # --- segmentation archives --------------------------------------------------------------------
