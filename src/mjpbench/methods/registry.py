@@ -76,7 +76,10 @@ class MJPPruner:
         return PrunedModel(model, ctx.ratio, mode, ctx.selection, info={"anchor": str(result.anchor)})
 
 
-METHODS: dict[str, Pruner] = {p.name: p for p in (MJPPruner(),)}
+# The baselines import this module's types, so they are imported after them.
+from mjpbench.methods.input_refs import GeometricPruner, OraclePruner, RandomPruner  # noqa: E402
+
+METHODS: dict[str, Pruner] = {p.name: p for p in (MJPPruner(), RandomPruner(), GeometricPruner(), OraclePruner())}
 
 
 def get_method(name: str) -> Pruner:

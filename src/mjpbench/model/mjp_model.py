@@ -31,7 +31,7 @@ outside the nine modules; measurements report them as "other".
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Protocol
 
 import torch
 from torch import Tensor, nn
@@ -67,6 +67,12 @@ class KeepMasks:
 
     voxels: Tensor | None = None
     tokens: Tensor | None = None
+
+
+class KeepPolicy(Protocol):
+    """A keep rule other than the predictor: masks for `voxels` (the batch's voxelization) at `ratio`."""
+
+    def __call__(self, batch: Batch, voxels: Voxels, ratio: float) -> KeepMasks: ...
 
 
 @dataclass
@@ -161,6 +167,10 @@ class MJPModel(nn.Module):
                 cfg.fpn_channels, (x0, y0, x1, y1), cfg.seg_range, cfg.seg_resolution, hidden_channels=cfg.seg_head_channels
             )
         self.head = head
+        # A method's own keep rule (the input-pruning references): consulted by the "hard" and
+        # "soft" forwards when no `keep` is passed, in place of the predictor. A plain attribute,
+        # not a submodule, so it never enters the state dict or the FLOP breakdown.
+        self.keep_policy: KeepPolicy | None = None
 
     # ------------------------------------------------------------------------------ inputs
     def voxelize(self, batch: Batch) -> Voxels:
@@ -188,7 +198,8 @@ class MJPModel(nn.Module):
         """Run the model; see the module docstring for the modes.
 
         `keep` given: those masks are used as they are (no predictor). Otherwise, in modes "hard"
-        and "soft", the predictor's scores choose them at drop `ratio` by `selection`.
+        and "soft", `self.keep_policy` chooses them when set, else the predictor's scores at drop
+        `ratio` by `selection`.
         """
         ratio = check_ratio(ratio)
         mode = check_mode(mode)  # type: ignore[assignment]
@@ -202,6 +213,8 @@ class MJPModel(nn.Module):
         cell_scores: Tensor | None = None
         used: KeepMasks | None = None
         if mode != "off":
+            if keep is None and self.keep_policy is not None:
+                keep = self.keep_policy(batch, voxels, ratio)
             if keep is None:
                 cell_scores = self.predictor(images, batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
                 voxel_scores, token_scores = self.index_multiplier(cell_scores, voxels.coords, frustum_points=geometry.points)

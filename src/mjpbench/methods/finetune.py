@@ -1,0 +1,127 @@
+"""What every baseline shares: the trained stage-1 anchor and a finetuning loop with MJP's budget.
+
+Fairness (issue 6): each baseline starts from the same shared anchor MJP's stages 2–4 start from
+(`checkpoints.anchor_path`, trained once by `train_mjp(stop_after=1)`) and gets as many
+finetuning iterations as MJP's stages 2–4 together (`finetune_budget`), with the paper's
+AdamW + warm-up/decay schedule, batch size and gradient clipping. A method that needs a
+sparsity-training phase (slimming, group sparsity) spends part of that same budget on it.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from mjpbench.methods.registry import RunContext
+from mjpbench.model.batch import Batch, collate
+from mjpbench.model.mjp_model import MJPModel, MJPOutput
+from mjpbench.presets import Preset
+from mjpbench.train.schedule import lr_at, make_optimizer, set_lr
+from mjpbench.train.trainer import GRAD_CLIP, StageEvent, TrainSpec, train_mjp
+
+ExtraLoss = Callable[[MJPModel, MJPOutput], Tensor]
+AfterBackward = Callable[[MJPModel], None]
+
+
+def finetune_budget(preset: Preset) -> int:
+    """MJP's stages 2 + 3 + 4 iterations: what every baseline may spend after the anchor."""
+    return int(sum(preset.train.stage_iters[1:4]))
+
+
+def trained_anchor(ctx: RunContext) -> MJPModel:
+    """The shared stage-1 anchor of (task, preset, seed), trained first if no run has yet."""
+    spec = TrainSpec(ctx.preset, ctx.task, 0.0, ctx.views, ctx.seed, "topk")
+    result = train_mjp(spec, ctx.run_dir, ctx.anchors, ctx.train_data, ctx.val_data, on_event=ctx.on_event,
+                       dist=ctx.dist, device=ctx.device, stop_after=1)
+    assert result.model is not None
+    return result.model
+
+
+@dataclass
+class FinetuneLog:
+    """Mean losses per logged step (`history`) and how long the loop took."""
+
+    history: list[dict[str, float]]
+    seconds: float
+
+
+def finetune(
+    model: MJPModel,
+    ctx: RunContext,
+    iters: int,
+    mode: str = "off",
+    ratio: float = 0.0,
+    extra_loss: ExtraLoss | None = None,
+    after_backward: AfterBackward | None = None,
+    stage_label: int = 4,
+    seed_offset: int = 0,
+    log_every: int = 10,
+) -> FinetuneLog:
+    """Train every parameter but the predictor's for `iters` steps on the task loss.
+
+    `mode`/`ratio` pick the forward (input references: "hard" with their `keep_policy`; model
+    methods: "off" on the pruned weights). `extra_loss` adds a term (SPViT's keep-ratio loss);
+    `after_backward` runs between backward and the optimizer step (Torch-Pruning's
+    `regularize`, which adds sparsity gradients in place). The optimizer is built here, after any
+    structural pruning, because pruning replaces parameter tensors.
+    """
+    started = time.perf_counter()
+    history: list[dict[str, float]] = []
+    if iters <= 0:
+        return FinetuneLog(history, 0.0)
+    cfg = ctx.preset.train
+    on_event = ctx.on_event or (lambda _e: None)
+    model.to(ctx.device).train()
+    model.predictor.eval()
+    params = []
+    for name, p in model.named_parameters():
+        p.requires_grad_(not name.startswith("predictor."))
+        if p.requires_grad:
+            params.append(p)
+    optimizer = make_optimizer(params, cfg)
+    rng = np.random.default_rng([ctx.seed, 1000 + seed_offset])
+    torch.manual_seed(ctx.seed * 10 + 1000 + seed_offset)
+    order: list[int] = []
+    running: dict[str, float] = {}
+    on_event(StageEvent("start", stage_label, 0, iters))
+    for step in range(iters):
+        if len(order) < cfg.batch_size:
+            order.extend(rng.permutation(len(ctx.train_data)).tolist())
+        chosen, order = order[: cfg.batch_size], order[cfg.batch_size :]
+        batch: Batch = collate([ctx.train_data[i] for i in chosen], ctx.preset).to(ctx.device)
+        lr = lr_at(step, iters, cfg.lr_start, cfg.lr_peak, cfg.warmup_fraction)
+        set_lr(optimizer, lr)
+        out = model(batch, ratio=ratio, mode=mode)  # type: ignore[arg-type]
+        task = model.loss(out, batch)["loss"]
+        losses = {"task": task}
+        if extra_loss is not None:
+            losses["extra"] = extra_loss(model, out)
+        total = torch.stack(list(losses.values())).sum()
+        optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        if after_backward is not None:
+            after_backward(model)
+        nn.utils.clip_grad_norm_(params, GRAD_CLIP)
+        optimizer.step()
+        for key, value in {"total": total, **losses}.items():
+            running[key] = running.get(key, 0.0) + float(value.detach())
+        if (step + 1) % log_every == 0 or step + 1 == iters:
+            count = (step % log_every) + 1
+            mean = {k: v / count for k, v in running.items()}
+            running = {}
+            history.append({"step": step + 1, "lr": lr, **mean})
+            on_event(StageEvent("step", stage_label, step + 1, iters, mean, lr))
+    model.eval()
+    on_event(StageEvent("done", stage_label))
+    return FinetuneLog(history, time.perf_counter() - started)
+
+
+def first_batch(ctx: RunContext, with_targets: bool = False) -> Batch:
+    """One validation sample as a batch: the example input for graph tracing and knob search."""
+    data = ctx.val_data if len(ctx.val_data) else ctx.train_data
+    return collate([data[0]], ctx.preset, with_targets=with_targets).to(ctx.device)
