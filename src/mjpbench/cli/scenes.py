@@ -83,8 +83,14 @@ def show(
     out: Path = typer.Option(..., "--out", "-o", help="PNG file to write."),
     version: str | None = typer.Option(None, "--version", help="Table folder, e.g. v1.0-mini (default: the only one)."),
     dpi: int = typer.Option(100, "--dpi", help="Resolution of the PNG."),
+    checkpoint: Path | None = typer.Option(None, "--checkpoint", help="A trained run (folder or stage2-4 .pt): draw what its predictor prunes."),
+    ratio: float = typer.Option(0.5, "--ratio", "-r", help="Drop ratio for --checkpoint (top-k per modality)."),
+    threshold: bool = typer.Option(False, "--threshold", help="With --checkpoint: keep cells scoring >= 0.5 instead of top-k."),
 ) -> None:
-    """Contact sheet of one sample: six cameras with boxes, LiDAR BEV with boxes, map layers."""
+    """Contact sheet of one sample: six cameras with boxes, LiDAR BEV with boxes, map layers.
+
+    With --checkpoint: dropped tokens dimmed in each image, dropped LiDAR points grey, and the
+    predictor's BEV score map as a fourth panel."""
     from mjpbench.data.nuscenes import load_sample, read_dataroot
     from mjpbench.viz.contact_sheet import contact_sheet
 
@@ -94,8 +100,22 @@ def show(
         raise InputError(f"--out {out}: folder {out.parent} not found")
     if not 10 <= dpi <= 600:
         raise InputError(f"--dpi: must be within 10..600, got {dpi}")
+    if checkpoint is not None:
+        from mjpbench.model.keep import check_ratio
+
+        check_ratio(ratio)
     sample = load_sample(read_dataroot(dataroot, version), index)
-    figure = contact_sheet(sample, title=f"{dataroot.name} #{index}: {sample.source} sample {sample.token} {sample.scene}")
+    title = f"{dataroot.name} #{index}: {sample.source} sample {sample.token} {sample.scene}"
+    overlay: dict = {}
+    if checkpoint is not None:
+        from mjpbench.pruning_view import load_checkpoint_model, pruning_view
+
+        view = pruning_view(load_checkpoint_model(checkpoint), sample, ratio, "threshold" if threshold else "topk")
+        overlay = dict(token_keep=view.token_keep, token_extent=view.token_extent, point_keep=view.point_keep,
+                       score_map=view.score_map, score_extent=view.score_extent)
+        d = view.drop
+        title += f"\n{checkpoint}: r={ratio} dropped voxels {d['voxels']:.2f}, points {d['points']:.2f}, tokens {d['tokens']:.2f}"
+    figure = contact_sheet(sample, title=title, **overlay)
     # Atomic: a half-written PNG never appears under the requested name.
     tmp = out.parent / f".{out.name}.tmp-{os.getpid()}.png"
     try:

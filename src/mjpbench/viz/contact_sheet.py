@@ -198,6 +198,22 @@ def draw_map(ax: Axes, bev_map: MapRaster | None, boxes: Boxes, view_range: floa
     ax.tick_params(labelsize=7)
 
 
+def draw_scores(
+    ax: Axes, score_map: np.ndarray, extent: tuple[float, float, float, float], boxes: Boxes, view_range: float = 51.2
+) -> None:
+    """The predictor's BEV keep-score map (max over height cells) with the box outlines."""
+    image = ax.imshow(score_map, origin="lower", extent=extent, cmap="magma", vmin=0.0, vmax=1.0, interpolation="nearest")
+    for corners in boxes.corners()[:, :4, :2]:
+        ring = np.vstack([corners, corners[:1]])
+        ax.plot(ring[:, 0], ring[:, 1], color="#00e5ff", linewidth=0.7)
+    ax.set_xlim(-view_range, view_range)
+    ax.set_ylim(-view_range, view_range)
+    ax.set_aspect("equal")
+    ax.set_title("predictor keep score (max over height)", fontsize=9)
+    ax.tick_params(labelsize=7)
+    ax.figure.colorbar(image, ax=ax, shrink=0.6)
+
+
 def contact_sheet(
     sample: Sample,
     token_keep: Mapping[str, np.ndarray] | None = None,
@@ -205,10 +221,15 @@ def contact_sheet(
     point_keep: np.ndarray | None = None,
     title: str | None = None,
     view_range: float = 51.2,
+    score_map: np.ndarray | None = None,
+    score_extent: tuple[float, float, float, float] | None = None,
 ) -> Figure:
-    """The whole sheet for one sample; `token_keep`/`token_extent` are keyed by camera name."""
-    fig = Figure(figsize=(18, 15.5), layout="constrained")
-    grid = GridSpec(3, 6, figure=fig, height_ratios=(1, 1, 2.3))
+    """The whole sheet for one sample; `token_keep`/`token_extent` are keyed by camera name.
+
+    With `score_map` ((H, W) in [0, 1], rows along y, covering `score_extent` = (x0, x1, y0, y1)
+    metres) a fourth bottom panel shows the predictor's BEV keep scores."""
+    fig = Figure(figsize=(18, 15.5 if score_map is None else 13.5), layout="constrained")
+    grid = GridSpec(3, 6, figure=fig, height_ratios=(1, 1, 2.3 if score_map is None else 1.7))
     for r, row in enumerate(CAMERA_GRID):
         for c, name in enumerate(row):
             ax = fig.add_subplot(grid[r, 2 * c : 2 * c + 2])
@@ -219,8 +240,15 @@ def contact_sheet(
                 token_keep=None if token_keep is None else token_keep.get(name),
                 token_extent=None if token_extent is None else token_extent.get(name),
             )
-    draw_bev(fig.add_subplot(grid[2, 0:3]), sample.points, sample.boxes, point_keep=point_keep, view_range=view_range)
-    draw_map(fig.add_subplot(grid[2, 3:6]), sample.bev_map, sample.boxes, view_range=view_range)
+    if score_map is None:
+        bev_slot, map_slot = grid[2, 0:3], grid[2, 3:6]
+    else:
+        bev_slot, map_slot = grid[2, 0:2], grid[2, 2:4]
+    draw_bev(fig.add_subplot(bev_slot), sample.points, sample.boxes, point_keep=point_keep, view_range=view_range)
+    draw_map(fig.add_subplot(map_slot), sample.bev_map, sample.boxes, view_range=view_range)
+    if score_map is not None:
+        draw_scores(fig.add_subplot(grid[2, 4:6]), score_map, score_extent or (-view_range, view_range, -view_range, view_range),
+                    sample.boxes, view_range)
     present = [n for n in (*DETECTION_CLASSES, IGNORED_CLASS) if n in set(sample.boxes.names)]
     if present:
         fig.legend(
