@@ -61,8 +61,8 @@ def test_synthetic_splits_are_disjoint_and_recorded(fake_world):
 def test_bad_arguments_are_input_errors():
     with pytest.raises(InputError, match="split 'test': choose from train, val"):
         SceneDataset.synthetic("small", 0, "test", 1)
-    with pytest.raises(InputError, match="unknown preset 'tiny'"):
-        SceneDataset.synthetic("tiny", 0, "train", 1)
+    with pytest.raises(InputError, match="unknown preset 'huge'"):
+        SceneDataset.synthetic("huge", 0, "train", 1)
     with pytest.raises(InputError, match="count: must be within"):
         SceneDataset.synthetic("small", 0, "train", -1)
 
@@ -86,6 +86,22 @@ def test_cache_hits_skip_generation_and_keep_content(fake_world, tmp_path):
     assert ds[0].token == "syn-1-0"
     assert fake_world.calls[-1] == ("small", 1, 0)
     assert not [p for p in path.parent.iterdir() if p.name.startswith(".")]  # no temp files left
+
+
+def test_cache_key_follows_the_world_version(fake_world, tmp_path, monkeypatch):
+    import mjpbench.synth
+
+    ds = SceneDataset.synthetic("small", seed=1, split="train", count=1, cache_dir=tmp_path)
+    ds[0]
+    old_path = cache_path(tmp_path, SMALL, 1, 0)
+    assert old_path.is_file()
+    monkeypatch.setattr(mjpbench.synth, "WORLD_VERSION", mjpbench.synth.WORLD_VERSION + 1)
+    new_path = cache_path(tmp_path, SMALL, 1, 0)
+    assert new_path != old_path and new_path.name == old_path.name
+    # The entry of the older world is not served: the sample is rendered again under the new key.
+    ds[0]
+    assert fake_world.calls == [("small", 1, 0), ("small", 1, 0)]
+    assert new_path.is_file()
 
 
 def test_sample_arrays_round_trip_exact():
