@@ -17,8 +17,18 @@ from mjpbench.synth import layout as lay
 from mjpbench.synth.generate import camera_geometry, lidar_to_ego
 from mjpbench.synth.raycast import GROUND, NO_HIT, BoxSet, cast
 from mjpbench.synth.rig import CAMERA_RIG, LIDAR_TOP
-from mjpbench.synth.sensors import camera_hits, scan_lidar
-from mjpbench.synth.world import EGO_BODY, EGO_ROOF
+from mjpbench.synth.near_sensor import (
+    BODY_INTENSITY_QUANTILES,
+    EGO_NO_RETURN_BY_RING,
+    NO_RETURN_CODE_SHARE,
+    NO_RETURN_CODES,
+    SWEEP_PERIOD_S,
+    compensation_offsets,
+    ego_no_return_probability,
+    placeholder_intensity,
+    sample_quantile_table,
+)
+from mjpbench.synth.sensors import PLACEHOLDER, camera_hits, scan_lidar
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "nuscenes-sample"
 SEED = 7
@@ -152,32 +162,151 @@ def test_num_pts_is_a_recount_of_points_in_boxes(sample):
     assert 0 < recount.sum() < len(sample.points)
 
 
-def test_every_point_lies_on_the_ground_or_on_the_part_it_hit(world):
-    rng = np.random.default_rng(0)
-    scan = scan_lidar(world, lidar_to_ego(), SMALL.sensors, rng)
-    ego = apply_transform(lidar_to_ego(), scan.points)
-    ground = scan.hit_part < 0
+SPEED = 10.0  # m/s, the synthetic ego's route speed
+
+
+@pytest.fixture(scope="module")
+def scan(world):
+    return scan_lidar(world, lidar_to_ego(), SMALL.sensors, np.random.default_rng(0), ego_speed=SPEED)
+
+
+def _compensation(points: np.ndarray) -> np.ndarray:
+    """The motion-compensation shift of each point of a full sweep (from its firing column)."""
+    column = np.arange(len(points)) // SMALL.sensors.lidar_rings
+    return compensation_offsets(lidar_to_ego(), column, SMALL.sensors.lidar_azimuth_steps, SPEED)
+
+
+def _kinds(world, scan):
+    """Masks (ground, scene part, ego body return, placeholder) of a scan's points."""
+    part = scan.hit_part >= 0
+    body = part & world.is_ego[np.maximum(scan.hit_part, 0)]
+    return scan.hit_part == -1, part & ~body, body, scan.hit_part == PLACEHOLDER
+
+
+def test_one_point_per_firing_in_firing_order(scan):
+    s = SMALL.sensors
+    assert scan.points.shape == (s.lidar_rings * s.lidar_azimuth_steps, 5)
+    np.testing.assert_array_equal(scan.points[:, 4], np.tile(np.arange(s.lidar_rings), s.lidar_azimuth_steps))
+    assert len(scan.hit_part) == len(scan.ground_material) == len(scan.points)
+    assert np.all(np.isfinite(scan.points))
+
+
+def test_every_point_lies_on_the_ground_on_the_part_it_hit_or_at_the_sensor(world, scan):
+    points = scan.points
+    ground, scene, body, placeholder = _kinds(world, scan)
+    assert np.all(ground | scene | body | placeholder)
+    ego = apply_transform(lidar_to_ego(), points)
     assert np.all(np.abs(ego[ground, 2]) < 0.15)  # range noise 2 cm, shallow rays stretch it
-    k = scan.hit_part[~ground]
-    local = world.parts.to_local(k, ego[~ground])
+    k = scan.hit_part[scene]
+    local = world.parts.to_local(k, ego[scene])
     assert np.all(np.abs(local) <= world.parts.half[k] + 0.12)
-    assert not world.is_ego[k].any()
-    # No point falls inside the ego vehicle's own body (its returns are dropped).
-    for centre, half in (EGO_BODY, EGO_ROOF):
-        assert not np.any(np.all(np.abs(ego - np.array(centre)) < np.array(half) + 0.1, axis=1))
-    assert np.all(np.linalg.norm(scan.points[:, :3], axis=1) <= SMALL.sensors.lidar_max_range + 0.2)
+    # Ego-body returns lie on the ego part they hit once the compensation shift is undone; the
+    # lowest rings are mostly such returns, as on the real sensor.
+    shift = _compensation(points)
+    fired = apply_transform(lidar_to_ego(), points[body, :3] - shift[body])
+    kb = scan.hit_part[body]
+    assert np.all(np.abs(world.parts.to_local(kb, fired)) <= world.parts.half[kb] + 0.1)
+    assert body.sum() > 3000 and np.mean(body[points[:, 4] == 0]) > 0.7
+    # Placeholders sit exactly at the sensor's compensation shift: on a line behind the sensor
+    # (ego -x), 0.5 m long at 10 m/s in a 50 ms sweep, with no range noise.
+    np.testing.assert_allclose(points[placeholder, :3], shift[placeholder], atol=1e-6)
+    assert np.all(np.linalg.norm(points[placeholder, :3], axis=1) <= SPEED * SWEEP_PERIOD_S + 1e-6)
+    assert np.all(ego[placeholder, 0] <= LIDAR_TOP.translation[0] + 1e-6)
+    assert placeholder.sum() > 1000
+    assert np.all(np.linalg.norm(points[:, :3], axis=1) <= SMALL.sensors.lidar_max_range + 0.2)
+
+
+def test_compensation_shift_runs_along_the_driving_direction_on_the_real_rig():
+    l2e = lidar_to_ego()
+    shift = compensation_offsets(l2e, np.array([0, 542, 1083]), 1084, SPEED)
+    np.testing.assert_allclose(np.linalg.norm(shift, axis=1), [0.5, 0.25, 0.5 / 1084], rtol=1e-12)
+    # In the ego frame the shift points straight backwards (the ego drives along +x).
+    np.testing.assert_allclose(shift @ l2e[:3, :3].T, [[-0.5, 0, 0], [-0.25, 0, 0], [-0.5 / 1084, 0, 0]], atol=1e-12)
+    # The nuScenes LiDAR is yawed by -90 degrees: backwards is its -y axis.
+    assert shift[0, 1] < -0.499
+    assert np.all(compensation_offsets(l2e, np.arange(3), 3, 0.0) == 0.0)
+
+
+def test_quantile_tables_interpolate_exactly():
+    table = (0.0, 10.0, 30.0)
+    np.testing.assert_allclose(sample_quantile_table(table, np.array([0.0, 0.25, 0.5, 0.75, 1.0])), [0, 5, 10, 20, 30])
+    # The fitted tables draw back their own quantiles.
+    u = np.linspace(0.0, 1.0, len(BODY_INTENSITY_QUANTILES))
+    np.testing.assert_allclose(sample_quantile_table(BODY_INTENSITY_QUANTILES, u), BODY_INTENSITY_QUANTILES)
+    np.testing.assert_array_equal(ego_no_return_probability(np.array([0, 1, 2, 3, 31])), [0.165, 0.129, 0.037, 0.0, 0.0])
+
+
+def test_blocked_rays_return_from_the_body_in_the_fitted_proportions(world, scan):
+    _, _, body, placeholder = _kinds(world, scan)
+    ring = scan.points[:, 4].astype(int)
+    for r, expected in enumerate(EGO_NO_RETURN_BY_RING):
+        # Nearly every ray of rings 0-2 is blocked by the ego here, so their placeholders are
+        # mostly blocked rays without an echo (binomial sd about 0.012).
+        share = placeholder[ring == r].sum() / (placeholder[ring == r].sum() + body[ring == r].sum())
+        assert share == pytest.approx(expected, abs=0.04), r
+    # Higher rings blocked by the body always return (their few placeholders are scene dropouts).
+    four = ring == 4
+    assert placeholder[four].sum() < 0.04 * body[four].sum()
+
+
+def test_near_sensor_intensities_follow_the_real_sensor(world, scan):
+    _, _, body, placeholder = _kinds(world, scan)
+    intensity, ring = scan.points[:, 3], scan.points[:, 4].astype(int)
+    assert np.array_equal(intensity, np.round(intensity))
+    # Body returns: the real sample's median 25, 10 %-90 % of 7-64, never above 100.
+    assert 22 <= np.median(intensity[body]) <= 28
+    assert 5 <= np.quantile(intensity[body], 0.1) <= 9 and 55 <= np.quantile(intensity[body], 0.9) <= 72
+    assert intensity[body].min() >= 1 and intensity[body].max() <= 100
+    # In the rings that see the sky, the most common placeholder intensity is the ring's code.
+    for r in range(24, 32):
+        values, counts = np.unique(intensity[placeholder & (ring == r)], return_counts=True)
+        assert values[np.argmax(counts)] == NO_RETURN_CODES[r], r
+    codes = np.array(NO_RETURN_CODES)[ring[placeholder]]
+    others = intensity[placeholder][intensity[placeholder] != codes]
+    assert len(others) > 50 and others.max() <= 255 and np.median(others) > 30
+
+
+def test_placeholder_intensity_codes_and_weak_echoes():
+    rng = np.random.default_rng(0)
+    ring = np.full(20_000, 31)
+    no_echo = placeholder_intensity(rng, ring, np.zeros(len(ring), dtype=bool))
+    weak = placeholder_intensity(rng, ring, np.ones(len(ring), dtype=bool))
+    # Rays without any echo carry the ring's code 95 % of the time (binomial sd 0.0015).
+    assert np.mean(no_echo == NO_RETURN_CODES[31]) == pytest.approx(NO_RETURN_CODE_SHARE + 0.05 * np.mean(weak == 17), abs=0.006)
+    # Rejected weak echoes keep the fitted weak-echo intensities (median 66, 10 % at 7 or below).
+    assert np.median(weak) == pytest.approx(66, abs=3)
+    assert np.quantile(weak, 0.1) == pytest.approx(7, abs=1.5)
+    assert weak.min() >= 2 and weak.max() <= 255
+    assert np.array_equal(placeholder_intensity(np.random.default_rng(1), np.array([0, 31]), np.array([False, True])),
+                          placeholder_intensity(np.random.default_rng(1), np.array([0, 31]), np.array([False, True])))
+
+
+def test_scene_returns_do_not_depend_on_the_near_sensor_model(world, scan):
+    # The scene's points, their order and the caller's generator afterwards are the same whatever
+    # the ego speed: sensor-fixed points draw from a child generator.
+    rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
+    a = scan_lidar(world, lidar_to_ego(), SMALL.sensors, rng_a, ego_speed=0.0)
+    b = scan_lidar(world, lidar_to_ego(), SMALL.sensors, rng_b, ego_speed=SPEED)
+    scene = a.hit_part == b.hit_part
+    scene &= ~((a.hit_part >= 0) & world.is_ego[np.maximum(a.hit_part, 0)]) & (a.hit_part != PLACEHOLDER)
+    assert scene.sum() > 20_000
+    np.testing.assert_array_equal(a.points[scene], b.points[scene])
+    assert rng_a.random() == rng_b.random()
+    # With a standing ego the placeholders are at the sensor itself.
+    assert np.all(a.points[a.hit_part == PLACEHOLDER, :3] == 0.0)
 
 
 def test_points_inside_annotations_come_from_the_object_or_the_ground():
     for index in range(4):
         w = build_world(SEED, index)
-        scan = scan_lidar(w, lidar_to_ego(), SMALL.sensors, np.random.default_rng(index))
+        scan = scan_lidar(w, lidar_to_ego(), SMALL.sensors, np.random.default_rng(index), ego_speed=SPEED)
         ego = apply_transform(lidar_to_ego(), scan.points)
         a = w.annotations
         inside = points_in_boxes(ego, np.array([x.center for x in a]), np.array([x.size for x in a]), np.array([x.yaw for x in a]))
         for m in range(len(a)):
             parts = scan.hit_part[inside[m]]
-            owners = w.part_object[parts[parts >= 0]]
+            assert not np.any(parts == PLACEHOLDER), f"world {index}: a placeholder inside annotation {m}"
+            owners = w.part_object[parts[parts >= 0]]  # the ego body is no object's (-1)
             assert np.all(owners == m), f"world {index}: clutter or another object inside annotation {m} ({a[m].name})"
 
 
@@ -185,14 +314,16 @@ def test_lidar_rings_intensity_and_frame(sample):
     rings = sample.points[:, 4]
     assert np.array_equal(rings, np.round(rings))
     assert rings.min() >= 0 and rings.max() == 31
-    assert len(np.unique(rings)) >= 28  # the lowest rings may be all on the ego roof
+    np.testing.assert_array_equal(np.bincount(rings.astype(int)), np.full(32, 1084))  # every firing
     intensity = sample.points[:, 3]
     assert intensity.min() >= 0 and intensity.max() <= 255 and np.array_equal(intensity, np.round(intensity))
-    # The LiDAR frame of the nuScenes rig: ground about 1.84 m below the sensor.
-    assert abs(np.median(sample.points[:, 2]) - (-1.84)) < 0.5
+    # The LiDAR frame of the nuScenes rig: ground about 1.84 m below the sensor (scene returns,
+    # i.e. beyond the ego roof and the placeholders within 1 m).
+    scene = np.linalg.norm(sample.points[:, :3], axis=1) >= 1.0
+    assert abs(np.median(sample.points[scene, 2]) - (-1.84)) < 0.5
     # Ring elevation rises with the ring index (ring 0 is the lowest beam).
     elevation = np.degrees(np.arctan2(sample.points[:, 2], np.hypot(sample.points[:, 0], sample.points[:, 1])))
-    low, high = elevation[rings == 8], elevation[rings == 30]
+    low, high = elevation[scene & (rings == 8)], elevation[scene & (rings == 30)]
     assert np.median(low) < -15 and np.median(high) > 5
 
 

@@ -82,10 +82,29 @@ def test_realism_stats_of_a_synthetic_sample_are_deterministic_and_plausible():
     a = realism_stats(generate_sample(SMALL, 3, 2))
     b = realism_stats(generate_sample(SMALL, 3, 2))
     assert a == b
-    assert 15_000 < a["points"] < 40_000
+    assert a["points"] == 32 * 1084  # one point per firing, like the real sensor
     assert 0.3 < a["ground_share"] < 0.85
     assert 0.0 < a["in_box_share"] < 0.2
-    assert a["near_share"] == 0.0  # no ego-roof or no-return points in the synthetic sweep
+    # Ego-roof returns and no-return placeholders within 1 m, as in the real sweep (23 %).
+    assert 0.12 < a["near_share"] < 0.35
+
+
+def _near_share_per_ring(points: np.ndarray) -> np.ndarray:
+    near = np.linalg.norm(points[:, :3], axis=1) < 1.0
+    ring = points[:, 4].astype(int)
+    return np.bincount(ring, weights=near, minlength=32) / np.bincount(ring, minlength=32)
+
+
+@needs_real
+def test_near_sensor_points_per_ring_follow_the_real_sweep():
+    from mjpbench.data.nuscenes import load_sample, read_dataroot
+
+    real = _near_share_per_ring(load_sample(read_dataroot(REAL), 0).points)
+    synthetic = np.mean([_near_share_per_ring(generate_sample(SMALL, 4, i).points) for i in range(2)], axis=0)
+    # Roof returns dominate the lowest rings, the sky's placeholders the upper ones, and rings
+    # looking at the scene have only the odd dropout; per ring within 0.2 of the real share.
+    assert np.all(np.abs(synthetic - real) < 0.2), np.round(np.stack([synthetic, real]), 2)
+    assert synthetic[:3].min() > 0.4 and synthetic[9:17].max() < 0.06 and synthetic[28:].min() > 0.15
 
 
 @needs_real

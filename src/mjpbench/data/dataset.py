@@ -7,9 +7,10 @@ other. Real dataroots carry no split lists here (the official nuScenes scene spl
 shipped); `from_dataroot` records the split name it is given and serves every sample.
 
 Rendering a synthetic sample costs far more than loading it, so `cache_dir` keeps each rendered
-sample as an uncompressed `.npz`, keyed by preset name + a fingerprint of its sensor config,
-seed and world index. The cache cannot see changes to the synthetic world's code: delete the
-folder after changing `mjpbench.synth`.
+sample as an uncompressed `.npz`, keyed by preset name + a fingerprint of its sensor config and
+of `mjpbench.synth.WORLD_VERSION`, seed and world index. Changes to the synthetic world's code
+bump that version, so samples cached by older world code are never served (they stay on disk
+under their old fingerprint until the folder is deleted).
 
 Collation stays at the `Sample` level here (`collate_samples` returns the list); turning samples
 into model tensors belongs to the model's batching code.
@@ -117,8 +118,12 @@ def sample_from_arrays(a: Any) -> Sample:
 
 
 def preset_fingerprint(preset: Preset) -> str:
-    """Short hash of what the rendered data depends on: the preset's sensor config."""
-    return hashlib.sha1(repr(preset.sensors).encode()).hexdigest()[:10]
+    """Short hash of what the rendered data depends on: the preset's sensor config and the version
+    of the synthetic world's code (`mjpbench.synth.WORLD_VERSION`)."""
+    from mjpbench import synth  # read at call time: the version is a property of the code
+
+    key = f"{preset.sensors!r}|world={synth.WORLD_VERSION}"
+    return hashlib.sha1(key.encode()).hexdigest()[:10]
 
 
 def cache_path(cache_dir: Path, preset: Preset, seed: int, index: int) -> Path:

@@ -23,6 +23,8 @@ KEYFRAME_INTERVAL_US = 500_000
 # Cameras fire around the LiDAR timestamp, as in nuScenes (offsets in microseconds).
 CAMERA_TIME_OFFSETS_US = (-35_000, -27_000, -43_000, -10_000, 0, -20_000)
 ROUTE_STEP_M = 5.0
+# The ego drives the route at a constant speed (m/s); the LiDAR's sensor-fixed points need it.
+EGO_SPEED = ROUTE_STEP_M / (KEYFRAME_INTERVAL_US * 1e-6)
 
 
 def lidar_to_ego() -> np.ndarray:
@@ -130,7 +132,7 @@ def generate_sample(preset: Preset, seed: int, index: int) -> Sample:
     sensors = preset.sensors
     l2e = lidar_to_ego()
     noise = np.random.default_rng([int(seed), int(index), 0x5E45])
-    scan = scan_lidar(world, l2e, sensors, noise)
+    scan = scan_lidar(world, l2e, sensors, noise, ego_speed=EGO_SPEED)
     e2g = ego_pose(seed, index)
     token = f"synth-{seed}-{index}"
     timestamp = BASE_TIMESTAMP_US + int(seed) % 1000 * 10**9 + int(index) * KEYFRAME_INTERVAL_US

@@ -14,9 +14,10 @@ definition serves both sources:
   LiDAR frame holding at least one point.
 * ``annotations``: annotated boxes.
 
-Extra rows, because real nuScenes sweeps keep returns from the ego vehicle's roof and no-return
+Extra rows, because nuScenes sweeps keep returns from the ego vehicle's roof and no-return
 placeholders next to the sensor (23 % of the real sample's points lie within 1 m of it; the devkit's
-`remove_close(1.0)` exists for them), while the synthetic LiDAR drops both:
+`remove_close(1.0)` exists for them). The synthetic LiDAR emits both too
+(`mjpbench.synth.near_sensor`); these rows show the near cloud and the scene apart:
 
 * ``near_share``: share of points within NEAR_RADIUS of the sensor (3D distance).
 * ``points_beyond_1m``, ``ground_share_beyond_1m``, ``in_box_share_beyond_1m``,

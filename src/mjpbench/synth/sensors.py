@@ -2,6 +2,10 @@
 
 Both ray-cast the same `World` (`mjpbench.synth.raycast`), so what a camera sees and where the
 LiDAR's points land agree by construction. Noise comes from a generator the caller passes in.
+
+The LiDAR writes a point for every firing, as the real nuScenes sensor does: returns from the
+scene, returns from the ego vehicle's own roof, and near-sensor placeholders for rays without an
+echo (`mjpbench.synth.near_sensor` says what the real sensor emits and how it was fitted).
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ import numpy as np
 
 from mjpbench.presets import SensorConfig
 from mjpbench.synth import appearance as look
+from mjpbench.synth import near_sensor as near
 from mjpbench.synth.raycast import GROUND, NO_HIT, BoxSet, Hits, cast, pinhole_windows, spherical_windows
 from mjpbench.synth.world import World
 
@@ -155,11 +160,17 @@ def render_camera(
     return (image * np.float32(255.0) + np.float32(0.5)).astype(np.uint8)
 
 
+# `LidarScan.hit_part` of a no-return placeholder (ground is -1, a part its index >= 0).
+PLACEHOLDER = NO_HIT
+
+
 @dataclass
 class LidarScan:
-    """One sweep: points (N, 5) float32 in the LiDAR frame (x, y, z, intensity, ring), and per
-    point what it hit: `hit_part` (part index, or -1 for the ground) and `ground_material`
-    (`mjpbench.synth.layout` id, -1 for parts)."""
+    """One sweep: points (N, 5) float32 in the LiDAR frame (x, y, z, intensity, ring), one per
+    firing in firing order (azimuth-major: all rings at one azimuth, then the next), and per point
+    what it is: `hit_part` (the part index hit, ego-body parts included; -1 for the ground;
+    PLACEHOLDER for a no-return placeholder) and `ground_material` (`mjpbench.synth.layout` id,
+    -1 for everything but the ground)."""
 
     points: np.ndarray
     hit_part: np.ndarray
@@ -176,9 +187,18 @@ def lidar_directions(sensors: SensorConfig) -> tuple[np.ndarray, np.ndarray]:
     return elevations, dirs
 
 
-def scan_lidar(world: World, lidar_to_ego: np.ndarray, sensors: SensorConfig, rng: np.random.Generator) -> LidarScan:
-    """A sweep with occlusion (first hit), range noise, dropout, material intensities; no returns
-    from the sky, beyond `lidar_max_range`, or from the ego vehicle itself."""
+def scan_lidar(
+    world: World, lidar_to_ego: np.ndarray, sensors: SensorConfig, rng: np.random.Generator, ego_speed: float = 0.0
+) -> LidarScan:
+    """A sweep as the real nuScenes LiDAR writes it: one point per firing (rings x azimuth steps).
+
+    A ray whose first hit is the scene gives a return with range noise and a material intensity,
+    unless it drops out (base rate, growing with range, more on dark surfaces). A ray blocked by
+    the ego vehicle's body gives a body return on it, or per ring sometimes none. Every ray
+    without a return (sky, beyond `lidar_max_range`, dropped out) gives a placeholder point at the
+    sensor. Body returns and placeholders are fixed to the sensor, so they get the shift that
+    nuScenes' motion compensation gives them at `ego_speed` m/s (`mjpbench.synth.near_sensor`).
+    """
     rotation = lidar_to_ego[:3, :3]
     origin = lidar_to_ego[:3, 3].astype(np.float64)
     elevations, dirs_lidar = lidar_directions(sensors)
@@ -188,20 +208,22 @@ def scan_lidar(world: World, lidar_to_ego: np.ndarray, sensors: SensorConfig, rn
     )
     hits = cast(origin, dirs, world.parts, windows, sensors.lidar_max_range)
     # Azimuth-major order, as the sensor fires: all rings at one azimuth, then the next azimuth.
-    t = hits.t.T.reshape(-1)
-    kind = hits.kind.T.reshape(-1)
-    face = hits.face.T.reshape(-1)
-    flat_dirs = dirs.transpose(1, 0, 2).reshape(-1, 3)
-    flat_lidar = dirs_lidar.transpose(1, 0, 2).reshape(-1, 3)
-    ring = np.tile(np.arange(sensors.lidar_rings), sensors.lidar_azimuth_steps)
-    keep = kind != NO_HIT
-    keep &= ~(world.is_ego[np.maximum(kind, 0)] & (kind >= 0))
-    p_drop = LIDAR_BASE_DROPOUT + LIDAR_FAR_DROPOUT * np.minimum(t / sensors.lidar_max_range, 1.0) ** 2
+    t_all = hits.t.T.reshape(-1)
+    kind_all = hits.kind.T.reshape(-1)
+    lidar_all = dirs_lidar.transpose(1, 0, 2).reshape(-1, 3)
+    ring_all = np.tile(np.arange(sensors.lidar_rings), sensors.lidar_azimuth_steps)
+    column_all = np.repeat(np.arange(sensors.lidar_azimuth_steps), sensors.lidar_rings)
+    n_rays = len(t_all)
+    on_ego = (kind_all >= 0) & world.is_ego[np.maximum(kind_all, 0)]
+    scene_hit = (kind_all != NO_HIT) & ~on_ego
+    p_drop = LIDAR_BASE_DROPOUT + LIDAR_FAR_DROPOUT * np.minimum(t_all / sensors.lidar_max_range, 1.0) ** 2
     # Dark surfaces (tyres, paint, glass) often return nothing: extra dropout on low reflectivity.
-    on_part = kind >= 0
-    p_drop[on_part] += LIDAR_DARK_DROPOUT * np.exp(-world.part_reflectivity[kind[on_part]] / LIDAR_DARK_REFLECTIVITY)
-    keep &= rng.random(len(t)) >= p_drop
-    t, kind, face, flat_dirs, flat_lidar, ring = t[keep], kind[keep], face[keep], flat_dirs[keep], flat_lidar[keep], ring[keep]
+    on_part = kind_all >= 0
+    p_drop[on_part] += LIDAR_DARK_DROPOUT * np.exp(-world.part_reflectivity[kind_all[on_part]] / LIDAR_DARK_REFLECTIVITY)
+    keep = scene_hit & (rng.random(n_rays) >= p_drop)
+    t, kind, face = t_all[keep], kind_all[keep], hits.face.T.reshape(-1)[keep]
+    flat_dirs = dirs.transpose(1, 0, 2).reshape(-1, 3)[keep]
+    flat_lidar = lidar_all[keep]
     hit_points = origin + t[:, None] * flat_dirs
     reflectivity = np.empty(len(t))
     cos_incidence = np.empty(len(t))
@@ -217,6 +239,27 @@ def scan_lidar(world: World, lidar_to_ego: np.ndarray, sensors: SensorConfig, rn
     intensity = LIDAR_GAIN * reflectivity * (0.55 + 0.45 * cos_incidence) * rng.lognormal(0.0, LIDAR_SPECKLE, len(t))
     intensity = np.clip(np.round(intensity), 0, 255)
     measured = t + rng.normal(0.0, LIDAR_RANGE_NOISE, len(t))
-    xyz = measured[:, None] * flat_lidar
-    points = np.concatenate([xyz, intensity[:, None], ring[:, None]], axis=1).astype(np.float32)
-    return LidarScan(points=points, hit_part=np.where(ground, -1, kind).astype(np.int64), ground_material=material)
+
+    points = np.empty((n_rays, 5), dtype=np.float32)
+    points[:, 4] = ring_all
+    points[keep, :3] = measured[:, None] * flat_lidar
+    points[keep, 3] = intensity
+    hit_part = np.full(n_rays, PLACEHOLDER, dtype=np.int64)
+    hit_part[keep] = np.where(ground, -1, kind)
+    ground_material = np.full(n_rays, -1, dtype=np.int64)
+    ground_material[keep] = material
+
+    # Sensor-fixed points draw from a child generator: the scene's draws above, and the camera
+    # noise the caller draws next from `rng`, stay what they were without them.
+    near_rng = rng.spawn(1)[0]
+    body = on_ego & (near_rng.random(n_rays) >= near.ego_no_return_probability(ring_all))
+    placeholder = ~keep & ~body
+    offsets = near.compensation_offsets(lidar_to_ego, column_all, sensors.lidar_azimuth_steps, ego_speed)
+    body_range = t_all[body] + near_rng.normal(0.0, LIDAR_RANGE_NOISE, int(body.sum()))
+    points[body, :3] = body_range[:, None] * lidar_all[body] + offsets[body]
+    points[body, 3] = near.body_intensity(near_rng, int(body.sum()))
+    hit_part[body] = kind_all[body]
+    points[placeholder, :3] = offsets[placeholder]
+    # A scene hit that dropped out had a (rejected) weak echo; sky and blocked rays had none.
+    points[placeholder, 3] = near.placeholder_intensity(near_rng, ring_all[placeholder], scene_hit[placeholder])
+    return LidarScan(points=points, hit_part=hit_part, ground_material=ground_material)

@@ -83,7 +83,8 @@ FAR_RANGE = (85.0, 260.0)
 # The ego vehicle (Renault Zoe of the nuScenes rig) as two occluders in the ego frame: the roof
 # under the LiDAR and the lower body. The roof's extent and depth below the sensor are fitted so the
 # share of each low ring it blocks matches the real sample (ring 0: 82 %, ring 4: 47 %, ring 6:
-# 12 %). Its own returns are dropped; cameras do not see it (they sit on the roof).
+# 12 %). The LiDAR gets returns from it (`mjpbench.synth.near_sensor`); cameras do not see it
+# (they sit on the roof).
 EGO_ROOF = ((0.84, 0.0, 1.19), (0.6, 0.85, 0.25))  # centre, half extents
 EGO_BODY = ((1.15, 0.0, 0.55), (2.05, 0.87, 0.35))
 # No annotated object centre within this distance of the ego (the real sample: nearest 11 m).
