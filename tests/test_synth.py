@@ -207,6 +207,9 @@ def test_every_point_lies_on_the_ground_on_the_part_it_hit_or_at_the_sensor(worl
     kb = scan.hit_part[body]
     assert np.all(np.abs(world.parts.to_local(kb, fired)) <= world.parts.half[kb] + 0.1)
     assert body.sum() > 3000 and np.mean(body[points[:, 4] == 0]) > 0.7
+    # The roof returns lie where the real sample's do: median 0.347 m below the sensor.
+    roof = body & (np.linalg.norm(points[:, :3], axis=1) < 1.0)
+    assert np.median(points[roof, 2]) == pytest.approx(-0.347, abs=0.01)
     # Placeholders sit exactly at the sensor's compensation shift: on a line behind the sensor
     # (ego -x), 0.5 m long at 10 m/s in a 50 ms sweep, with no range noise.
     np.testing.assert_allclose(points[placeholder, :3], shift[placeholder], atol=1e-6)

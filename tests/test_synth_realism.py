@@ -101,9 +101,11 @@ def test_near_sensor_points_per_ring_follow_the_real_sweep():
 
     real = _near_share_per_ring(load_sample(read_dataroot(REAL), 0).points)
     synthetic = np.mean([_near_share_per_ring(generate_sample(SMALL, 4, i).points) for i in range(2)], axis=0)
-    # Roof returns dominate the lowest rings, the sky's placeholders the upper ones, and rings
-    # looking at the scene have only the odd dropout; per ring within 0.2 of the real share.
-    assert np.all(np.abs(synthetic - real) < 0.2), np.round(np.stack([synthetic, real]), 2)
+    # Roof returns dominate the lowest rings and rings looking at the scene have only the odd
+    # dropout: both are the sensor's doing, per ring within 0.1 of the real share. The upper
+    # rings' placeholders are the sky between buildings, so the skyline sets them (within 0.25).
+    diff = np.abs(synthetic - real)
+    assert np.all(diff[:22] < 0.1) and np.all(diff[22:] < 0.25), np.round(np.stack([synthetic, real]), 2)
     assert synthetic[:3].min() > 0.4 and synthetic[9:17].max() < 0.06 and synthetic[28:].min() > 0.15
 
 

@@ -13,7 +13,8 @@ from mjpbench.synth.generate import generate_sample
 from mjpbench.synth.world import build_world
 
 # 1: the first world (no near-sensor points). 2: one LiDAR point per firing, with ego-body returns
-# and motion-compensated no-return placeholders (`mjpbench.synth.near_sensor`).
+# and motion-compensated no-return placeholders (`mjpbench.synth.near_sensor`); the ego roof
+# refitted to where the real sample's roof returns lie.
 WORLD_VERSION = 2
 
 __all__ = ["WORLD_VERSION", "build_world", "generate_sample"]

@@ -81,11 +81,12 @@ CLUTTER_EXTENT = 110.0
 FAR_RANGE = (85.0, 260.0)
 
 # The ego vehicle (Renault Zoe of the nuScenes rig) as two occluders in the ego frame: the roof
-# under the LiDAR and the lower body. The roof's extent and depth below the sensor are fitted so the
-# share of each low ring it blocks matches the real sample (ring 0: 82 %, ring 4: 47 %, ring 6:
-# 12 %). The LiDAR gets returns from it (`mjpbench.synth.near_sensor`); cameras do not see it
-# (they sit on the roof).
-EGO_ROOF = ((0.84, 0.0, 1.19), (0.6, 0.85, 0.25))  # centre, half extents
+# under the LiDAR and the lower body. The LiDAR gets returns from both (`mjpbench.synth.near_sensor`);
+# cameras do not see them (they sit on the roof). The roof top is where the real sample's roof
+# returns lie (ego z 1.50, 0.34 m below the sensor), and its footprint (ego x 0.35..1.45, 1.4 m
+# wide) is fitted so each low ring's share of points within 1 m matches the real sample's (rings
+# 0-7: 82, 71, 60, 52, 47, 26, 12, 4 %; synthetic about 85, 75, 67, 60, 42, 23, 12, 4 %).
+EGO_ROOF = ((0.90, 0.0, 1.22), (0.55, 0.70, 0.28))  # centre, half extents
 EGO_BODY = ((1.15, 0.0, 0.55), (2.05, 0.87, 0.35))
 # No annotated object centre within this distance of the ego (the real sample: nearest 11 m).
 EGO_CLEARANCE = 10.5
