@@ -8,40 +8,29 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from _model_fixtures import TINY
 from mjpbench.cli import app
-from mjpbench.measure import run as measure_run
 
 runner = CliRunner()
 NUSCENES = Path(__file__).resolve().parents[2] / "shared" / "nuscenes-sample"
 
 
-@pytest.fixture
-def tiny_small(monkeypatch):
-    """Run the real measurement pipeline with the tiny preset's widths in place of `small`."""
-    real = measure_run.measure_model
-
-    def patched(preset, *args, **kwargs):
-        assert preset == "small"
-        return real(TINY, *args, **kwargs)
-
-    monkeypatch.setattr(measure_run, "measure_model", patched)
-
-
-def test_table_output_has_header_modules_drops_and_latency(tiny_small):
-    result = runner.invoke(app, ["measure", "--ratio", "0.5", "--samples", "1", "--repeats", "2", "--warmup", "0"])
+def test_table_output_has_header_modules_drops_and_latency():
+    result = runner.invoke(app, ["measure", "--preset", "tiny", "--ratio", "0.5", "--samples", "1", "--repeats", "2", "--warmup", "0"])
     assert result.exit_code == 0, result.output
     out = result.stdout
     assert "GFLOPs (MACs, fvcore convention)" in out
     for name in ("predictor", "index_multiplier", "camera_backbone", "view_transform", "voxel_encoder", "sparse_encoder", "fuser", "bev_encoder", "head", "total"):
         assert name in out
     assert "uncounted ops: none" in out
-    assert "realized drop: voxels 0.50" in out and "tokens 0.50" in out
+    drop_line = next(line for line in out.splitlines() if line.startswith("realized drop:"))
+    values = dict(zip(drop_line.split()[2::2], map(float, drop_line.split()[3::2])))
+    assert set(values) == {"voxels", "points", "tokens"}
+    assert abs(values["voxels"] - 0.5) < 0.01 and abs(values["tokens"] - 0.5) < 0.01
     assert "predictor included: yes" in out and "voxelization included: yes" in out
 
 
-def test_json_output_is_one_object_with_the_figures(tiny_small):
-    result = runner.invoke(app, ["measure", "--ratio", "0.3", "--samples", "1", "--repeats", "0", "--json", "--counter", "torch"])
+def test_json_output_is_one_object_with_the_figures():
+    result = runner.invoke(app, ["measure", "--preset", "tiny", "--ratio", "0.3", "--samples", "1", "--repeats", "0", "--json", "--counter", "torch"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
     assert data["counter"] == "torch" and data["ratio"] == 0.3 and data["mode"] == "hard"
@@ -53,8 +42,8 @@ def test_json_output_is_one_object_with_the_figures(tiny_small):
 
 
 @pytest.mark.skipif(not NUSCENES.exists(), reason="shared/nuscenes-sample (real data) is not beside the repo")
-def test_real_dataroot_with_data(tiny_small):
-    result = runner.invoke(app, ["measure", "--data", str(NUSCENES), "--samples", "1", "--repeats", "0", "--json"])
+def test_real_dataroot_with_data():
+    result = runner.invoke(app, ["measure", "--preset", "tiny", "--data", str(NUSCENES), "--samples", "1", "--repeats", "0", "--json"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
     assert data["source"] == str(NUSCENES) and data["mode"] == "off" and data["drop"]["voxels"] == 0

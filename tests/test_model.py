@@ -109,7 +109,8 @@ def test_seg_model_loss_and_prediction_shapes(batch):
     with torch.no_grad():
         out = model(batch, 0.3)
         probs = model.predict(out)
-    assert probs.shape == (2, 6, 128, 128) and 0 <= probs.min() and probs.max() <= 1
+    side = round(2 * TINY.model.seg_range / TINY.model.seg_resolution)
+    assert probs.shape == (2, 6, side, side) and 0 <= probs.min() and probs.max() <= 1
     assert batch.bev_map is not None
     assert torch.isfinite(model.loss(out, batch)["loss"])
 

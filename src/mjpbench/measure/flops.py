@@ -45,9 +45,10 @@ MODULE_NAMES: tuple[str, ...] = (
     "head",
 )
 
-# Ops with no multiply-accumulate (see module docstring), as TorchScript names.
-ZERO_MAC_OPS: tuple[str, ...] = tuple(
-    f"aten::{name}"
+# Ops with no multiply-accumulate (see module docstring), as TorchScript names; every name also
+# stands for its in-place variant ("add" and "add_").
+_ZERO_MAC_NAMES: tuple[str, ...] = tuple(
+    name
     for name in (
         # data movement / indexing / bookkeeping
         "index_select index_add index_add_ index_put index_put_ index_copy index_fill scatter scatter_ "
@@ -67,9 +68,19 @@ ZERO_MAC_OPS: tuple[str, ...] = tuple(
         "clamp_min clamp_max maximum minimum hardtanh leaky_relu silu silu_ sum mean amax amin min "
         "max_pool1d max_pool2d max_pool3d avg_pool2d prod norm linalg_vector_norm linalg_inv inverse "
         "frac fmod true_divide floor_divide_ addcmul addcdiv lerp erf erfinv dropout_ feature_dropout "
-        "masked_fill_ clamp_min_ hardsigmoid relu6 elu softplus"
+        "clamp_min_ hardsigmoid relu6 elu softplus"
     ).split()
 )
+
+
+def _with_inplace(name: str) -> tuple[str, ...]:
+    if name.startswith("__"):  # dunder ops (__or__, __iand__) have no trailing-underscore form
+        return (name,)
+    base = name[:-1] if name.endswith("_") else name
+    return (base, base + "_")
+
+
+ZERO_MAC_OPS: tuple[str, ...] = tuple(sorted({f"aten::{v}" for name in _ZERO_MAC_NAMES for v in _with_inplace(name)}))
 
 
 def _shape(value: Any) -> list[int] | None:

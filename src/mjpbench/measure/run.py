@@ -78,12 +78,16 @@ def load_samples(preset: Preset, num: int, data: str | Path | None = None, seed:
     return [load_sample(db, i % available) for i in range(num)]
 
 
-def _forward_fn(ratio: float, mode: str, selection: str):  # noqa: ANN202 - closure
-    """Tensor-only forward for one sample (what the counters trace)."""
+def _forward_fn(ratio: float, mode: str, selection: str, drops: list[DropFractions] | None = None):  # noqa: ANN202
+    """Tensor-only forward for one sample (what the counters trace); each call's realized drop
+    is appended to `drops` when given, so counting also yields the drop without a second pass."""
 
     def fn(model: nn.Module, images: Tensor, intr: Tensor, aug: Tensor, c2l: Tensor, l2e: Tensor, points: Tensor) -> tuple[Tensor, ...]:
         batch = Batch(images=images, intrinsics=intr, img_aug=aug, camera_to_lidar=c2l, points=[points], lidar_to_ego=l2e)
-        return model(batch, ratio, mode=mode, selection=selection).tensors()
+        out = model(batch, ratio, mode=mode, selection=selection)
+        if drops is not None:
+            drops.append(out.drop)
+        return out.tensors()
 
     return fn
 
@@ -134,13 +138,13 @@ def measure_model(
     sample_list = list(loaded) if loaded is not None else load_samples(preset_obj, samples, data, seed)
     batches = [collate([s], preset_obj, with_targets=False).to(dev) for s in sample_list]
 
-    fn = _forward_fn(ratio, mode, selection)
     reports: list[FlopReport] = []
     drops: list[DropFractions] = []
     with torch.no_grad():
         for batch in batches:
-            reports.append(count_macs(model, fn, _tensors_of(batch), counter))
-            drops.append(model(batch, ratio, mode=mode, selection=selection).drop)
+            calls: list[DropFractions] = []
+            reports.append(count_macs(model, _forward_fn(ratio, mode, selection, calls), _tensors_of(batch), counter))
+            drops.append(calls[-1])  # the forward is deterministic in eval mode: any call's drop
     n = len(drops)
     drop = {k: sum(getattr(d, k) for d in drops) / n for k in ("voxels", "points", "tokens")}
 
