@@ -274,17 +274,31 @@ class _InputReference:
     def policy(self, model: MJPModel, ctx: RunContext):  # noqa: ANN201 - a KeepPolicy
         raise NotImplementedError
 
+    knob_range = (0.0, 0.95)
+
+    def apply_knob(self, model: MJPModel, knob: float, ctx: RunContext) -> PrunedModel:
+        """The anchor with this rule installed at drop ratio `knob`, not finetuned."""
+        model.keep_policy = self.policy(model, ctx)
+        if knob == 0.0:
+            return PrunedModel(model.eval(), 0.0, "off", "topk", knob=0.0)
+        return PrunedModel(model.eval(), knob, "hard", "topk", knob=knob)
+
     def build(self, ctx: RunContext) -> PrunedModel:
         from mjpbench.methods.finetune import finetune, finetune_budget, trained_anchor
 
-        model = trained_anchor(ctx)
-        model.keep_policy = self.policy(model, ctx)
-        if ctx.ratio == 0.0:
+        # The knob is the drop ratio itself; a matched-GFLOPs comparison may set another one
+        # (these rules add no predictor cost, so at MJP's r they spend less).
+        knob = ctx.ratio if ctx.knob is None else float(ctx.knob)
+        pruned = self.apply_knob(trained_anchor(ctx), knob, ctx)
+        if knob == 0.0:
             # Nothing dropped: the anchor itself, exactly (no finetuning changes it).
-            return PrunedModel(model.eval(), 0.0, "off", "topk", knob=0.0, info={"finetune_iters": 0})
-        log = finetune(model, ctx, finetune_budget(ctx.preset), mode="hard", ratio=ctx.ratio)
-        return PrunedModel(model.eval(), ctx.ratio, "hard", "topk", knob=ctx.ratio,
-                           info={"finetune_iters": finetune_budget(ctx.preset), "finetune_seconds": log.seconds})
+            pruned.info = {"finetune_iters": 0}
+            return pruned
+        iters = finetune_budget(ctx.preset)
+        log = finetune(pruned.model, ctx, iters, mode="hard", ratio=knob)
+        pruned.model.eval()
+        pruned.info = {"finetune_iters": iters, "finetune_seconds": log.seconds}
+        return pruned
 
 
 class RandomPruner(_InputReference):

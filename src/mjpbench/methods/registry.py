@@ -33,11 +33,19 @@ class RunContext:
     device: torch.device = torch.device("cpu")
     dist: DistInfo = field(default_factory=DistInfo)
     on_event: Callable[[Any], None] | None = None
+    # The method's own setting (channel ratio, token keep ratio, ...); None: the method's default
+    # for `ratio` (a matched-GFLOPs comparison sets it from `knob_search`).
+    knob: float | None = None
 
 
 @dataclass
 class PrunedModel:
-    """A trained model and the forward that evaluates it (passed to `MJPModel.forward`)."""
+    """A trained model and the forward that evaluates it (passed to `MJPModel.forward`).
+
+    Input methods other than MJP install their keep rule as `model.keep_policy` and use mode
+    "hard"; model methods return the pruned network with mode "off" (nothing dropped from the
+    input). `info` holds method figures that go into the run's row as `info.<key>` columns.
+    """
 
     model: MJPModel
     ratio: float
@@ -53,6 +61,15 @@ class Pruner(Protocol):
     kind: str  # "input" or "model"
 
     def build(self, ctx: RunContext) -> PrunedModel: ...
+
+
+class KnobPruner(Pruner, Protocol):
+    """A baseline whose knob can be searched: `apply_knob` prunes a copy of the anchor at a knob
+    without finetuning (cheap), which is what `knob_search` measures."""
+
+    knob_range: tuple[float, float]
+
+    def apply_knob(self, model: MJPModel, knob: float, ctx: RunContext) -> PrunedModel: ...
 
 
 class MJPPruner:
@@ -77,9 +94,18 @@ class MJPPruner:
 
 
 # The baselines import this module's types, so they are imported after them.
+from mjpbench.methods.depgraph import DepGraphPruner  # noqa: E402
+from mjpbench.methods.filter_l1 import FilterL1Pruner  # noqa: E402
 from mjpbench.methods.input_refs import GeometricPruner, OraclePruner, RandomPruner  # noqa: E402
+from mjpbench.methods.magnitude import MagnitudePruner  # noqa: E402
+from mjpbench.methods.slimming import SlimmingPruner  # noqa: E402
+from mjpbench.methods.spvit import SPViTPruner  # noqa: E402
 
-METHODS: dict[str, Pruner] = {p.name: p for p in (MJPPruner(), RandomPruner(), GeometricPruner(), OraclePruner())}
+METHODS: dict[str, Pruner] = {
+    p.name: p
+    for p in (MJPPruner(), SlimmingPruner(), FilterL1Pruner(), DepGraphPruner(), SPViTPruner(),
+              MagnitudePruner(), RandomPruner(), GeometricPruner(), OraclePruner())
+}
 
 
 def get_method(name: str) -> Pruner:

@@ -118,6 +118,13 @@ def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callab
     }
     for module, macs in m.flops.by_module.items():
         row[f"gflops.{module}"] = macs / 1e9
+    # Method figures (finetuning budget, channel ratio, ...) as info.* columns; unstructured
+    # zeros save no dense compute, so their theoretical count gets a column of its own.
+    for name, value in pruned.info.items():
+        if isinstance(value, (int, float, str, bool)) or value is None:
+            row[f"info.{name}"] = value
+    if isinstance(pruned.info.get("theoretical_zero_gmacs"), float):
+        row["gflops_nonzero_theoretical"] = m.flops.gflops - pruned.info["theoretical_zero_gmacs"]
     if m.latency is not None:
         row["latency_ms_median"] = m.latency.median_ms
         row["latency_ms_p90"] = m.latency.p90_ms
