@@ -1,6 +1,7 @@
 """Model cost benchmark: paper-preset GFLOPs (MACs) at r = 0 and 0.5, small-preset latency ratio.
 
-    .venv/bin/python benchmarks/model_speed.py [--samples N] [--repeats N] [--skip-paper] [--device cpu]
+    .venv/bin/python benchmarks/model_speed.py [--samples N] [--repeats N] [--skip-paper] [--skip-small]
+        [--device cpu] [--clock wall|process] [--threads N]
 
 Prints:
 * paper preset, det and seg: GFLOPs (MACs, fvcore) of the anchor (mode off) and of r = 0.5 on the
@@ -49,8 +50,10 @@ def paper_flops(samples: int, device: str) -> None:
     print(f"(paper FLOPs took {time.time() - t0:.0f} s)")
 
 
-def small_latency(samples: int, repeats: int, device: str) -> None:
-    print(f"== small preset latency, batch 1, {samples} synthetic samples cycled, {repeats} interleaved rounds ==")
+def small_latency(samples: int, repeats: int, device: str, clock_name: str) -> None:
+    clock = time.process_time if clock_name == "process" else time.perf_counter
+    print(f"== small preset latency, batch 1, {samples} synthetic samples cycled, {repeats} interleaved rounds, "
+          f"clock: {'process CPU time' if clock_name == 'process' else 'wall'} ==")
     torch.manual_seed(0)
     dev = torch.device(device)
     model = MJPModel(SMALL, "det").to(dev).eval()
@@ -60,7 +63,7 @@ def small_latency(samples: int, repeats: int, device: str) -> None:
     for _, ratio, mode in configs:
         cycle = itertools.cycle(batches)
         runs.append(lambda cycle=cycle, ratio=ratio, mode=mode: model(next(cycle), ratio, mode=mode))
-    reports = measure_latency(model, runs, repeats=repeats, warmup=2, device=dev)
+    reports = measure_latency(model, runs, repeats=repeats, warmup=2, device=dev, clock=clock)
     print(f"device: {reports[0].device}; voxelization included; predictor included except in the anchor")
     header = "   module           " + "".join(f"{name:>14}" for name, _, _ in configs)
     print(header)
@@ -86,10 +89,17 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--skip-paper", action="store_true")
+    parser.add_argument("--skip-small", action="store_true")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--clock", choices=("wall", "process"), default="wall",
+                        help="process: CPU time of this process, robust when other jobs share the CPU")
+    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
     args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
-    small_latency(args.samples, args.repeats, args.device)
+    if not args.skip_small:
+        small_latency(args.samples, args.repeats, args.device, args.clock)
     if not args.skip_paper:
         paper_flops(args.samples, args.device)
 

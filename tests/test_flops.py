@@ -156,3 +156,33 @@ def test_fvcore_and_torch_agree_on_the_small_preset_model():
     fv, tc = count_macs(model, fn, inputs, "fvcore"), count_macs(model, fn, inputs, "torch")
     assert fv.unsupported_ops == {}
     assert tc.total == pytest.approx(fv.total, rel=0.02)
+
+
+def test_latency_hooks_split_time_per_module_and_interleave_runs():
+    from mjpbench.measure.latency import measure_latency
+
+    ticks = iter(range(10_000))
+    order = []
+
+    class _Two(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.fuser = nn.Identity()
+            self.head = nn.Linear(1, 1)
+
+    model = _Two()
+
+    def run(tag):
+        def f():
+            order.append(tag)
+            return model.head(model.fuser(torch.zeros(1, 1)))
+
+        return f
+
+    # the fake clock advances one unit per reading: start, fuser pre/post, head pre/post, end
+    reports = measure_latency(model, [run("a"), run("b")], repeats=3, warmup=1, clock=lambda: float(next(ticks)))
+    assert order == ["a", "b"] * 4  # one of each per round, warm-up round included
+    for r in reports:
+        assert r.median_ms == 5e3 and r.p90_ms == 5e3 and r.repeats == 3
+        assert r.by_module_median_ms["fuser"] == 1e3 and r.by_module_median_ms["head"] == 1e3
+        assert r.by_module_median_ms["other"] == 3e3 and r.by_module_median_ms["sparse_encoder"] == 0

@@ -52,8 +52,9 @@ def _quantile(values: Sequence[float], q: float) -> float:
 class _ModuleTimer:
     """Forward hooks that accumulate wall time per named submodule during one call."""
 
-    def __init__(self, model: nn.Module, names: Sequence[str], sync: Callable[[], None]) -> None:
+    def __init__(self, model: nn.Module, names: Sequence[str], sync: Callable[[], None], clock: Callable[[], float]) -> None:
         self.sync = sync
+        self.clock = clock
         self.elapsed: dict[str, float] = {}
         self._start: dict[str, float] = {}
         self._handles = []
@@ -67,14 +68,14 @@ class _ModuleTimer:
     def _pre(self, name: str) -> Callable[..., None]:
         def hook(module: nn.Module, args: object) -> None:
             self.sync()
-            self._start[name] = time.perf_counter()
+            self._start[name] = self.clock()
 
         return hook
 
     def _post(self, name: str) -> Callable[..., None]:
         def hook(module: nn.Module, args: object, output: object) -> None:
             self.sync()
-            self.elapsed[name] = self.elapsed.get(name, 0.0) + time.perf_counter() - self._start.pop(name)
+            self.elapsed[name] = self.elapsed.get(name, 0.0) + self.clock() - self._start.pop(name)
 
         return hook
 
@@ -93,11 +94,14 @@ def measure_latency(
     warmup: int = 3,
     device: torch.device | None = None,
     includes_predictor: Sequence[bool] | None = None,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> list[LatencyReport]:
     """Time each zero-argument `runs[i]` (one forward of `model` each), interleaved per round.
 
     Returns one report per run, in order. `includes_predictor[i]` records whether run i ran
-    the predictor (mode "off" does not).
+    the predictor (mode "off" does not). `clock` is wall time by default; `time.process_time`
+    gives this process's CPU time instead, which other processes on a shared CPU disturb far
+    less (it is a cost, not a latency, once several threads run in parallel).
     """
     if repeats < 1:
         from mjpbench.errors import InputError
@@ -105,7 +109,7 @@ def measure_latency(
         raise InputError(f"repeats: must be at least 1, got {repeats}")
     device = device or next(model.parameters()).device
     sync: Callable[[], None] = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
-    timer = _ModuleTimer(model, MODULE_NAMES, sync)
+    timer = _ModuleTimer(model, MODULE_NAMES, sync, clock)
     totals: list[list[float]] = [[] for _ in runs]
     modules: list[list[dict[str, float]]] = [[] for _ in runs]
     try:
@@ -114,10 +118,10 @@ def measure_latency(
                 for i, run in enumerate(runs):
                     timer.reset()
                     sync()
-                    start = time.perf_counter()
+                    start = clock()
                     run()
                     sync()
-                    total = time.perf_counter() - start
+                    total = clock() - start
                     if round_index >= warmup:
                         totals[i].append(total * 1e3)
                         per = {k: v * 1e3 for k, v in timer.elapsed.items()}
