@@ -59,6 +59,8 @@ def test_real_dataroot_with_data():
         (["--views", "7"], "views:"),
         (["--views", "0"], "views:"),
         (["--counter", "thop"], "counter:"),
+        (["--device", "gpu0"], "device:"),
+        (["--samples", "0"], "samples:"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_code_2(args, message):

@@ -96,6 +96,16 @@ def _tensors_of(batch: Batch) -> tuple[Tensor, ...]:
     return (batch.images, batch.intrinsics, batch.img_aug, batch.camera_to_lidar, batch.lidar_to_ego, batch.points[0])
 
 
+def _check_device(device: str) -> torch.device:
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError):
+        raise InputError(f"device: not a torch device: {device!r}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(f"device: {device!r} requested but CUDA is not available")
+    return dev
+
+
 def forward_mode(ratio: float, threshold: bool) -> str:
     """"off" for the anchor (ratio 0, top-k), "hard" for the inference path otherwise."""
     return "off" if ratio == 0.0 and not threshold else "hard"
@@ -128,9 +138,11 @@ def measure_model(
         raise InputError(f"counter: must be 'fvcore' or 'torch', got {counter!r}")
     if repeats < 1:
         raise InputError(f"repeats: must be at least 1, got {repeats}")
+    if loaded is None and samples < 1:
+        raise InputError(f"samples: must be at least 1, got {samples}")
     selection = "threshold" if threshold else "topk"
     mode = forward_mode(ratio, threshold)
-    dev = torch.device(device)
+    dev = _check_device(device)
     if model is None:
         torch.manual_seed(seed)
         model = MJPModel(preset_obj, task, views)
