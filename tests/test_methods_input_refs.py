@@ -1,0 +1,147 @@
+"""Input-pruning references (random, geometric, oracle) on the tiny preset: exact realized ratios
+per sample and modality, hand-built geometry, the oracle's ground-truth-first guarantee, and the
+`keep_policy` hook (r = 0 is the anchor bit for bit)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from _model_fixtures import TINY, synthetic_sample
+
+from mjpbench.errors import InputError
+from mjpbench.methods import input_refs as refs
+from mjpbench.model.batch import collate
+from mjpbench.model.keep import keep_count
+from mjpbench.model.mjp_model import MJPModel
+
+
+@pytest.fixture(scope="module")
+def setup():
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    model = MJPModel(TINY, "det").eval()
+    samples = [synthetic_sample(0), synthetic_sample(1)]
+    batch = collate(samples, TINY, with_targets=False)
+    return model, samples, batch, model.voxelize(batch)
+
+
+def _policies(model, samples):
+    return {
+        "random": refs.RandomKeep(model, seed=0),
+        "geometric": refs.GeometricKeep(model),
+        "oracle": refs.OracleKeep(model, refs.build_truth(samples, model)),
+    }
+
+
+@pytest.mark.parametrize("ratio", [0.0, 0.3, 0.5, 0.8])
+def test_every_reference_realizes_exactly_r_per_sample_and_modality(setup, ratio):
+    model, samples, batch, voxels = setup
+    owner = voxels.coords[:, 0]
+    for name, policy in _policies(model, samples).items():
+        keep = policy(batch, voxels, ratio)
+        for b in range(2):
+            n = int((owner == b).sum())
+            assert int(keep.voxels[owner == b].sum()) == keep_count(n, ratio), name
+            n_tok = keep.tokens[b].numel()
+            assert int(keep.tokens[b].sum()) == keep_count(n_tok, ratio), name
+
+
+def test_policy_hook_drives_the_hard_forward_and_r0_is_the_anchor(setup):
+    model, samples, batch, _ = setup
+    with torch.no_grad():
+        anchor = model(batch, mode="off").tensors()
+        model.keep_policy = refs.GeometricKeep(model)
+        try:
+            zero = model(batch, 0.0, mode="hard")
+            half = model(batch, 0.5, mode="hard")
+        finally:
+            model.keep_policy = None
+    assert zero.cell_scores is None and half.cell_scores is None  # the predictor never ran
+    for a, z in zip(anchor, zero.tensors()):
+        assert torch.equal(a, z)
+    assert abs(half.drop.voxels - 0.5) < 1e-3 and abs(half.drop.tokens - 0.5) < 1e-9
+
+
+def test_random_is_reproducible_per_sample_and_changes_with_the_seed(setup):
+    model, samples, batch, voxels = setup
+    a = refs.RandomKeep(model, seed=0)(batch, voxels, 0.5)
+    b = refs.RandomKeep(model, seed=0)(batch, voxels, 0.5)
+    c = refs.RandomKeep(model, seed=1)(batch, voxels, 0.5)
+    assert torch.equal(a.voxels, b.voxels) and torch.equal(a.tokens, b.tokens)
+    assert not torch.equal(a.voxels, c.voxels)
+    # The mask of a sample does not depend on its batch neighbours (eval and measurement agree).
+    single = collate([samples[1]], TINY, with_targets=False)
+    alone = refs.RandomKeep(model, seed=0)(single, model.voxelize(single), 0.5)
+    assert torch.equal(alone.tokens[0], a.tokens[1])
+
+
+def test_geometric_scores_near_low_first_and_lower_rows_first():
+    centres = torch.tensor([[1.0, 0.0, -1.0], [10.0, 0.0, -1.0], [1.0, 0.0, 5.0], [0.0, 2.0, 0.0]], dtype=torch.float64)
+    scores = refs.geometric_voxel_scores(centres, max_range=10.0)
+    assert scores.tolist() == pytest.approx([-0.1, -1.0, -2.1, -0.2])
+    rows = refs._row_scores(1, 1, (3, 3), torch.device("cpu")).reshape(3, 3)
+    assert rows[2, 1] == 1.0 and rows[0, 1] == 0.0  # bottom centre best, top (sky) row worst
+    assert rows[2, 0] < rows[2, 1] and rows[1, 0] > rows[0, 2]
+
+
+def test_points_in_rotated_boxes_with_margin():
+    # A 2 m wide (w), 4 m long (l), 2 m high box at the origin, heading 90 degrees: long along y.
+    box = torch.tensor([[0.0, 0.0, 0.0, 2.0, 4.0, 2.0, math.pi / 2, 0.0, 0.0]], dtype=torch.float64)
+    pts = torch.tensor([[0.0, 1.9, 0.0], [1.9, 0.0, 0.0], [0.9, 0.0, 0.0], [1.4, 0.0, 0.0], [0.0, 0.0, 1.2]], dtype=torch.float64)
+    assert refs.points_in_boxes(pts, box, 0.0).tolist() == [True, False, True, False, False]
+    assert refs.points_in_boxes(pts, box, 0.5).tolist() == [True, False, True, True, True]
+    corners = refs.box_corners(box, 0.0)[0]
+    assert corners[:, 0].abs().max().item() == pytest.approx(1.0) and corners[:, 1].abs().max().item() == pytest.approx(2.0)
+
+
+def test_oracle_keeps_every_voxel_in_gt_boxes_when_r_allows(setup):
+    model, samples, batch, voxels = setup
+    truth = refs.build_truth(samples, model)
+    oracle = refs.OracleKeep(model, truth, margin=1.0)
+    centres = refs.voxel_centres(model, voxels)
+    owner = voxels.coords[:, 0]
+    vital = torch.zeros(len(voxels), dtype=torch.bool)
+    for b, s in enumerate(samples):
+        mine = owner == b
+        vital[mine] = refs.points_in_boxes(centres[mine], truth[refs.cloud_key(s.points)].boxes.double(), 1.0)
+    per_sample = [int(vital[owner == b].sum()) for b in range(2)]
+    sizes = [int((owner == b).sum()) for b in range(2)]
+    assert all(v > 0 for v in per_sample)
+    # Largest ratio that still keeps every vital voxel of both samples.
+    allowed = min(1.0 - v / n for v, n in zip(per_sample, sizes)) - 0.01
+    keep = oracle(batch, voxels, allowed)
+    assert bool(keep.voxels[vital].all())
+    # When r does not allow it, only vital voxels are kept.
+    tight = oracle(batch, voxels, 0.99)
+    assert bool(vital[tight.voxels].all())
+
+
+def test_oracle_marks_tokens_where_boxes_project_and_refuses_unknown_samples(setup):
+    model, samples, batch, voxels = setup
+    oracle = refs.OracleKeep(model, refs.build_truth(samples[:1], model))
+    single = collate(samples[:1], TINY, with_targets=False)
+    keep = oracle(single, model.voxelize(single), 0.9)
+    # Kept tokens at a high ratio are GT tokens: the projection marks some in the front camera.
+    assert int(keep.tokens.sum()) > 0
+    with pytest.raises(InputError, match="oracle: no ground truth"):
+        oracle(batch, voxels, 0.5)
+
+
+def test_seg_oracle_prefers_map_elements():
+    torch.manual_seed(0)
+    model = MJPModel(TINY, "seg").eval()
+    sample = synthetic_sample(0)
+    assert sample.bev_map is not None
+    batch = collate([sample], TINY, with_targets=False)
+    voxels = model.voxelize(batch)
+    oracle = refs.OracleKeep(model, refs.build_truth([sample], model), margin=0.0)
+    truth = oracle.truth[refs.cloud_key(sample.points)]
+    on_map = oracle._important_voxels(refs.voxel_centres(model, voxels), truth)
+    assert 0 < int(on_map.sum()) < len(voxels)
+    keep = oracle(batch, voxels, 0.5)
+    if int(on_map.sum()) <= keep_count(len(voxels), 0.5):
+        assert bool(keep.voxels[on_map].all())
+    else:
+        assert bool(on_map[keep.voxels].all())
