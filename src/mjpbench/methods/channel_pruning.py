@@ -100,12 +100,11 @@ def _tail_pruner(model: MJPModel, method: str, knob: float) -> tp.pruner.MetaPru
         importance=_importance(method),
         pruning_ratio=knob,
         ignored_layers=prediction_convs(model.head),
+        max_pruning_ratio=0.9,  # no layer is emptied
         forward_fn=lambda module, inputs: module(*inputs),
     )
     if method == "weight":
-        # One global threshold may empty a layer; keep at least a tenth of each.
-        return tp.pruner.BNScalePruner(tail, _tail_inputs(model), global_pruning=True, max_pruning_ratio=0.9,
-                                       reg=1e-4, **common)
+        return tp.pruner.BNScalePruner(tail, _tail_inputs(model), global_pruning=True, reg=1e-4, **common)
     if method == "structural":
         return tp.pruner.GroupNormPruner(tail, _tail_inputs(model), reg=1e-4, **common)
     return tp.pruner.MetaPruner(tail, _tail_inputs(model), **common)
@@ -119,8 +118,10 @@ def _camera_pruner(model: MJPModel, method: str, knob: float) -> tp.pruner.MetaP
     ignored += [b.mlp.fc2 for b in deit.blocks] + [b.attn.proj for b in deit.blocks]
     heads: dict[str, Any] = {}
     if method == "structural":
+        # At least one head per layer survives (Torch-Pruning would otherwise remove them all).
+        fewest = min(a.num_heads for a in attention)
         heads = dict(num_heads={a.qkv: a.num_heads for a in attention}, prune_num_heads=True,
-                     prune_head_dims=False, head_pruning_ratio=knob)
+                     prune_head_dims=False, head_pruning_ratio=min(knob, (fewest - 1) / fewest))
     else:
         ignored += [a.qkv for a in attention]  # filter pruning: MLP hidden units only
     common: dict[str, Any] = dict(
