@@ -43,9 +43,12 @@ class ModelConfig:
     bev_size: tuple[int, int] = (128, 128)  # fused BEV feature map (W, H)
     # Camera: DeiT
     patch_size: int = 16
-    deit_dim: int = 192
+    # The paper names DeiT but not its size. DeiT-Tiny (192) puts the detection anchor at 407
+    # GMACs, DeiT-Small (384) at ~890; width 288 (4 heads of 72) lands it at ~631, near the
+    # paper's 652.4 (benchmarks/model_speed.py). Depth 12 and MLP ratio 4 are DeiT's.
+    deit_dim: int = 288
     deit_depth: int = 12
-    deit_heads: int = 3
+    deit_heads: int = 4
     # LSS
     depth_bins: tuple[float, float, float] = (1.0, 60.0, 0.5)
     camera_bev_channels: int = 80
