@@ -189,3 +189,24 @@ def test_layer_macs_hand_computed():
 
 def test_prunable_fraction_counts_only_the_pruned_parts():
     assert cp.prunable_fraction({"fuser": 1.0, "bev_encoder": 2.0, "sparse_encoder": 5.0, "other": 2.0}) == pytest.approx(0.3)
+
+
+def test_group_lasso_gradient_scales_every_slice_of_a_channel_alike_transposed_conv_included():
+    tp = pytest.importorskip("torch_pruning")
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Conv2d(3, 4, 3, padding=1), nn.BatchNorm2d(4), nn.ReLU(), nn.ConvTranspose2d(4, 2, 2, stride=2))
+    pruner = tp.pruner.GroupNormPruner(net, torch.randn(1, 3, 6, 6), importance=tp.importance.GroupMagnitudeImportance(p=2),
+                                       pruning_ratio=0.5, ignored_layers=[net[3]], reg=0.1)
+    for p in net.parameters():
+        p.grad = torch.zeros_like(p)
+    cp.group_lasso_gradient(pruner)
+    conv, bn, up = net[0], net[1], net[3]
+    # Per channel c: grad = reg * gamma_c * w on the conv's output c, the BN's c and the
+    # transposed conv's *input* c (its dim 0); so grad / w agrees across all three.
+    per_conv = (conv.weight.grad / conv.weight.detach()).flatten(1)
+    per_up = (up.weight.grad / up.weight.detach()).flatten(1)
+    gamma = per_conv[:, 0] / 0.1
+    assert torch.allclose(per_conv, per_conv[:, :1].expand_as(per_conv), rtol=1e-4)
+    assert torch.allclose(per_up, per_conv[:, :1].expand_as(per_up), rtol=1e-4)
+    assert torch.allclose(bn.weight.grad / bn.weight.detach(), per_conv[:, 0], rtol=1e-4)
+    assert float(gamma.min()) == pytest.approx(1.0) and float(gamma.max()) == pytest.approx(16.0)  # the strongest channel gets 1, the weakest α

@@ -133,6 +133,48 @@ def _camera_pruner(model: MJPModel, method: str, knob: float) -> tp.pruner.MetaP
     return tp.pruner.MetaPruner(deit, _image_input(model), **common)
 
 
+def _pruned_dim(layer: nn.Module, handler: Any) -> int | None:
+    """Which weight dimension a Torch-Pruning handler removes from `layer` (None: no weight)."""
+    transposed = isinstance(layer, nn.ConvTranspose2d)  # weight is (in, out, kh, kw)
+    if handler in (tp.prune_conv_out_channels, tp.prune_linear_out_channels):
+        return 1 if transposed else 0
+    if handler in (tp.prune_conv_in_channels, tp.prune_linear_in_channels):
+        return 0 if transposed else 1
+    if handler in (tp.prune_batchnorm_out_channels, tp.prune_layernorm_out_channels):
+        return 0
+    return None
+
+
+@torch.no_grad()
+def group_lasso_gradient(pruner: tp.pruner.MetaPruner, alpha: float = 2.0**4) -> None:
+    """Add DepGraph's group-sparsity gradient: reg · α^((max − imp)/(max − imp_min)) · w on every
+    weight slice of every group, imp being the group's L2 norm per channel (GroupNormPruner's rule).
+
+    Written here because `GroupNormPruner.regularize` (torch_pruning 1.6.1) indexes a
+    ConvTranspose2d's input channels on the wrong weight dimension (SECONDFPN's upsampling).
+    """
+    for group in pruner._groups:
+        imp = pruner.estimate_importance(group)
+        if imp is None or bool(torch.isnan(imp).any()):
+            continue
+        imp = imp.sqrt()
+        spread = (imp.max() - imp.min()).clamp_min(1e-12)
+        gamma = alpha ** ((imp.max() - imp) / spread)
+        for item in group:
+            dep, idxs = item.dep, item.idxs
+            layer = dep.target.module
+            dim = _pruned_dim(layer, dep.handler)
+            weight = getattr(layer, "weight", None)
+            if dim is None or weight is None or weight.grad is None or dim >= weight.dim():
+                continue
+            index = torch.as_tensor(idxs, dtype=torch.long, device=weight.device)
+            scale = gamma.index_select(0, torch.as_tensor(item.root_idxs, dtype=torch.long, device=gamma.device))
+            shape = [1] * weight.dim()
+            shape[dim] = -1
+            slab = weight.index_select(dim, index) * scale.view(shape).to(weight.dtype)
+            weight.grad.index_add_(dim, index, pruner.reg * slab)
+
+
 @dataclass
 class ChannelPruning:
     """The pruners of one method at one channel ratio, ready for sparsity training and `step`."""
@@ -143,9 +185,13 @@ class ChannelPruning:
     pruners: list[tp.pruner.MetaPruner]
 
     def regularize(self, _model: nn.Module | None = None) -> None:
-        """Sparsity gradients (slimming's L1 on γ; group lasso) on each pruned part only."""
+        """Sparsity gradients on each pruned part only: slimming's L1 on γ (Torch-Pruning's own
+        `BNScalePruner.regularize`), or for structural our `group_lasso_gradient`."""
         for pruner in self.pruners:
-            pruner.regularize(pruner.model)
+            if isinstance(pruner, tp.pruner.GroupNormPruner):
+                group_lasso_gradient(pruner)
+            else:
+                pruner.regularize(pruner.model)
 
     def step(self) -> None:
         """Remove the channels, then make every attention layer's head count match its weights."""

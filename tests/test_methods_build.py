@@ -1,0 +1,70 @@
+"""Baselines end to end on the tiny preset with a one-iteration budget per stage: each trains (or
+reuses) the shared anchor, finetunes for MJP's stage 2–4 budget, and comes back as a row through
+the sweep runner with its knob, realized drop and method figures. Training quality is not what is
+under test here; the wiring is."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from _model_fixtures import TINY, synthetic_sample
+
+from mjpbench.methods import METHODS
+from mjpbench.methods import finetune as ft
+from mjpbench.methods.registry import RunContext
+from mjpbench.store import load_rows
+from mjpbench.sweep.runner import run_sweep
+from mjpbench.sweep.spec import parse_spec
+
+BUDGET = {"iters": [1, 1, 1, 1], "train_samples": 2, "val_samples": 1}
+
+
+def test_finetune_budget_is_mjps_stages_two_to_four():
+    assert ft.finetune_budget(TINY) == sum(TINY.train.stage_iters[1:])
+
+
+def test_baselines_run_through_the_sweep_and_write_rows(tmp_path, monkeypatch):
+    torch.set_num_threads(1)
+    calls: list[tuple[int, str, float]] = []
+    real = ft.finetune
+
+    def counting(model, ctx, iters, mode="off", ratio=0.0, **kw):
+        calls.append((iters, mode, ratio))
+        return real(model, ctx, iters, mode=mode, ratio=ratio, **kw)
+
+    monkeypatch.setattr(ft, "finetune", counting)
+    spec = parse_spec({"name": "b", "preset": "tiny", "methods": ["random", "structural", "magnitude"],
+                       "ratios": [0.5], "budget": BUDGET, "measure": {"samples": 1, "repeats": 1}}, "b.toml")
+    summary = run_sweep(spec, tmp_path / "store", tmp_path / "work")
+    assert summary.failed == 0, [r.get("error") for r in summary.rows]
+    rows = load_rows(tmp_path / "store").set_index("method")
+    # One anchor for all three (content-addressed), and the stage 2-4 budget (3 iterations) each.
+    assert len(list((tmp_path / "work" / "anchors").glob("*/stage1.pt"))) == 1
+    assert calls == [(3, "hard", 0.5), (2, "off", 0.0), (1, "off", 0.0), (3, "off", 0.0)]
+    assert rows.loc["random", "ratio_realized_voxels"] == pytest.approx(0.5, abs=1e-3)
+    assert rows.loc["random", "ratio_realized_tokens"] == pytest.approx(0.5)
+    assert rows.loc["structural", "ratio_realized_voxels"] == 0.0
+    assert rows.loc["structural", "knob"] == 0.5 and rows.loc["structural", "info.sparsity_iters"] == 2
+    anchor_gflops = rows.loc["magnitude", "gflops"]
+    assert rows.loc["structural", "gflops"] < anchor_gflops
+    assert 0 < rows.loc["magnitude", "gflops_nonzero_theoretical"] < anchor_gflops
+
+
+def test_learned_and_oracle_build_from_the_anchor(tmp_path):
+    torch.set_num_threads(1)
+    from dataclasses import replace
+
+    preset = replace(TINY, train=replace(TINY.train, stage_iters=(1, 1, 0, 0)))
+    data = [synthetic_sample(0), synthetic_sample(1)]
+    ctx = RunContext(preset=preset, task="det", ratio=0.5, views=1, seed=0, selection="topk", run_dir=tmp_path / "run",
+                     anchors=tmp_path / "anchors", train_data=data, val_data=data[:1])
+    learned = METHODS["learned"].build(ctx)
+    assert learned.mode == "off" and learned.knob == 0.5 and learned.info["finetune_iters"] == 1
+    oracle = METHODS["oracle"].build(ctx)
+    assert oracle.mode == "hard" and oracle.ratio == 0.5
+    from mjpbench.model.batch import collate
+
+    out = oracle.model(collate(data[:1], preset, with_targets=False), 0.5, mode="hard")
+    assert out.drop.tokens == pytest.approx(0.5)
+    zero = METHODS["oracle"].build(RunContext(**{**ctx.__dict__, "ratio": 0.0}))
+    assert zero.mode == "off" and zero.info["finetune_iters"] == 0
