@@ -62,8 +62,11 @@ def _spec(name: str, quick: bool, **fields):
     return SweepSpec(name=f"{name}-quick" if quick else name, budget=budget, measure=measure, **fields)
 
 
-def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, quick: bool = False) -> None:
-    """Run a sweep with progress on stderr and a summary table on stdout."""
+def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, quick: bool = False,
+            matched: bool = False) -> None:
+    """Run a sweep with progress on stderr and a summary table on stdout.
+
+    `matched`: MJP first, then the other methods at MJP's GFLOPs (`mjpbench.methods.matched`)."""
     from mjpbench.sweep.runner import parse_shard, run_sweep
 
     store = store or (QUICK_STORE if quick else DEFAULT_STORE)
@@ -92,27 +95,36 @@ def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, 
                 terms = " ".join(f"{k}={v:.3g}" for k, v in event.losses.items())
                 progress.update(stage_bar["bar"], completed=event.step, info=f"{terms} {event.its_per_s:.2f} it/s")
 
-        summary = run_sweep(spec, store, work, jobs=jobs, shard=shard_t, on_event=on_event,
-                            on_train_event=on_train if jobs == 1 else None)
-    _print_summary(spec, store, summary)
+        if matched:
+            from mjpbench.methods.matched import run_matched
+
+            summary = run_matched(spec, store, work, on_event=on_event, on_train_event=on_train)
+        else:
+            summary = run_sweep(spec, store, work, jobs=jobs, shard=shard_t, on_event=on_event,
+                                on_train_event=on_train if jobs == 1 else None)
+    _print_summary(spec, store, summary, matched)
     if summary.failed:
         raise typer.Exit(1)
 
 
-def _print_summary(spec, store: Path, summary) -> None:
+def _print_summary(spec, store: Path, summary, matched: bool = False) -> None:
     from mjpbench.store import load_rows
 
     console = Console(highlight=False)
     frame = load_rows(store)
     ids = {k.run_id for k in spec.runs()}
+    if matched:
+        from mjpbench.methods.matched import matched_key
+
+        ids |= {matched_key(k).run_id for k in spec.runs() if k.method != "mjp"}
     frame = frame[frame["run_id"].isin(ids)] if not frame.empty else frame
     table = Table(title=f"sweep {spec.name}: {summary.done} run, {summary.skipped} already done, {summary.failed} failed", title_justify="left")
-    for col in ("task", "method", "ratio", "views", "status", "GFLOPs (MACs)", "latency ms", "mAP / mIoU", "drop vox/tok"):
+    for col in ("task", "method", "ratio", "views", "knob", "status", "GFLOPs (MACs)", "latency ms", "mAP / mIoU", "drop vox/tok"):
         table.add_column(col)
     for _, r in frame.iterrows():
         metric = r.get("metric.mAP") if r["task"] == "det" else r.get("metric.mIoU")
         table.add_row(
-            r["task"], r["method"], f"{r['ratio']:.2f}", str(r["views"]), r["status"],
+            r["task"], r["method"], f"{r['ratio']:.2f}", str(r["views"]), _fmt(r.get("knob"), ".3f"), r["status"],
             _fmt(r.get("gflops"), ".2f"), _fmt(r.get("latency_ms_median"), ".1f"), _fmt(metric, ".4f"),
             f"{_fmt(r.get('ratio_realized_voxels'), '.2f')}/{_fmt(r.get('ratio_realized_tokens'), '.2f')}",
         )
@@ -191,14 +203,20 @@ def compare_methods(
     jobs: int = JobsOpt,
     shard: str = ShardOpt,
     quick: bool = QuickOpt,
+    match_gflops: bool = typer.Option(True, "--match-gflops/--no-match-gflops",
+                                      help="Search each method's knob so its GFLOPs are within 5 % of MJP's (default)."),
 ) -> None:
-    """Table III: every method at the comparison ratio."""
+    """Table III: every method at the comparison ratio, at MJP's compute unless --no-match-gflops."""
     from mjpbench.methods import METHODS
 
     names = tuple(m.strip() for m in methods.split(",")) if methods else tuple(METHODS)
+    if match_gflops:
+        if jobs != 1 or shard is not None:
+            raise InputError("--jobs/--shard: a matched comparison runs in one process (use --no-match-gflops to split it)")
+        names = ("mjp",) + tuple(n for n in names if n != "mjp")  # MJP's GFLOPs are the target
     spec = _spec("methods", quick, preset=preset, tasks=_tasks(task), methods=names, ratios=(ratio,),
                  views=(1,), seeds=_ints(seeds, "--seeds"))
-    execute(spec, store, work, jobs, shard, quick)
+    execute(spec, store, work, jobs, shard, quick, matched=match_gflops)
 
 
 @app.command("run")

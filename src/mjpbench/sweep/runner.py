@@ -83,8 +83,11 @@ def _datasets(spec: SweepSpec, seed: int, cache: Path):
     return train, val
 
 
-def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callable[[Any], None] | None = None) -> dict[str, Any]:
-    """Train/build, evaluate and measure one run; return its row (status "ok")."""
+def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callable[[Any], None] | None = None,
+                knob: float | None = None) -> dict[str, Any]:
+    """Train/build, evaluate and measure one run; return its row (status "ok").
+
+    `knob`: the method's own setting when not its default for the ratio (matched-GFLOPs runs)."""
     from mjpbench.evaluation import evaluate_model
     from mjpbench.measure.latency import device_name
     from mjpbench.measure.run import measure_model
@@ -97,7 +100,7 @@ def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callab
     train_set, val_set = _datasets(spec, key.seed, work / "cache")
     ctx = RunContext(preset=preset, task=key.task, ratio=key.ratio, views=key.views, seed=key.seed,
                      selection=spec.selection, run_dir=work / "runs" / key.run_id, anchors=work / "anchors",
-                     train_data=train_set, val_data=val_set, device=device, on_event=on_train_event)
+                     train_data=train_set, val_data=val_set, device=device, on_event=on_train_event, knob=knob)
     pruned = get_method(key.method).build(ctx)
     report = evaluate_model(pruned.model, val_set, ratio=pruned.ratio, mode=pruned.mode,
                             selection=pruned.selection, device=device)

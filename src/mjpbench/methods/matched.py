@@ -1,0 +1,108 @@
+"""Table III at matched compute: MJP first, then every other method at the knob whose GFLOPs
+match MJP's measured GFLOPs at the comparison ratio (`knob_search.match_knob`, ±5 %).
+
+The MJP runs are ordinary sweep runs (resumable rows). Each other run is keyed with the suffix
+"-matched" on its variant, so matched and default-knob rows never collide, and its row adds
+`match.target_gflops`, `match.search_gflops` (the untrained pruned model's), `match.relative_error`,
+`match.matched` and `match.evaluations`. A method whose GFLOPs do not move with its knob
+(unstructured magnitude pruning: dense MACs are constant) or that has no `apply_knob` runs at its
+default knob and is marked unmatched, never forced.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from mjpbench import store as result_store
+from mjpbench.methods.knob_search import TOLERANCE, KnobMatch, match_knob
+from mjpbench.methods.registry import RunContext, get_method
+from mjpbench.store import RunKey
+from mjpbench.sweep.runner import SweepEvent, SweepSummary, _datasets, execute_run, failed_row, run_sweep
+from mjpbench.sweep.spec import SweepSpec
+
+MATCHED_SUFFIX = "matched"
+
+
+def matched_key(key: RunKey) -> RunKey:
+    return replace(key, variant=f"{key.variant}-{MATCHED_SUFFIX}" if key.variant else MATCHED_SUFFIX)
+
+
+def _mjp_gflops(store: Path, key: RunKey) -> float:
+    """MJP's measured GFLOPs for the run that `key` is compared with."""
+    mjp = replace(key, method="mjp")
+    frame = result_store.load_rows(store)
+    hit = frame[(frame["run_id"] == mjp.run_id) & (frame["status"] == "ok")] if not frame.empty else frame
+    if hit.empty:
+        raise RuntimeError(f"no finished MJP row {mjp.run_id} to match GFLOPs with")
+    return float(hit.iloc[0]["gflops"])
+
+
+def search(spec: SweepSpec, key: RunKey, work: Path, target: float, tol: float = TOLERANCE) -> KnobMatch | None:
+    """The knob of `key.method` matching `target` GFLOPs, or None when it has no searchable knob."""
+    from mjpbench.methods.finetune import trained_anchor
+
+    method = get_method(key.method)
+    if not hasattr(method, "apply_knob"):
+        return None
+    preset = spec.preset_obj()
+    device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    train_set, val_set = _datasets(spec, key.seed, work / "cache")
+    ctx = RunContext(preset=preset, task=key.task, ratio=key.ratio, views=key.views, seed=key.seed,
+                     selection=spec.selection, run_dir=work / "runs" / key.run_id, anchors=work / "anchors",
+                     train_data=train_set, val_data=val_set, device=device)
+    anchor = trained_anchor(ctx).eval()
+    samples = [val_set[i] for i in range(min(spec.measure.samples, len(val_set)))]
+    found = match_knob(method, anchor, target, ctx, samples, tol)  # type: ignore[arg-type]
+    flat = len({g for _, g in found.evaluations}) == 1 and len(found.evaluations) > 1
+    return None if flat else found
+
+
+def run_matched(
+    spec: SweepSpec,
+    store: Path,
+    work: Path,
+    tol: float = TOLERANCE,
+    on_event: Callable[[SweepEvent], None] | None = None,
+    on_train_event: Callable[[Any], None] | None = None,
+) -> SweepSummary:
+    """Run MJP's rows, then every other method of `spec` at matched GFLOPs (module docstring)."""
+    on_event = on_event or (lambda _e: None)
+    store = result_store.check_writable(store)
+    mjp_spec = replace(spec, methods=("mjp",), grids=())
+    first = run_sweep(mjp_spec, store, work, on_event=on_event, on_train_event=on_train_event)
+    others = [k for k in spec.runs() if k.method != "mjp"]
+    summary = SweepSummary(total=first.total + len(others), skipped=first.skipped, done=first.done,
+                           failed=first.failed, rows=list(first.rows))
+    done_ids = result_store.finished_ids(store)
+    for i, key in enumerate(others, start=first.total):
+        mkey = matched_key(key)
+        if mkey.run_id in done_ids:
+            summary.skipped += 1
+            on_event(SweepEvent("skip", mkey.run_id, i, summary.total))
+            continue
+        on_event(SweepEvent("start", mkey.run_id, i, summary.total))
+        try:
+            target = _mjp_gflops(store, key)
+            found = search(spec, key, work, target, tol)
+            row = execute_run(spec, mkey, work, on_train_event, knob=None if found is None else found.knob)
+            row["match.target_gflops"] = target
+            row["match.matched"] = bool(found is not None and found.matched)
+            if found is not None:
+                row["match.search_gflops"] = found.gflops
+                row["match.relative_error"] = found.relative_error
+                row["match.evaluations"] = ";".join(f"{k:.4f}:{g:.6f}" for k, g in found.evaluations)
+        except Exception as err:  # noqa: BLE001 - a failed run is a row, and the comparison goes on
+            row = failed_row(mkey, spec, err)
+        result_store.write_row(store, row)
+        summary.rows.append(row)
+        if row["status"] == "ok":
+            summary.done += 1
+        else:
+            summary.failed += 1
+        on_event(SweepEvent("done" if row["status"] == "ok" else "failed", mkey.run_id, i, summary.total, row))
+    return summary

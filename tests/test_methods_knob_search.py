@@ -1,0 +1,111 @@
+"""Knob search for the matched-GFLOPs comparison: bisection on hand-built curves, a real method on
+the tiny preset landing within ±5 %, and `compare-methods --match-gflops` rows end to end
+(finetuning stubbed out: the search and the wiring are under test, not training)."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from _model_fixtures import TINY, synthetic_sample
+from typer.testing import CliRunner
+
+from mjpbench.cli import app
+from mjpbench.errors import InputError
+from mjpbench.methods import METHODS, registry
+from mjpbench.methods import finetune as ft
+from mjpbench.methods.knob_search import bisect_knob, match_knob, pruned_gflops
+from mjpbench.methods.registry import PrunedModel, RunContext
+from mjpbench.model.mjp_model import MJPModel
+from mjpbench.store import load_rows
+
+runner = CliRunner()
+
+
+def test_bisection_lands_within_tolerance_and_logs_every_evaluation():
+    match = bisect_knob(lambda k: 10.0 * (1 - k), 5.0, 0.0, 0.9)
+    assert match.matched and match.knob == pytest.approx(0.50625) and match.gflops == pytest.approx(4.9375)
+    assert [k for k, _ in match.evaluations] == pytest.approx([0.0, 0.9, 0.45, 0.675, 0.5625, 0.50625])
+    assert abs(match.relative_error) <= 0.05
+
+
+def test_bisection_edges_target_above_start_unreachable_and_errors():
+    above = bisect_knob(lambda k: 4.0 * (1 - k), 5.0, 0.0, 0.9)
+    assert (above.knob, above.matched) == (0.0, False) and len(above.evaluations) == 1
+    near = bisect_knob(lambda k: 5.1 * (1 - k), 5.0, 0.0, 0.9)
+    assert (near.knob, near.matched) == (0.0, True)
+    unreachable = bisect_knob(lambda k: 10.0 - k, 5.0, 0.0, 0.9)
+    assert unreachable.knob == 0.9 and not unreachable.matched
+    # A step function with no value inside the band: the closest knob seen, unmatched.
+    step = bisect_knob(lambda k: 10.0 if k < 0.3 else 2.0, 5.0, 0.0, 0.9, max_steps=6)
+    assert not step.matched and step.gflops in (10.0, 2.0)
+    with pytest.raises(InputError, match="target"):
+        bisect_knob(lambda k: 1.0, 0.0, 0.0, 1.0)
+    with pytest.raises(InputError, match="knob range"):
+        bisect_knob(lambda k: 1.0, 1.0, 0.5, 0.5)
+
+
+def _ctx(tmp_path):
+    data = [synthetic_sample(0)]
+    return RunContext(preset=TINY, task="det", ratio=0.5, views=1, seed=0, selection="topk", run_dir=tmp_path,
+                      anchors=tmp_path / "anchors", train_data=data, val_data=data)
+
+
+@pytest.mark.parametrize("name", ["filter"])
+def test_match_knob_reaches_a_reachable_target_on_the_tiny_model(tmp_path, name):
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    anchor = MJPModel(TINY, "det").eval()
+    ctx = _ctx(tmp_path)
+    method = METHODS[name]
+    samples = [synthetic_sample(0)]
+    target = pruned_gflops(method, anchor, 0.4, ctx, samples)  # reachable by construction
+    match = match_knob(method, anchor, target, ctx, samples)
+    assert match.matched and abs(match.gflops / target - 1) <= 0.05
+    # The anchor itself was not touched by the search (each step prunes a copy).
+    fresh = copy.deepcopy(anchor)
+    assert all(torch.equal(a, b) for a, b in zip(anchor.state_dict().values(), fresh.state_dict().values()))
+    assert pruned_gflops(method, anchor, 0.0, ctx, samples) > target
+
+
+class UntrainedMJP:
+    """MJP stand-in: a fresh tiny model in the hard path (its GFLOPs are the target)."""
+
+    name = "mjp"
+    summary = "test stand-in"
+    kind = "input"
+
+    def build(self, ctx):
+        torch.manual_seed(ctx.seed)
+        return PrunedModel(MJPModel(ctx.preset, ctx.task, ctx.views).eval(), ctx.ratio, "hard", ctx.selection)
+
+
+def test_compare_methods_matches_gflops_and_reports_the_search(tmp_path, monkeypatch):
+    torch.set_num_threads(1)
+    monkeypatch.setitem(registry.METHODS, "mjp", UntrainedMJP())
+    monkeypatch.setattr(ft, "finetune", lambda *a, **k: ft.FinetuneLog([], 0.0))
+    monkeypatch.setattr("mjpbench.cli.sweep.QUICK_BUDGET", dict(iters=(1, 1, 1, 1), train_samples=2, val_samples=1))
+    store = tmp_path / "store"
+    args = ["compare-methods", "--methods", "filter,magnitude", "--task", "det", "--preset", "tiny", "--quick",
+            "--store", str(store), "--work", str(tmp_path / "work")]
+    result = runner.invoke(app, args, env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.output
+    rows = load_rows(store).set_index("method")
+    assert set(rows.index) == {"mjp", "filter", "magnitude"}
+    target = rows.loc["mjp", "gflops"]
+    assert rows.loc["filter", "match.target_gflops"] == target
+    assert bool(rows.loc["filter", "match.matched"])
+    assert abs(rows.loc["filter", "gflops"] / target - 1) <= 0.05  # finetuning does not move MACs
+    assert rows.loc["filter", "run_id"].endswith("-matched")
+    # Magnitude's dense GFLOPs do not move with its knob: default knob, reported unmatched.
+    assert not bool(rows.loc["magnitude", "match.matched"]) and rows.loc["magnitude", "knob"] == 0.5
+    assert "knob" in result.output and "filter" in result.output
+    # Rerun: everything is skipped.
+    again = runner.invoke(app, args, env={"COLUMNS": "200"})
+    assert again.exit_code == 0 and "0 run, 3 already done" in again.output
+
+
+def test_compare_methods_match_refuses_jobs():
+    result = runner.invoke(app, ["compare-methods", "--jobs", "2", "--preset", "tiny"])
+    assert result.exit_code == 2 and "one process" in result.output
