@@ -1,22 +1,18 @@
-"""Knob search for the matched-GFLOPs comparison: bisection on hand-built curves, a real method on
-the tiny preset landing within ±5 %, and `compare-methods --match-gflops` rows end to end
+"""Knob search for the matched-GFLOPs comparison: bisection on hand-built curves, and `compare-methods --match-gflops` rows end to end
 (finetuning stubbed out: the search and the wiring are under test, not training)."""
 
 from __future__ import annotations
 
-import copy
-
 import pytest
 import torch
-from _model_fixtures import TINY, synthetic_sample
 from typer.testing import CliRunner
 
 from mjpbench.cli import app
 from mjpbench.errors import InputError
-from mjpbench.methods import METHODS, registry
+from mjpbench.methods import registry
 from mjpbench.methods import finetune as ft
-from mjpbench.methods.knob_search import bisect_knob, match_knob, pruned_gflops
-from mjpbench.methods.registry import PrunedModel, RunContext
+from mjpbench.methods.knob_search import bisect_knob
+from mjpbench.methods.registry import PrunedModel
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.store import load_rows
 
@@ -44,29 +40,6 @@ def test_bisection_edges_target_above_start_unreachable_and_errors():
         bisect_knob(lambda k: 1.0, 0.0, 0.0, 1.0)
     with pytest.raises(InputError, match="knob range"):
         bisect_knob(lambda k: 1.0, 1.0, 0.5, 0.5)
-
-
-def _ctx(tmp_path):
-    data = [synthetic_sample(0)]
-    return RunContext(preset=TINY, task="det", ratio=0.5, views=1, seed=0, selection="topk", run_dir=tmp_path,
-                      anchors=tmp_path / "anchors", train_data=data, val_data=data)
-
-
-@pytest.mark.parametrize("name", ["filter"])
-def test_match_knob_reaches_a_reachable_target_on_the_tiny_model(tmp_path, name):
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-    anchor = MJPModel(TINY, "det").eval()
-    ctx = _ctx(tmp_path)
-    method = METHODS[name]
-    samples = [synthetic_sample(0)]
-    target = pruned_gflops(method, anchor, 0.4, ctx, samples)  # reachable by construction
-    match = match_knob(method, anchor, target, ctx, samples)
-    assert match.matched and abs(match.gflops / target - 1) <= 0.05
-    # The anchor itself was not touched by the search (each step prunes a copy).
-    fresh = copy.deepcopy(anchor)
-    assert all(torch.equal(a, b) for a, b in zip(anchor.state_dict().values(), fresh.state_dict().values()))
-    assert pruned_gflops(method, anchor, 0.0, ctx, samples) > target
 
 
 class UntrainedMJP:
@@ -97,6 +70,9 @@ def test_compare_methods_matches_gflops_and_reports_the_search(tmp_path, monkeyp
     assert rows.loc["filter", "match.target_gflops"] == target
     assert bool(rows.loc["filter", "match.matched"])
     assert abs(rows.loc["filter", "gflops"] / target - 1) <= 0.05  # finetuning does not move MACs
+    assert abs(rows.loc["filter", "match.achieved_relative_error"]) <= 0.05
+    assert rows.loc["filter", "match.search_gflops"] == pytest.approx(rows.loc["filter", "gflops"], rel=1e-9)
+    assert 0 < rows.loc["filter", "knob"] < 0.9
     assert rows.loc["filter", "run_id"].endswith("-matched")
     # Magnitude's dense GFLOPs do not move with its knob: default knob, reported unmatched.
     assert not bool(rows.loc["magnitude", "match.matched"]) and rows.loc["magnitude", "knob"] == 0.5

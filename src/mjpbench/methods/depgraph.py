@@ -1,8 +1,9 @@
 """DepGraph structural pruning (Fang et al. 2023), the paper's "structural" baseline.
 
-Torch-Pruning's `GroupNormPruner`: group-sparsity training (its `regularize`, a group-lasso
-gradient scaled by 2^(alpha·rank)) on every coupled group, then pruning the groups with the smallest
-group L2 norm, then finetuning. Half the MJP stage 2–4 budget is sparsity training. Pruned: the dense
+Torch-Pruning's `GroupNormPruner` groups and importance: group-sparsity training on every coupled
+group (`channel_pruning.group_lasso_gradient`, GroupNormPruner's rule reg·α^(normalized rank)·w,
+re-implemented because torch_pruning 1.6.1's `regularize` mis-indexes ConvTranspose2d inputs), then
+pruning the groups with the smallest group L2 norm, then finetuning. Half the MJP stage 2–4 budget is sparsity training. Pruned: the dense
 tail's channel groups, DeiT's MLP hidden units and whole attention heads (`num_heads`/`head_dim`
 updated after the step); coverage in `channel_pruning`. Knob: the group ratio (also the head ratio).
 """

@@ -3,8 +3,10 @@ match MJP's measured GFLOPs at the comparison ratio (`knob_search.match_knob`, Â
 
 The MJP runs are ordinary sweep runs (resumable rows). Each other run is keyed with the suffix
 "-matched" on its variant, so matched and default-knob rows never collide, and its row adds
-`match.target_gflops`, `match.search_gflops` (the untrained pruned model's), `match.relative_error`,
-`match.matched` and `match.evaluations`. A method whose GFLOPs do not move with its knob
+`match.target_gflops`, `match.search_gflops` (the anchor pruned one-shot at the knob found),
+`match.relative_error` (search), `match.achieved_relative_error` (the finetuned model's measured
+GFLOPs; differs from the search only for slimming, whose global threshold is taken after sparsity
+training), `match.matched` and `match.evaluations`. A method whose GFLOPs do not move with its knob
 (unstructured magnitude pruning: dense MACs are constant) or that has no `apply_knob` runs at its
 default knob and is marked unmatched, never forced.
 """
@@ -91,6 +93,10 @@ def run_matched(
             found = search(spec, key, work, target, tol)
             row = execute_run(spec, mkey, work, on_train_event, knob=None if found is None else found.knob)
             row["match.target_gflops"] = target
+            # The finetuned model's own GFLOPs: equal to the search's for every method whose pruned
+            # shapes depend on the knob alone; slimming's global Î³ threshold is re-applied after
+            # sparsity training, so its layers (and MACs) can differ from the search's estimate.
+            row["match.achieved_relative_error"] = row["gflops"] / target - 1.0
             row["match.matched"] = bool(found is not None and found.matched)
             if found is not None:
                 row["match.search_gflops"] = found.gflops
