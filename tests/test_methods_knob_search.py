@@ -85,3 +85,31 @@ def test_compare_methods_matches_gflops_and_reports_the_search(tmp_path, monkeyp
 def test_compare_methods_match_refuses_jobs():
     result = runner.invoke(app, ["compare-methods", "--jobs", "2", "--preset", "tiny"])
     assert result.exit_code == 2 and "one process" in result.output
+
+
+def test_compare_methods_knob_curves_one_row_per_knob(tmp_path, monkeypatch):
+    torch.set_num_threads(1)
+    monkeypatch.setitem(registry.METHODS, "mjp", UntrainedMJP())
+    monkeypatch.setattr(ft, "finetune", lambda *a, **k: ft.FinetuneLog([], 0.0))
+    monkeypatch.setattr("mjpbench.cli.sweep.QUICK_BUDGET", dict(iters=(1, 1, 1, 1), train_samples=2, val_samples=1))
+    store = tmp_path / "store"
+    result = runner.invoke(app, ["compare-methods", "--methods", "mjp,structural", "--knobs", "0,0.5", "--task", "det",
+                                 "--preset", "tiny", "--quick", "--store", str(store), "--work", str(tmp_path / "work")],
+                           env={"COLUMNS": "200"})
+    assert result.exit_code == 0, result.output
+    rows = load_rows(store)
+    curve = rows[rows["method"] == "structural"].sort_values("knob")
+    assert list(curve["knob"]) == [0.0, 0.5]
+    assert curve["run_id"].str.endswith(("-k0.000", "-k0.500")).all()
+    assert curve["gflops"].iloc[1] < curve["gflops"].iloc[0]
+    assert "match.target_gflops" not in rows.columns  # curves replace the matching
+    bad = runner.invoke(app, ["compare-methods", "--knobs", "0.2,1.5", "--preset", "tiny"])
+    assert bad.exit_code == 2 and "--knobs" in bad.output
+
+
+def test_methods_command_lists_every_registered_method():
+    result = runner.invoke(app, ["methods"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0
+    for name in ("mjp", "weight", "filter", "structural", "learned", "magnitude", "random", "geometric", "oracle"):
+        assert f" {name} " in result.output
+    assert result.output.count("│ model │") == 5 and result.output.count("│ input │") == 4

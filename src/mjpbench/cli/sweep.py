@@ -63,10 +63,11 @@ def _spec(name: str, quick: bool, **fields):
 
 
 def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, quick: bool = False,
-            matched: bool = False) -> None:
+            matched: bool = False, knobs: tuple[float, ...] = ()) -> None:
     """Run a sweep with progress on stderr and a summary table on stdout.
 
-    `matched`: MJP first, then the other methods at MJP's GFLOPs (`mjpbench.methods.matched`)."""
+    `matched`: MJP first, then the other methods at MJP's GFLOPs; `knobs`: the other methods at
+    each of these settings instead (accuracy-vs-GFLOPs curves); see `mjpbench.methods.matched`."""
     from mjpbench.sweep.runner import parse_shard, run_sweep
 
     store = store or (QUICK_STORE if quick else DEFAULT_STORE)
@@ -95,19 +96,23 @@ def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, 
                 terms = " ".join(f"{k}={v:.3g}" for k, v in event.losses.items())
                 progress.update(stage_bar["bar"], completed=event.step, info=f"{terms} {event.its_per_s:.2f} it/s")
 
-        if matched:
+        if knobs:
+            from mjpbench.methods.matched import run_knob_curves
+
+            summary = run_knob_curves(spec, store, work, knobs, on_event=on_event, on_train_event=on_train)
+        elif matched:
             from mjpbench.methods.matched import run_matched
 
             summary = run_matched(spec, store, work, on_event=on_event, on_train_event=on_train)
         else:
             summary = run_sweep(spec, store, work, jobs=jobs, shard=shard_t, on_event=on_event,
                                 on_train_event=on_train if jobs == 1 else None)
-    _print_summary(spec, store, summary, matched)
+    _print_summary(spec, store, summary, matched, knobs)
     if summary.failed:
         raise typer.Exit(1)
 
 
-def _print_summary(spec, store: Path, summary, matched: bool = False) -> None:
+def _print_summary(spec, store: Path, summary, matched: bool = False, knobs: tuple[float, ...] = ()) -> None:
     from mjpbench.store import load_rows
 
     console = Console(highlight=False)
@@ -117,6 +122,10 @@ def _print_summary(spec, store: Path, summary, matched: bool = False) -> None:
         from mjpbench.methods.matched import matched_key
 
         ids |= {matched_key(k).run_id for k in spec.runs() if k.method != "mjp"}
+    if knobs:
+        from mjpbench.methods.matched import knob_key
+
+        ids |= {knob_key(k, v).run_id for k in spec.runs() if k.method != "mjp" for v in knobs}
     frame = frame[frame["run_id"].isin(ids)] if not frame.empty else frame
     table = Table(title=f"sweep {spec.name}: {summary.done} run, {summary.skipped} already done, {summary.failed} failed", title_justify="left")
     for col in ("task", "method", "ratio", "views", "knob", "status", "GFLOPs (MACs)", "latency ms", "mAP / mIoU", "drop vox/tok"):
@@ -205,18 +214,25 @@ def compare_methods(
     quick: bool = QuickOpt,
     match_gflops: bool = typer.Option(True, "--match-gflops/--no-match-gflops",
                                       help="Search each method's knob so its GFLOPs are within 5 % of MJP's (default)."),
+    knobs: str = typer.Option(None, "--knobs", help="Comma-separated knob values: each other method at each of them "
+                                                   "(accuracy-vs-GFLOPs curves; replaces the matching)."),
 ) -> None:
     """Table III: every method at the comparison ratio, at MJP's compute unless --no-match-gflops."""
     from mjpbench.methods import METHODS
 
     names = tuple(m.strip() for m in methods.split(",")) if methods else tuple(METHODS)
-    if match_gflops:
+    knob_values = _floats(knobs, "--knobs") if knobs else ()
+    for value in knob_values:
+        if not 0.0 <= value < 1.0:
+            raise InputError(f"--knobs: each knob must be in [0, 1), got {value}")
+    match_gflops = match_gflops and not knob_values
+    if match_gflops or knob_values:
         if jobs != 1 or shard is not None:
             raise InputError("--jobs/--shard: a matched comparison runs in one process (use --no-match-gflops to split it)")
         names = ("mjp",) + tuple(n for n in names if n != "mjp")  # MJP's GFLOPs are the target
     spec = _spec("methods", quick, preset=preset, tasks=_tasks(task), methods=names, ratios=(ratio,),
                  views=(1,), seeds=_ints(seeds, "--seeds"))
-    execute(spec, store, work, jobs, shard, quick, matched=match_gflops)
+    execute(spec, store, work, jobs, shard, quick, matched=match_gflops, knobs=knob_values)
 
 
 @app.command("run")

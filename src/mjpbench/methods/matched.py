@@ -112,3 +112,47 @@ def run_matched(
             summary.failed += 1
         on_event(SweepEvent("done" if row["status"] == "ok" else "failed", mkey.run_id, i, summary.total, row))
     return summary
+
+
+def knob_key(key: RunKey, knob: float) -> RunKey:
+    suffix = f"k{knob:.3f}"
+    return replace(key, variant=f"{key.variant}-{suffix}" if key.variant else suffix)
+
+
+def run_knob_curves(
+    spec: SweepSpec,
+    store: Path,
+    work: Path,
+    knobs: tuple[float, ...],
+    on_event: Callable[[SweepEvent], None] | None = None,
+    on_train_event: Callable[[Any], None] | None = None,
+) -> SweepSummary:
+    """Accuracy-vs-GFLOPs curves (the Pareto view): MJP's rows as in `spec`, and every other method
+    at each of `knobs` (its own setting), one row per point keyed with the suffix "-k<knob>"."""
+    on_event = on_event or (lambda _e: None)
+    store = result_store.check_writable(store)
+    first = run_sweep(replace(spec, methods=("mjp",), grids=()), store, work, on_event=on_event,
+                      on_train_event=on_train_event) if "mjp" in spec.methods else SweepSummary(0, 0, 0, 0)
+    points = [(k, knob) for k in spec.runs() if k.method != "mjp" for knob in knobs]
+    summary = SweepSummary(total=first.total + len(points), skipped=first.skipped, done=first.done,
+                           failed=first.failed, rows=list(first.rows))
+    done_ids = result_store.finished_ids(store)
+    for i, (key, knob) in enumerate(points, start=first.total):
+        kkey = knob_key(key, knob)
+        if kkey.run_id in done_ids:
+            summary.skipped += 1
+            on_event(SweepEvent("skip", kkey.run_id, i, summary.total))
+            continue
+        on_event(SweepEvent("start", kkey.run_id, i, summary.total))
+        try:
+            row = execute_run(spec, kkey, work, on_train_event, knob=knob)
+        except Exception as err:  # noqa: BLE001 - a failed run is a row, and the sweep goes on
+            row = failed_row(kkey, spec, err)
+        result_store.write_row(store, row)
+        summary.rows.append(row)
+        if row["status"] == "ok":
+            summary.done += 1
+        else:
+            summary.failed += 1
+        on_event(SweepEvent("done" if row["status"] == "ok" else "failed", kkey.run_id, i, summary.total, row))
+    return summary
