@@ -143,3 +143,14 @@ def test_bad_mode_and_mask_shape(det_model, batch):
         det_model(batch, 0.5, mode="medium")
     with pytest.raises(InputError, match="^keep.voxels:"):
         det_model(batch, keep=KeepMasks(voxels=torch.ones(3, dtype=torch.bool)))
+
+
+def test_paper_preset_builds_with_bevfusion_widths():
+    from mjpbench.presets import PAPER
+
+    model = MJPModel(PAPER, "det")
+    assert tuple(name for name, _ in model.named_children()) == NAMES
+    # camera BEV 80 + LiDAR BEV 128 x 4 height slabs (16 m at 0.2 m) -> 256 fused channels
+    assert model.fuser.net[0].in_channels == 80 + model.sparse_encoder.out_channels
+    assert model.fuser.net[0].out_channels == 256 and model.bev_encoder.out_channels == 512
+    assert model.camera_backbone.token_grid == (32, 88)
