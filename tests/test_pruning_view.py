@@ -84,3 +84,14 @@ def test_bad_ratio_exits_2(tmp_path, checkpoint, sample):
     result = runner.invoke(app, ["scenes", "show", str(tmp_path / "dr"), "--checkpoint", str(checkpoint),
                                  "--ratio", "1.5", "--out", str(tmp_path / "x.png")])
     assert result.exit_code == 2 and "ratio" in result.output
+
+
+def test_measure_takes_a_checkpoint(checkpoint):
+    import json
+
+    result = runner.invoke(app, ["measure", "--checkpoint", str(checkpoint), "--ratio", "0.5", "--samples", "1",
+                                 "--repeats", "0", "--json"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    assert (out["preset"], out["task"], out["views"]) == ("tiny", "det", 1)
+    assert out["drop"]["voxels"] == pytest.approx(0.5, abs=0.01)

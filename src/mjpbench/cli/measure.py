@@ -33,6 +33,9 @@ def measure_cli(
     threshold: bool = typer.Option(False, "--threshold", help="Keep units by the paper's 0.5 threshold instead of top-k to r."),
     seed: int = typer.Option(0, "--seed", help="Weight init and synthetic set seed."),
     device: str = typer.Option("cpu", "--device", help="torch device (cpu, cuda)."),
+    checkpoint: Path | None = typer.Option(
+        None, "--checkpoint", help="Measure a trained run (folder or stage2-4 .pt); its preset, task and views are used."
+    ),
 ) -> None:
     """Measure GFLOPs (MACs, fvcore convention) per module, parameters, realized drops and latency."""
     from mjpbench.errors import InputError
@@ -40,8 +43,16 @@ def measure_cli(
 
     if repeats < 0:
         raise InputError(f"--repeats: must be >= 0, got {repeats}")
+    model = None
+    if checkpoint is not None:
+        from mjpbench.pruning_view import load_checkpoint_model
+
+        # A trained predictor decides *which* units go; the architecture comes from the run.
+        model = load_checkpoint_model(checkpoint)
+        preset, task, views = model.preset.name, model.task, model.views
     result = measure_model(
-        preset, task, ratio, samples, data, counter, max(repeats, 1), warmup, views, threshold, seed, repeats > 0, device
+        preset, task, ratio, samples, data, counter, max(repeats, 1), warmup, views, threshold, seed, repeats > 0, device,
+        model=model,
     )
     if as_json:
         typer.echo(json.dumps(result.to_dict()))
