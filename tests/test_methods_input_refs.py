@@ -145,3 +145,23 @@ def test_seg_oracle_prefers_map_elements():
         assert bool(keep.voxels[on_map].all())
     else:
         assert bool(on_map[keep.voxels].all())
+
+
+def test_every_reference_at_r0_is_the_anchor_and_gflops_fall_as_r_rises(setup):
+    from mjpbench.measure.run import measure_model
+
+    model, samples, batch, _ = setup
+    with torch.no_grad():
+        anchor = model(batch, mode="off").tensors()
+    one = [samples[0]]
+    try:
+        for name, policy in _policies(model, samples).items():
+            model.keep_policy = policy
+            with torch.no_grad():
+                zero = model(batch, 0.0, mode="hard").tensors()
+            assert all(torch.equal(a, z) for a, z in zip(anchor, zero)), name
+            low, high = (measure_model(TINY, "det", r, model=model, loaded=one, latency=False, counter="torch").flops.gflops
+                         for r in (0.2, 0.7))
+            assert low > high, name
+    finally:
+        model.keep_policy = None
