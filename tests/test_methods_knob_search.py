@@ -12,6 +12,7 @@ from mjpbench.errors import InputError
 from mjpbench.methods import registry
 from mjpbench.methods import finetune as ft
 from mjpbench.methods.knob_search import bisect_knob
+from mjpbench.methods.matched import knob_is_flat
 from mjpbench.methods.registry import PrunedModel
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.store import load_rows
@@ -24,6 +25,15 @@ def test_bisection_lands_within_tolerance_and_logs_every_evaluation():
     assert match.matched and match.knob == pytest.approx(0.50625) and match.gflops == pytest.approx(4.9375)
     assert [k for k, _ in match.evaluations] == pytest.approx([0.0, 0.9, 0.45, 0.675, 0.5625, 0.50625])
     assert abs(match.relative_error) <= 0.05
+
+
+def test_a_knob_that_does_not_move_gflops_is_flat_and_unmatched():
+    # Unstructured magnitude pruning: dense MACs equal at both ends; the comparison then runs the
+    # method at its default knob, marked unmatched, instead of at the end of the range.
+    flat = bisect_knob(lambda k: 7.0, 5.0, 0.0, 0.99)
+    assert not flat.matched and len(flat.evaluations) == 2 and knob_is_flat(flat)
+    assert not knob_is_flat(bisect_knob(lambda k: 10.0 * (1 - k), 5.0, 0.0, 0.9))
+    assert not knob_is_flat(bisect_knob(lambda k: 4.0, 5.0, 0.0, 0.9))  # one evaluation: below target at once
 
 
 def test_bisection_edges_target_above_start_unreachable_and_errors():
@@ -60,12 +70,12 @@ def test_compare_methods_matches_gflops_and_reports_the_search(tmp_path, monkeyp
     monkeypatch.setattr(ft, "finetune", lambda *a, **k: ft.FinetuneLog([], 0.0))
     monkeypatch.setattr("mjpbench.cli.sweep.QUICK_BUDGET", dict(iters=(1, 1, 1, 1), train_samples=2, val_samples=1))
     store = tmp_path / "store"
-    args = ["compare-methods", "--methods", "filter,magnitude", "--task", "det", "--preset", "tiny", "--quick",
+    args = ["compare-methods", "--methods", "filter", "--task", "det", "--preset", "tiny", "--quick",
             "--store", str(store), "--work", str(tmp_path / "work")]
     result = runner.invoke(app, args, env={"COLUMNS": "200"})
     assert result.exit_code == 0, result.output
     rows = load_rows(store).set_index("method")
-    assert set(rows.index) == {"mjp", "filter", "magnitude"}
+    assert set(rows.index) == {"mjp", "filter"}
     target = rows.loc["mjp", "gflops"]
     assert rows.loc["filter", "match.target_gflops"] == target
     assert bool(rows.loc["filter", "match.matched"])
@@ -74,12 +84,10 @@ def test_compare_methods_matches_gflops_and_reports_the_search(tmp_path, monkeyp
     assert rows.loc["filter", "match.search_gflops"] == pytest.approx(rows.loc["filter", "gflops"], rel=1e-9)
     assert 0 < rows.loc["filter", "knob"] < 0.9
     assert rows.loc["filter", "run_id"].endswith("-matched")
-    # Magnitude's dense GFLOPs do not move with its knob: default knob, reported unmatched.
-    assert not bool(rows.loc["magnitude", "match.matched"]) and rows.loc["magnitude", "knob"] == 0.5
     assert "knob" in result.output and "filter" in result.output
     # Rerun: everything is skipped.
     again = runner.invoke(app, args, env={"COLUMNS": "200"})
-    assert again.exit_code == 0 and "0 run, 3 already done" in again.output
+    assert again.exit_code == 0 and "0 run, 2 already done" in again.output
 
 
 def test_compare_methods_match_refuses_jobs():

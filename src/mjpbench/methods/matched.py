@@ -60,8 +60,12 @@ def search(spec: SweepSpec, key: RunKey, work: Path, target: float, tol: float =
     anchor = trained_anchor(ctx).eval()
     samples = [val_set[i] for i in range(min(spec.measure.samples, len(val_set)))]
     found = match_knob(method, anchor, target, ctx, samples, tol)  # type: ignore[arg-type]
-    flat = len({g for _, g in found.evaluations}) == 1 and len(found.evaluations) > 1
-    return None if flat else found
+    return None if knob_is_flat(found) else found
+
+
+def knob_is_flat(found: KnobMatch) -> bool:
+    """The search saw the same GFLOPs at both ends: the knob does not move compute (magnitude)."""
+    return len(found.evaluations) > 1 and len({g for _, g in found.evaluations}) == 1
 
 
 def run_matched(
