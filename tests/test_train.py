@@ -129,3 +129,15 @@ def test_torchrun_two_processes_end_with_identical_weights(tmp_path):
     r0 = torch.load(tmp_path / "rank0.pt")
     r1 = torch.load(tmp_path / "rank1.pt")
     assert _states_equal(r0, r1)
+
+
+def test_two_threads_give_identical_weights_too(tmp_path, data):
+    train, val = data
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        a = train_mjp(TrainSpec(PRESET, "seg", 0.3), tmp_path / "a", tmp_path / "anchors_a", train, val)
+        b = train_mjp(TrainSpec(PRESET, "seg", 0.3), tmp_path / "b", tmp_path / "anchors_b", train, val)
+    finally:
+        torch.set_num_threads(before)
+    assert _states_equal(a.model.state_dict(), b.model.state_dict())

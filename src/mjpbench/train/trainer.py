@@ -245,6 +245,29 @@ def train_mjp(
     A finished stage is never trained again: its checkpoint is loaded and the next stage starts.
     `stop_after` ends after that stage (1 trains only the shared anchor).
     """
+    # Same seed, same machine → same weights: with several intra-op threads, CPU scatter/index
+    # reductions (sparse conv, LSS pooling, grid_sample backward) otherwise sum in a varying order
+    # (measured: 25 tensors differed between two 2-thread runs; none with this switch).
+    was_deterministic = torch.are_deterministic_algorithms_enabled()
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    try:
+        return _train_mjp(spec, run_dir, anchors_root, train_data, val_data, on_event, dist, device, curve_points, stop_after)
+    finally:
+        torch.use_deterministic_algorithms(was_deterministic)
+
+
+def _train_mjp(
+    spec: TrainSpec,
+    run_dir: Path,
+    anchors_root: Path,
+    train_data: Sequence[Sample],
+    val_data: Sequence[Sample],
+    on_event: EventFn | None,
+    dist: DistInfo | None,
+    device: torch.device | str,
+    curve_points: int,
+    stop_after: int,
+) -> TrainResult:
     on_event = on_event or (lambda _e: None)
     dist = dist or DistInfo()
     device = torch.device(device)
