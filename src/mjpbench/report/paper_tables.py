@@ -39,12 +39,14 @@ from mjpbench.report.table import Cell, Column, Table
 
 MAIN_METHOD = "mjp"
 # Table III's order: the paper's four baselines, MJP, then the input-pruning baselines it lacks.
-METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "mjp", "random", "geometric", "oracle")
+METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "random", "geometric", "oracle")
 METHOD_LABELS: dict[str, str] = {
     "weight": "Weight",
     "filter": "Filter",
     "structural": "Structural",
     "learned": "Learning",
+    # Unstructured zeros save no dense compute: its GFLOPs column is dense MACs.
+    "magnitude": "Magnitude (dense MACs)",
     "mjp": "MJP",
     "random": "Random drop",
     "geometric": "Geometric ROI",
