@@ -157,3 +157,29 @@ def test_unwritable_store_exits_2(tmp_path):
     spec.write_text('name = "g"\npreset = "tiny"\nmethods = ["untrained"]\nratios = [0.5]\n')
     result = runner.invoke(app, ["run", str(spec), "--store", str(blocker / "store")])
     assert result.exit_code == 2 and "not writable" in result.output
+
+
+def test_sweep_rows_make_a_report(tmp_path):
+    from mjpbench.report.outputs import report_outputs
+
+    store = tmp_path / "store"
+    run_sweep(_spec(), store, tmp_path / "work")
+    first = report_outputs(load_rows(store), str(store))
+    again = report_outputs(load_rows(store), str(store))
+    assert "tables.md" in first.files and "tables.tex" in first.files
+    assert first.files == again.files  # a pure function of the rows
+    assert "2 successful runs, 0 failed" in first.files["tables.md"].decode()
+
+
+def test_parallel_jobs_train_the_shared_anchor_once(tmp_path):
+    """--jobs 2 with the real MJP method on a toy budget: the anchor wave runs first, then the rest."""
+    spec = parse_spec({"name": "j", "preset": "tiny", "methods": ["mjp"], "ratios": [0.0, 0.5],
+                       "budget": TINY_BUDGET, "measure": {"samples": 1, "repeats": 1}}, "j.toml")
+    summary = run_sweep(spec, tmp_path / "store", tmp_path / "work", jobs=2)
+    assert (summary.done, summary.failed) == (2, 0), [r.get("error") for r in summary.rows]
+    anchors = list((tmp_path / "work" / "anchors").glob("*/stage1.pt"))
+    assert len(anchors) == 1
+    from mjpbench.report.outputs import report_outputs
+
+    table = report_outputs(load_rows(tmp_path / "store"), "store").files["tables.md"].decode()
+    assert "GFLOPs (MACs)" in table and "Anchor" in table
