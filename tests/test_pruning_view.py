@@ -47,7 +47,7 @@ def test_view_realizes_the_ratio_and_maps_keeps_onto_inputs(checkpoint, sample):
     x0, x1, y0, y1 = view.token_extent["CAM_FRONT"]
     assert (x0, x1, y1) == pytest.approx((0.0, w, h)) and 0 < y0 < h  # the crop keeps the bottom
     assert view.score_map.shape == model.cfg.predictor_grid[1::-1]
-    assert ((0 <= view.score_map) & (view.score_map <= 1)).all()
+    assert np.isfinite(view.score_map).all()
 
 
 def test_ratio_zero_keeps_everything_in_range(checkpoint, sample):

@@ -26,7 +26,7 @@ class PruningView:
     token_keep: dict[str, np.ndarray]  # camera -> (rows, cols) bool
     token_extent: dict[str, tuple[float, float, float, float]]  # camera -> (x0, x1, y0, y1) native px
     point_keep: np.ndarray  # (N,) bool over Sample.points; points outside the range count as dropped
-    score_map: np.ndarray  # (H, W) max over height of sigmoid(cell score), rows along y
+    score_map: np.ndarray  # (H, W) max over height of the cell logits, rows along y
     score_extent: tuple[float, float, float, float]  # (x_min, x_max, y_min, y_max) metres
     drop: dict[str, float]
 
@@ -75,7 +75,9 @@ def pruning_view(model: MJPModel, sample: Sample, ratio: float, selection: str =
     voxel_keep = torch.ones(len(voxels), dtype=torch.bool) if out.keep.voxels is None else out.keep.voxels > 0.5
     p2v = voxels.point_to_voxel
     point_keep = ((p2v >= 0) & voxel_keep[p2v.clamp(min=0)]).numpy()
-    scores = torch.sigmoid(out.cell_scores[0]).amax(dim=0).numpy()
+    # Logits, not sigmoids: top-k selection only uses their order, and a trained predictor's
+    # sigmoids saturate near 1 where most cells are kept, hiding that order.
+    scores = out.cell_scores[0].amax(dim=0).numpy()
     x0, y0, _, x1, y1, _ = model.cfg.point_range
     drop = {"voxels": out.drop.voxels, "points": out.drop.points, "tokens": out.drop.tokens}
     return PruningView(token_keep, token_extent, point_keep, scores, (x0, x1, y0, y1), drop)

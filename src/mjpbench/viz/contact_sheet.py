@@ -201,15 +201,18 @@ def draw_map(ax: Axes, bev_map: MapRaster | None, boxes: Boxes, view_range: floa
 def draw_scores(
     ax: Axes, score_map: np.ndarray, extent: tuple[float, float, float, float], boxes: Boxes, view_range: float = 51.2
 ) -> None:
-    """The predictor's BEV keep-score map (max over height cells) with the box outlines."""
-    image = ax.imshow(score_map, origin="lower", extent=extent, cmap="magma", vmin=0.0, vmax=1.0, interpolation="nearest")
+    """The predictor's BEV cell scores (logits, max over height cells) with the box outlines; the
+    colour scale spans the 2nd..98th percentile, since top-k selection uses only their order."""
+    lo, hi = np.percentile(score_map, [2, 98]) if score_map.size else (0.0, 1.0)
+    image = ax.imshow(score_map, origin="lower", extent=extent, cmap="magma", vmin=float(lo), vmax=float(max(hi, lo + 1e-6)),
+                      interpolation="nearest")
     for corners in boxes.corners()[:, :4, :2]:
         ring = np.vstack([corners, corners[:1]])
         ax.plot(ring[:, 0], ring[:, 1], color="#00e5ff", linewidth=0.7)
     ax.set_xlim(-view_range, view_range)
     ax.set_ylim(-view_range, view_range)
     ax.set_aspect("equal")
-    ax.set_title("predictor keep score (max over height)", fontsize=9)
+    ax.set_title("predictor cell score (logit, max over height)", fontsize=9)
     ax.tick_params(labelsize=7)
     ax.figure.colorbar(image, ax=ax, shrink=0.6)
 
