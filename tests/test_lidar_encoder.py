@@ -24,18 +24,6 @@ from mjpbench.model.lidar.sparse_conv import SparseReLU, SparseSequential
 from mjpbench.presets import PAPER, SMALL, ModelConfig
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Run this module's tests on one torch thread, restoring the setting afterwards.
-
-    The sparse ops are many small memory-bound kernels; on a shared 2-core machine, two OpenMP
-    threads competing with other processes made these tests 20x slower (measured: 117 s vs 6 s).
-    """
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
 # A tiny encoder on a (41, 16, 16) grid: z shrinks 41 -> 21 -> 11 -> 5 -> 2 as in the small preset.
 TINY_SHAPE = (41, 16, 16)
 TINY_CHANNELS = ((4, 4, 6), (6, 6, 8), (8, 8, 8), (8, 8))

@@ -18,18 +18,6 @@ from mjpbench.model.lidar import (
 )
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Run this module's tests on one torch thread, restoring the setting afterwards.
-
-    The sparse ops are many small memory-bound kernels; on a shared 2-core machine, two OpenMP
-    threads competing with other processes made these tests 20x slower (measured: 117 s vs 6 s).
-    """
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
 SHAPE = (5, 6, 7)  # (Z, Y, X)
 
 

@@ -14,18 +14,6 @@ from mjpbench.model.lidar import MeanVFE, Voxels, grid_shape, voxelize
 from mjpbench.presets import PAPER, SMALL
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Run this module's tests on one torch thread, restoring the setting afterwards.
-
-    The sparse ops are many small memory-bound kernels; on a shared 2-core machine, two OpenMP
-    threads competing with other processes made these tests 20x slower (measured: 117 s vs 6 s).
-    """
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
 SAMPLE = Path(__file__).resolve().parents[2] / "shared" / "nuscenes-sample"
 
 # 2 x 2 x 2 grid of 0.5 m voxels over [0, 1)^3; every coordinate below is exact in float32.

@@ -109,12 +109,7 @@ def run_matched(
         except Exception as err:  # noqa: BLE001 - a failed run is a row, and the comparison goes on
             row = failed_row(mkey, spec, err)
         result_store.write_row(store, row)
-        summary.rows.append(row)
-        if row["status"] == "ok":
-            summary.done += 1
-        else:
-            summary.failed += 1
-        on_event(SweepEvent("done" if row["status"] == "ok" else "failed", mkey.run_id, i, summary.total, row))
+        on_event(SweepEvent(summary.record(row), mkey.run_id, i, summary.total, row))
     return summary
 
 
@@ -153,10 +148,5 @@ def run_knob_curves(
         except Exception as err:  # noqa: BLE001 - a failed run is a row, and the sweep goes on
             row = failed_row(kkey, spec, err)
         result_store.write_row(store, row)
-        summary.rows.append(row)
-        if row["status"] == "ok":
-            summary.done += 1
-        else:
-            summary.failed += 1
-        on_event(SweepEvent("done" if row["status"] == "ok" else "failed", kkey.run_id, i, summary.total, row))
+        on_event(SweepEvent(summary.record(row), kkey.run_id, i, summary.total, row))
     return summary

@@ -47,6 +47,15 @@ class SweepSummary:
     failed: int
     rows: list[dict[str, Any]] = field(default_factory=list)
 
+    def record(self, row: dict[str, Any]) -> str:
+        """Count a finished run's row; returns the event kind for it ("done" or "failed")."""
+        self.rows.append(row)
+        if row["status"] == "ok":
+            self.done += 1
+            return "done"
+        self.failed += 1
+        return "failed"
+
 
 def parse_shard(text: str | None) -> tuple[int, int]:
     """"i/n" → (i, n) with 0 ≤ i < n."""
@@ -200,12 +209,7 @@ def run_sweep(
             on_event(SweepEvent("skip", k.run_id, i, len(keys)))
 
     def record(row: dict[str, Any], index: int) -> None:
-        summary.rows.append(row)
-        if row["status"] == "ok":
-            summary.done += 1
-        else:
-            summary.failed += 1
-        on_event(SweepEvent("done" if row["status"] == "ok" else "failed", row["run_id"], index, len(keys), row))
+        on_event(SweepEvent(summary.record(row), row["run_id"], index, len(keys), row))
 
     index_of = {k.run_id: i for i, k in enumerate(keys)}
     if jobs == 1:
