@@ -39,3 +39,33 @@ def test_perfect_predictions_score_near_perfect(tmp_path):
         c["translation"] = c["translation"] + torch.tensor([3.0, 0.0, 0.0]).numpy()
     shifted = DetectionBoxes.from_per_sample([s.token for s in samples], columns, to_ego=[s.lidar_to_ego for s in samples])
     assert evaluate_detection(gt, shifted).to_dict()["mAP"] < result["mAP"] / 2
+
+
+def test_object_voxels_kept_counts_the_kept_share_of_in_box_voxels(tmp_path):
+    """The content-awareness figure: 1.0 unpruned, 1.0 for the oracle when r leaves room for every
+    object voxel, and the exact kept share of an arbitrary mask."""
+    from _model_fixtures import TINY, synthetic_sample
+
+    from mjpbench.evaluation import evaluate_model
+    from mjpbench.methods import input_refs as refs
+    from mjpbench.model.mjp_model import KeepMasks, MJPModel
+    from mjpbench.object_voxels import build_truth, object_voxel_mask
+
+    torch.manual_seed(0)
+    model = MJPModel(TINY, "det").eval()
+    samples = [synthetic_sample(0), synthetic_sample(1)]
+    assert evaluate_model(model, samples, mode="off").drop["object_voxels_kept"] == 1.0
+    model.keep_policy = refs.OracleKeep(model, build_truth(samples, model.cfg.point_range), margin=0.0)
+    assert evaluate_model(model, samples, ratio=0.3, mode="hard").drop["object_voxels_kept"] == 1.0
+
+    # A hand-made policy that keeps every other voxel: the figure is the kept share of the vital ones.
+    batch = collate(samples[:1], TINY, with_targets=False)
+    voxels = model.voxelize(batch)
+    vital = object_voxel_mask(voxels, batch.points, build_truth(samples, model.cfg.point_range), "det",
+                              model.cfg.point_range, model.cfg.voxel_size)
+    alternate = torch.arange(len(voxels)) % 2 == 0
+    n_tok = model.camera_backbone.num_tokens
+    model.keep_policy = lambda b, v, r: KeepMasks(voxels=alternate, tokens=torch.ones(1, 6, n_tok, dtype=torch.bool))
+    got = evaluate_model(model, samples[:1], ratio=0.5, mode="hard").drop["object_voxels_kept"]
+    assert int(vital.sum()) > 0
+    assert got == int((vital & alternate).sum()) / int(vital.sum())

@@ -12,6 +12,7 @@ from _model_fixtures import TINY, synthetic_sample
 
 from mjpbench.errors import InputError
 from mjpbench.methods import input_refs as refs
+from mjpbench.object_voxels import points_in_boxes
 from mjpbench.model.batch import collate
 from mjpbench.model.keep import keep_count
 from mjpbench.model.mjp_model import MJPModel
@@ -30,8 +31,9 @@ def setup():
 def _policies(model, samples):
     return {
         "random": refs.RandomKeep(model, seed=0),
+        "random_cells": refs.RandomCellsKeep(model, seed=0),
         "geometric": refs.GeometricKeep(model),
-        "oracle": refs.OracleKeep(model, refs.build_truth(samples, model)),
+        "oracle": refs.OracleKeep(model, refs.build_truth(samples, model.cfg.point_range)),
     }
 
 
@@ -77,6 +79,22 @@ def test_random_is_reproducible_per_sample_and_changes_with_the_seed(setup):
     assert torch.equal(alone.tokens[0], a.tokens[1])
 
 
+def test_random_cells_drops_whole_predictor_cells_and_is_reproducible(setup):
+    model, samples, batch, voxels = setup
+    keep = refs.RandomCellsKeep(model, seed=0)(batch, voxels, 0.5)
+    again = refs.RandomCellsKeep(model, seed=0)(batch, voxels, 0.5)
+    assert torch.equal(keep.voxels, again.voxels) and torch.equal(keep.tokens, again.tokens)
+    # Every voxel of a cell shares the cell's score, so a cell is kept or dropped as a whole
+    # (except the one boundary cell that top-k may split).
+    cells = model.index_multiplier.voxel_cells(voxels.coords)
+    mixed = 0
+    for cell in torch.unique(cells):
+        decisions = keep.voxels[cells == cell]
+        mixed += int(decisions.any() and not decisions.all())
+    assert mixed <= 2  # at most one split cell per sample
+    assert not torch.equal(keep.voxels, refs.RandomKeep(model, seed=0)(batch, voxels, 0.5).voxels)
+
+
 def test_geometric_scores_near_low_first_and_lower_rows_first():
     centres = torch.tensor([[1.0, 0.0, -1.0], [10.0, 0.0, -1.0], [1.0, 0.0, 5.0], [0.0, 2.0, 0.0]], dtype=torch.float64)
     scores = refs.geometric_voxel_scores(centres, max_range=10.0)
@@ -90,22 +108,22 @@ def test_points_in_rotated_boxes_with_margin():
     # A 2 m wide (w), 4 m long (l), 2 m high box at the origin, heading 90 degrees: long along y.
     box = torch.tensor([[0.0, 0.0, 0.0, 2.0, 4.0, 2.0, math.pi / 2, 0.0, 0.0]], dtype=torch.float64)
     pts = torch.tensor([[0.0, 1.9, 0.0], [1.9, 0.0, 0.0], [0.9, 0.0, 0.0], [1.4, 0.0, 0.0], [0.0, 0.0, 1.2]], dtype=torch.float64)
-    assert refs.points_in_boxes(pts, box, 0.0).tolist() == [True, False, True, False, False]
-    assert refs.points_in_boxes(pts, box, 0.5).tolist() == [True, False, True, True, True]
+    assert points_in_boxes(pts, box, 0.0).tolist() == [True, False, True, False, False]
+    assert points_in_boxes(pts, box, 0.5).tolist() == [True, False, True, True, True]
     corners = refs.box_corners(box, 0.0)[0]
     assert corners[:, 0].abs().max().item() == pytest.approx(1.0) and corners[:, 1].abs().max().item() == pytest.approx(2.0)
 
 
 def test_oracle_keeps_every_voxel_in_gt_boxes_when_r_allows(setup):
     model, samples, batch, voxels = setup
-    truth = refs.build_truth(samples, model)
+    truth = refs.build_truth(samples, model.cfg.point_range)
     oracle = refs.OracleKeep(model, truth, margin=1.0)
     centres = refs.voxel_centres(model, voxels)
     owner = voxels.coords[:, 0]
     vital = torch.zeros(len(voxels), dtype=torch.bool)
     for b, s in enumerate(samples):
         mine = owner == b
-        vital[mine] = refs.points_in_boxes(centres[mine], truth[refs.cloud_key(s.points)].boxes.double(), 1.0)
+        vital[mine] = points_in_boxes(centres[mine], truth[refs.cloud_key(s.points)].boxes.double(), 1.0)
     per_sample = [int(vital[owner == b].sum()) for b in range(2)]
     sizes = [int((owner == b).sum()) for b in range(2)]
     assert all(v > 0 for v in per_sample)
@@ -120,7 +138,7 @@ def test_oracle_keeps_every_voxel_in_gt_boxes_when_r_allows(setup):
 
 def test_oracle_marks_tokens_where_boxes_project_and_refuses_unknown_samples(setup):
     model, samples, batch, voxels = setup
-    oracle = refs.OracleKeep(model, refs.build_truth(samples[:1], model))
+    oracle = refs.OracleKeep(model, refs.build_truth(samples[:1], model.cfg.point_range))
     single = collate(samples[:1], TINY, with_targets=False)
     keep = oracle(single, model.voxelize(single), 0.9)
     # Kept tokens at a high ratio are GT tokens: the projection marks some in the front camera.
@@ -136,7 +154,7 @@ def test_seg_oracle_prefers_map_elements():
     assert sample.bev_map is not None
     batch = collate([sample], TINY, with_targets=False)
     voxels = model.voxelize(batch)
-    oracle = refs.OracleKeep(model, refs.build_truth([sample], model), margin=0.0)
+    oracle = refs.OracleKeep(model, refs.build_truth([sample], model.cfg.point_range), margin=0.0)
     truth = oracle.truth[refs.cloud_key(sample.points)]
     on_map = oracle._important_voxels(refs.voxel_centres(model, voxels), truth)
     assert 0 < int(on_map.sum()) < len(voxels)

@@ -103,6 +103,25 @@ def test_soft_training_loss_reaches_the_predictor(batch):
     assert model.sparse_encoder.conv_input[0].weight.grad.abs().sum() > 0
 
 
+def test_training_noise_at_cells_keeps_whole_cells_together(batch):
+    """Soft training masks perturb the cell logits (noise_at = "cell"), so voxels of one cell share
+    a decision as at inference; per-unit noise ("unit") splits cells."""
+    torch.manual_seed(2)
+    model = MJPModel(TINY, "det").train()
+    voxels = model.voxelize(batch)
+    cells = model.index_multiplier.voxel_cells(voxels.coords)
+
+    def split_cells(noise_at: str) -> int:
+        model.noise_at = noise_at
+        torch.manual_seed(3)
+        with torch.no_grad():
+            keep = model(batch, 0.5, mode="soft").keep.voxels > 0.5
+        return sum(int(keep[cells == c].any() and not keep[cells == c].all()) for c in torch.unique(cells))
+
+    assert split_cells("cell") <= 2  # at most the top-k boundary cell of each sample
+    assert split_cells("unit") > 10
+
+
 def test_seg_model_loss_and_prediction_shapes(batch):
     torch.manual_seed(2)
     model = MJPModel(TINY, "seg", views=2).eval()

@@ -1,5 +1,7 @@
 """Evaluate a model on a dataset: the task metric (through `mjpbench.metrics`, the one
-implementation used everywhere) plus the realized input drop per modality.
+implementation used everywhere), the realized input drop per modality, and the share of object
+voxels kept (`object_voxels_kept`: non-empty voxels whose centre lies in a ground-truth box for
+det, on a map element for seg; 1.0 when no input is pruned; random pruning keeps 1 - r of them).
 
 Detection predictions are decoded in the LiDAR frame, mapped to each sample's ego frame and
 scored with `evaluate_detection` against the samples' own boxes (nuScenes detection_cvpr_2019);
@@ -23,6 +25,7 @@ from mjpbench.metrics.segmentation import SegmentationMeter
 from mjpbench.model.batch import collate
 from mjpbench.model.heads.det_output import default_attribute
 from mjpbench.model.mjp_model import MJPModel
+from mjpbench.object_voxels import build_truth, object_voxel_mask
 
 
 @dataclass
@@ -77,6 +80,7 @@ def evaluate_model(
     seg_meter = SegmentationMeter() if model.task == "seg" else None
     det_columns: list[dict[str, np.ndarray]] = []
     drops = {"voxels": 0.0, "points": 0.0, "tokens": 0.0}
+    objects_total = objects_kept = 0
     n = len(samples)
     try:
         for start in range(0, n, batch_size):
@@ -85,6 +89,8 @@ def evaluate_model(
             out = model(batch, ratio=ratio, mode=mode, selection=selection)
             for key in drops:
                 drops[key] += getattr(out.drop, key) * len(chunk)
+            total, kept = _object_voxels(model, batch, chunk, out)
+            objects_total, objects_kept = objects_total + total, objects_kept + kept
             pred = model.predict(out)
             if seg_meter is not None:
                 seg_meter.update(pred, batch.bev_map > 0.5)
@@ -102,4 +108,19 @@ def evaluate_model(
             [s.token for s in samples], det_columns, to_ego=[s.lidar_to_ego for s in samples]
         )
         metrics = evaluate_detection(gt, pred_boxes).to_dict()
-    return EvalReport(task=model.task, metrics=metrics, drop={k: v / max(n, 1) for k, v in drops.items()}, samples=n)
+    drop = {k: v / max(n, 1) for k, v in drops.items()}
+    drop["object_voxels_kept"] = objects_kept / objects_total if objects_total else 1.0
+    return EvalReport(task=model.task, metrics=metrics, drop=drop, samples=n)
+
+
+def _object_voxels(model: MJPModel, batch, chunk: Sequence[Sample], out) -> tuple[int, int]:
+    """(object voxels in the batch, how many of them the keep mask kept)."""
+    voxel_keep = None if out.keep is None else out.keep.voxels
+    voxels = model.voxelize(batch)
+    cfg = model.cfg
+    truth = build_truth(chunk, cfg.point_range)
+    vital = object_voxel_mask(voxels, batch.points, truth, model.task, cfg.point_range, cfg.voxel_size)
+    total = int(vital.sum())
+    if voxel_keep is None:
+        return total, total
+    return total, int((vital & (voxel_keep > 0.5)).sum())

@@ -21,39 +21,30 @@ with the task loss, for MJP's stage 2–4 budget (`finetune.finetune_budget`).
 
 from __future__ import annotations
 
-import hashlib
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
-import numpy as np
 import torch
 from torch import Tensor
 
 from mjpbench.data.sample import Sample
 from mjpbench.errors import InputError
 from mjpbench.methods.registry import PrunedModel, RunContext
-from mjpbench.model.batch import Batch, box_targets
+from mjpbench.model.batch import Batch
 from mjpbench.model.keep import select_keep
 from mjpbench.model.lidar.voxelize import Voxels
 from mjpbench.model.mjp_model import KeepMasks, MJPModel
+from mjpbench.object_voxels import Truth, build_truth, cloud_key, object_points
+from mjpbench.object_voxels import voxel_centres as _centres
 
 # Height band (LiDAR frame, sensor about 1.8 m above the road) where road users live.
 HEIGHT_BAND = (-2.5, 1.5)
 
 
-def cloud_key(points: Tensor | np.ndarray) -> str:
-    """A content key of one point cloud (float32 bytes), equal for a sample and its batch copy."""
-    arr = points.detach().cpu().numpy() if isinstance(points, Tensor) else np.asarray(points)
-    return hashlib.sha1(np.ascontiguousarray(arr, dtype=np.float32).tobytes()).hexdigest()
-
-
 def voxel_centres(model: MJPModel, voxels: Voxels) -> Tensor:
-    """(V, 3) centre of each voxel in the LiDAR frame (coords are [batch, z, y, x])."""
-    x0, y0, z0 = model.cfg.point_range[:3]
-    vx, vy, vz = model.cfg.voxel_size
-    c = voxels.coords.to(torch.float64)
-    return torch.stack([x0 + (c[:, 3] + 0.5) * vx, y0 + (c[:, 2] + 0.5) * vy, z0 + (c[:, 1] + 0.5) * vz], 1)
+    """(V, 3) centre of each voxel in the LiDAR frame."""
+    return _centres(model.cfg.point_range, model.cfg.voxel_size, voxels)
 
 
 def _masks(voxel_scores: Tensor, token_scores: Tensor, voxels: Voxels, ratio: float) -> KeepMasks:
@@ -93,13 +84,35 @@ class RandomKeep:
         tok_scores = torch.empty(bsz, n_cam, n_tok, dtype=torch.float64)
         owner = voxels.coords[:, 0].cpu()
         for b, pts in enumerate(batch.points):
-            digest = int(cloud_key(pts)[:12], 16)
-            gen = torch.Generator().manual_seed(hash((self.seed, digest)) & 0x7FFF_FFFF_FFFF)
+            gen = _sample_generator(self.seed, pts)
             mine = owner == b
             vox_scores[mine] = torch.rand(int(mine.sum()), generator=gen, dtype=torch.float64)
             tok_scores[b] = torch.rand(n_cam, n_tok, generator=gen, dtype=torch.float64)
         dev = batch.images.device
         return _masks(vox_scores.to(dev), tok_scores.to(dev), voxels, ratio)
+
+
+def _sample_generator(seed: int, points: Tensor) -> torch.Generator:
+    """A generator seeded by (seed, the sample's cloud): one sample, one mask, in every pass."""
+    digest = int(cloud_key(points)[:12], 16)
+    return torch.Generator().manual_seed(hash((seed, digest)) & 0x7FFF_FFFF_FFFF)
+
+
+@dataclass
+class RandomCellsKeep:
+    """Uniform random scores per predictor *cell*, mapped to voxels and tokens by MJP's own index
+    multiplier: MJP's region-wise granularity without its content awareness."""
+
+    model: MJPModel
+    seed: int = 0
+
+    def __call__(self, batch: Batch, voxels: Voxels, ratio: float) -> KeepMasks:
+        width, height, slabs = self.model.cfg.predictor_grid
+        cells = torch.stack([torch.rand(slabs, height, width, generator=_sample_generator(self.seed, pts))
+                             for pts in batch.points]).to(batch.images.device)
+        geometry = self.model.view_transform.geometry(batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
+        vox, tok = self.model.index_multiplier(cells, voxels.coords, frustum_points=geometry.points)
+        return _masks(vox, tok, voxels, ratio)
 
 
 @dataclass
@@ -115,32 +128,6 @@ class GeometricKeep:
         bsz, n_cam = batch.images.shape[:2]
         tok = _row_scores(bsz, n_cam, self.model.camera_backbone.token_grid, batch.images.device)
         return _masks(vox, tok, voxels, ratio)
-
-
-@dataclass
-class Truth:
-    """One sample's ground truth as the oracle uses it."""
-
-    boxes: Tensor  # (M, 9) LiDAR frame
-    map_layers: np.ndarray | None  # (L, H, W) bool, or None
-    map_origin: tuple[float, float, float] = (0.0, 0.0, 1.0)  # x_min, y_min, resolution
-
-
-def points_in_boxes(points: Tensor, boxes: Tensor, margin: float) -> Tensor:
-    """(N,) bool: the point lies in at least one box (x, y, z, w, l, h, yaw) grown by `margin`.
-
-    nuScenes sizes are (width, length, height) with the length along the heading.
-    """
-    if boxes.numel() == 0 or points.numel() == 0:
-        return torch.zeros(points.shape[0], dtype=torch.bool, device=points.device)
-    b = boxes.to(points.dtype)
-    d = points[:, None, :3] - b[None, :, :3]
-    cos, sin = torch.cos(b[:, 6]), torch.sin(b[:, 6])
-    along = d[..., 0] * cos + d[..., 1] * sin
-    across = -d[..., 0] * sin + d[..., 1] * cos
-    inside = ((along.abs() <= b[:, 4] / 2 + margin) & (across.abs() <= b[:, 3] / 2 + margin)
-              & (d[..., 2].abs() <= b[:, 5] / 2 + margin))
-    return inside.any(dim=1)
 
 
 def box_corners(boxes: Tensor, margin: float) -> Tensor:
@@ -181,25 +168,7 @@ class OracleKeep:
         return self.truth[key]
 
     def _important_voxels(self, centres: Tensor, truth: Truth) -> Tensor:
-        if self.model.task == "det":
-            return points_in_boxes(centres, truth.boxes.to(centres.device), self.margin)
-        if truth.map_layers is None:
-            return torch.zeros(len(centres), dtype=torch.bool, device=centres.device)
-        x_min, y_min, res = truth.map_origin
-        layers = torch.from_numpy(truth.map_layers.any(axis=0)).to(centres.device)
-        # Dilate the map by the margin (max-pool over a square window of cells).
-        r = max(0, int(math.ceil(self.margin / res)))
-        if r:
-            grown = torch.nn.functional.max_pool2d(layers[None, None].float(), 2 * r + 1, 1, r)[0, 0] > 0
-        else:
-            grown = layers
-        h, w = grown.shape
-        col = torch.floor((centres[:, 0] - x_min) / res).long()
-        row = torch.floor((centres[:, 1] - y_min) / res).long()
-        ok = (col >= 0) & (col < w) & (row >= 0) & (row < h)
-        out = torch.zeros(len(centres), dtype=torch.bool, device=centres.device)
-        out[ok] = grown[row[ok], col[ok]]
-        return out
+        return object_points(centres, truth, self.model.task, self.margin)
 
     def _important_tokens(self, batch: Batch, b: int, truth: Truth, centres: Tensor, vital: Tensor) -> Tensor:
         """(N_cam, T) bool: the token's patch overlaps a box projection (det) or a vital voxel (seg)."""
@@ -250,20 +219,6 @@ class OracleKeep:
         return _masks(vox, tok, voxels, ratio)
 
 
-def build_truth(samples: Iterable[Sample], model: MJPModel) -> dict[str, Truth]:
-    """The oracle's table: every sample's boxes (LiDAR frame) and map raster, by `cloud_key`."""
-    table: dict[str, Truth] = {}
-    for s in samples:
-        boxes, _, _ = box_targets(s, model.cfg.point_range)
-        if s.bev_map is not None:
-            raster = s.bev_map
-            truth = Truth(boxes, raster.layers.astype(bool), (raster.x_min, raster.y_min, raster.resolution))
-        else:
-            truth = Truth(boxes, None)
-        table[cloud_key(s.points)] = truth
-    return table
-
-
 class _InputReference:
     """Shared `build`: anchor -> install the policy -> finetune on its masks (hard path)."""
 
@@ -309,6 +264,14 @@ class RandomPruner(_InputReference):
         return RandomKeep(model, ctx.seed)
 
 
+class RandomCellsPruner(_InputReference):
+    name = "random_cells"
+    summary = "reference: drop r of the voxels and tokens by random predictor cells (MJP's regions, no content), finetuned"
+
+    def policy(self, model: MJPModel, ctx: RunContext) -> RandomCellsKeep:
+        return RandomCellsKeep(model, ctx.seed)
+
+
 class GeometricPruner(_InputReference):
     name = "geometric"
     summary = "reference: hand-written ROI rule (near/low voxels, lower image rows first), finetuned"
@@ -323,4 +286,4 @@ class OraclePruner(_InputReference):
 
     def policy(self, model: MJPModel, ctx: RunContext) -> OracleKeep:
         samples: Sequence[Sample] = [d[i] for d in (ctx.train_data, ctx.val_data) for i in range(len(d))]
-        return OracleKeep(model, build_truth(samples, model))
+        return OracleKeep(model, build_truth(samples, model.cfg.point_range))

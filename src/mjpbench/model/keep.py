@@ -137,6 +137,11 @@ def realized_drop_by_group(keep: Tensor, groups: Tensor | None = None) -> Tensor
     return 1.0 - kept / sizes
 
 
+def logistic_noise(like: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    """Standard logistic noise shaped like `like` (the difference of two standard Gumbels)."""
+    return _logistic_noise(like.shape, like, generator)
+
+
 def _logistic_noise(shape: torch.Size, like: Tensor, generator: torch.Generator | None) -> Tensor:
     # Difference of two standard Gumbels = standard logistic: log(u) - log(1 - u).
     u = torch.rand(shape, generator=generator, device=like.device, dtype=like.dtype)

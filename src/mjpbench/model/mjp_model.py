@@ -44,7 +44,7 @@ from mjpbench.model.camera.lss import LSSTransform
 from mjpbench.model.heads.centerpoint import CenterPointHead, GridSpec
 from mjpbench.model.heads.segmentation import SegmentationHead
 from mjpbench.model.index_multiplier import IndexMultiplier
-from mjpbench.model.keep import check_ratio, select_keep, straight_through_keep
+from mjpbench.model.keep import check_ratio, logistic_noise, select_keep, straight_through_keep
 from mjpbench.model.lidar.sparse_encoder import SparseEncoder
 from mjpbench.model.lidar.vfe import MeanVFE
 from mjpbench.model.lidar.voxelize import Voxels, voxelize
@@ -171,6 +171,12 @@ class MJPModel(nn.Module):
         # "soft" forwards when no `keep` is passed, in place of the predictor. A plain attribute,
         # not a submodule, so it never enters the state dict or the FLOP breakdown.
         self.keep_policy: KeepPolicy | None = None
+        # Where the training-time (soft mode) Gumbel exploration noise is added: "cell" perturbs
+        # the predictor's cell logits, so a training mask drops whole cells like the inference
+        # mask does; "unit" perturbs every voxel and token score on its own, which early in
+        # training (small logit spread) makes masks voxel-level random, a different and much
+        # milder kind of pruning than the region-wise masks that run at inference.
+        self.noise_at: Literal["cell", "unit"] = "cell"
 
     # ------------------------------------------------------------------------------ inputs
     def voxelize(self, batch: Batch) -> Voxels:
@@ -183,8 +189,8 @@ class MJPModel(nn.Module):
     ) -> Tensor:
         if mode == "hard":
             return select_keep(scores, ratio, selection, groups)  # type: ignore[arg-type]
-        # Gumbel noise only while training; eval-mode soft masks equal the hard ones.
-        return straight_through_keep(scores, ratio, mode=selection, groups=groups, gumbel=self.training)  # type: ignore[arg-type]
+        unit_noise = self.training and self.noise_at == "unit"
+        return straight_through_keep(scores, ratio, mode=selection, groups=groups, gumbel=unit_noise)  # type: ignore[arg-type]
 
     # ------------------------------------------------------------------------------ forward
     def forward(
@@ -217,7 +223,10 @@ class MJPModel(nn.Module):
                 keep = self.keep_policy(batch, voxels, ratio)
             if keep is None:
                 cell_scores = self.predictor(images, batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
-                voxel_scores, token_scores = self.index_multiplier(cell_scores, voxels.coords, frustum_points=geometry.points)
+                unit_input = cell_scores
+                if mode == "soft" and self.training and self.noise_at == "cell":
+                    unit_input = cell_scores + logistic_noise(cell_scores)
+                voxel_scores, token_scores = self.index_multiplier(unit_input, voxels.coords, frustum_points=geometry.points)
                 used = KeepMasks(
                     voxels=self._select(voxel_scores, ratio, mode, selection, voxels.coords[:, 0]),
                     tokens=self._select(token_scores, ratio, mode, selection, None),

@@ -17,7 +17,9 @@ from mjpbench.errors import InputError
 
 # Store metrics that are fractions in [0, 1] and the paper prints in percent.
 PERCENT_METRICS: tuple[str, ...] = ("metric.mAP", "metric.NDS", "metric.mIoU")
-DROP_COLUMNS: tuple[str, ...] = ("ratio_realized_voxels", "ratio_realized_points", "ratio_realized_tokens")
+DROP_COLUMNS: tuple[str, ...] = (
+    "ratio_realized_voxels", "ratio_realized_points", "ratio_realized_tokens", "object_voxels_kept",
+)
 
 
 @dataclass(frozen=True)

@@ -39,7 +39,7 @@ from mjpbench.report.table import Cell, Column, Table
 
 MAIN_METHOD = "mjp"
 # Table III's order: the paper's four baselines, MJP, then the input-pruning baselines it lacks.
-METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "random", "geometric", "oracle")
+METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "random", "random_cells", "geometric", "oracle")
 METHOD_LABELS: dict[str, str] = {
     "weight": "Weight",
     "filter": "Filter",
@@ -49,6 +49,7 @@ METHOD_LABELS: dict[str, str] = {
     "magnitude": "Magnitude (dense MACs)",
     "mjp": "MJP",
     "random": "Random drop",
+    "random_cells": "Random cells",
     "geometric": "Geometric ROI",
     "oracle": "Oracle (GT)",
 }
@@ -71,12 +72,14 @@ DROP_COLUMNS_OUT: tuple[Column, ...] = (
     Column("drop_voxels", "Drop vox. (%)", r"Drop vox.\ (\%)", "pct"),
     Column("drop_points", "Drop pts (%)", r"Drop pts (\%)", "pct"),
     Column("drop_tokens", "Drop tok. (%)", r"Drop tok.\ (\%)", "pct"),
+    Column("object_kept", "Obj. vox. kept (%)", r"Obj.\ vox.\ kept (\%)", "pct"),
 )
 STATS_NOTE = "Cells: mean over runs (seeds); ± sample standard deviation when a cell has more than one run."
 GFLOPS_NOTE = ("GFLOPs (MACs): one multiply-accumulate counted as one FLOP (the fvcore/mmcv convention), "
                "averaged over the measured evaluation samples.")
 DROP_NOTE = ("Drop: the realized fraction of non-empty LiDAR voxels, LiDAR points and camera tokens removed; "
-             "r is the target ratio.")
+             "r is the target ratio. Obj. vox. kept: the share of object voxels (centre in a GT box for det, "
+             "on a map element for seg) that survive pruning; pruning blind to content keeps 1 - r of them.")
 
 
 @dataclass(frozen=True)
