@@ -8,7 +8,12 @@
    finetuned with L_task + γ·L_penalty.
 
 Soft keep weights (stages 2–3) act where the hard skip acts at inference (voxels, tokens), with a
-straight-through/Gumbel estimator, so what is trained is what runs. Library code: progress is
+straight-through/Gumbel estimator, so what is trained is what runs. The Gumbel (logistic)
+exploration noise perturbs the predictor's *cell* logits (`MJPModel.noise_at`), so a training
+mask drops whole cells as the inference mask does. Noise on each voxel and token score instead
+made early training masks voxel-random, a far milder pruning than the region-wise masks that run
+at inference: over stage 2, L_cons then rose from 0.065 to 0.14 as the masks turned region-wise,
+and MJP at det r = 0.5 (small preset) reached mAP 0.074, against 0.091 with cell noise. Library code: progress is
 reported through the `on_event` callback, never printed.
 """
 
