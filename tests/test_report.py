@@ -80,7 +80,7 @@ def ratio_store_rows() -> list[dict[str, Any]]:
                  ratio_realized_voxels=0.5, ratio_realized_points=0.612, ratio_realized_tokens=0.5),
         make_row("det", ratio=0.5, seed=1, status="failed", error="RuntimeError: out of memory | at step 3",
                  gflops=999.0),
-        make_row("det", ratio=0.5, views=4, sweep="views", gflops=7.0, metric__mAP=0.9),  # not the primary views
+        make_row("det", ratio=0.6, views=4, sweep="views", gflops=7.0, metric__mAP=0.9),  # not the primary views
         make_row("det", method="random", ratio=0.5, gflops=6.4, metric__mAP=0.1),  # not mjp
         make_row("seg", ratio=0.0, gflops=12.0, latency_ms_median=110.0, metric__mIoU=0.45,
                  metric__iou__drivable_area=0.80, metric__iou__divider=0.301),
@@ -245,6 +245,20 @@ def test_views_table_rows_per_view_count():
     lone = views_table(select(frame_of(*views_rows_list()[:-2]), "store"))  # drop 6 views' seg row (and the r=0 row)
     assert lone.text(2, "runs") == "1/0" and lone.notes == ("6 views: only det rows, so GFLOPs, latency and drops "
                                                             "are the det task's alone.",)
+
+
+def test_ablations_take_shared_runs_from_the_sweep_that_ran_them_first():
+    """The ratio sweep's r = 0.5 MJP row is the views ablation's 1-view row and Table III's MJP row
+    (a later sweep skips it as done), so the ablations read rows at their sweep's ratio from any sweep."""
+    rows = [make_row("det", ratio=0.5, views=1, sweep="ratio", metric__mAP=0.30),
+            make_row("det", ratio=0.3, views=2, sweep="ratio", metric__mAP=0.99),  # not at the views ratio
+            make_row("det", ratio=0.5, views=2, sweep="views", metric__mAP=0.40),
+            make_row("det", "random", 0.5, sweep="methods", metric__mAP=0.20)]
+    views = views_table(select(frame_of(*rows), "store"))
+    assert [views.text(i, "views") for i in range(len(views.rows))] == ["1", "2"]
+    assert views.text(0, "mAP") == "30.0" and views.text(1, "mAP") == "40.0"
+    methods = methods_table(select(frame_of(*rows[:1], rows[3]), "store"))
+    assert [methods.text(i, "method") for i in range(len(methods.rows))] == ["MJP", "Random drop"]
 
 
 # --- the paper's rows --------------------------------------------------------------------------

@@ -245,6 +245,16 @@ def _sweep_rows(frame: pd.DataFrame, prefix: str) -> pd.DataFrame:
     return frame[mask].reset_index(drop=True)
 
 
+def _at_sweep_ratios(frame: pd.DataFrame, prefix: str) -> pd.DataFrame:
+    """Every row at a ratio the sweep `prefix` ran, whichever sweep wrote it; empty without such
+    a sweep. A run is named by its key, not by the sweep that ran it first: the ratio sweep's
+    r = 0.5 row is also the views ablation's 1-view row and Table III's MJP row, and a later sweep
+    skips it as done."""
+    ratios = set(sorted_ratios(_sweep_rows(frame, prefix)))
+    mask = [r in ratios for r in column(frame, "ratio")]
+    return frame[mask].reset_index(drop=True)
+
+
 def _task_mean(frame: pd.DataFrame, name: str, scale: float = 1.0) -> Stat:
     """Table III's "average performance across the tasks": for each seed, the mean of that seed's
     det and seg values (a task with several rows for the seed contributes their mean); then the
@@ -268,9 +278,9 @@ def _method_order(methods: set[str]) -> list[str]:
 
 
 def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
-    """Table III: each method at the comparison ratio (rows of the "methods" sweep when the store
-    has them, else the ratio at which most methods ran)."""
-    pool = _sweep_rows(sel.ok, "methods")
+    """Table III: each method at the comparison ratio (the "methods" sweep's ratio when the store
+    has its rows, else the ratio at which most methods ran)."""
+    pool = _at_sweep_ratios(sel.ok, "methods")
     from_sweep = not pool.empty
     if not from_sweep:
         pool = sel.ok
@@ -323,9 +333,9 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
 
 
 def views_rows(sel: Selection) -> tuple[pd.DataFrame, float | None]:
-    """MJP rows of the views ablation: the "views" sweep's rows if any, else the ratio at which the
-    most predictor view counts ran (at least two)."""
-    pool = _sweep_rows(sel.ok, "views")
+    """MJP rows of the views ablation: at the "views" sweep's ratio if it ran, else the ratio at
+    which the most predictor view counts ran (at least two)."""
+    pool = _at_sweep_ratios(sel.ok, "views")
     if pool.empty:
         pool = sel.ok
     pool = subset(pool, method=MAIN_METHOD)
