@@ -122,6 +122,30 @@ def test_training_noise_at_cells_keeps_whole_cells_together(batch):
     assert split_cells("unit") > 10
 
 
+def test_standardized_soft_scores_keep_the_same_units_and_pass_gradient_to_more_cells(batch):
+    torch.manual_seed(4)
+    model = MJPModel(TINY, "det").eval()
+    with torch.no_grad():  # eval mode: no noise, so soft masks are the hard top-k masks
+        raw = model(batch, 0.5, mode="soft").keep
+        model.standardize_soft_scores = True
+        std = model(batch, 0.5, mode="soft").keep
+    assert torch.equal(raw.voxels > 0.5, std.voxels > 0.5) and torch.equal(raw.tokens > 0.5, std.tokens > 0.5)
+    # Logits scaled up as training makes them: the raw relaxation passes a gradient to a few
+    # boundary cells only, the standardised one to a broad band of them.
+    with torch.no_grad():
+        model.predictor.cell_head[-1].weight.mul_(1e3)
+        model.predictor.cell_head[-1].bias.mul_(1e3)
+    reached = {}
+    for flag in (False, True):
+        model.standardize_soft_scores = flag
+        out = model(batch, 0.5, mode="soft")
+        out.cell_scores.retain_grad()
+        out.keep.voxels.sum().backward()
+        g = out.cell_scores.grad.abs()
+        reached[flag] = int((g > 1e-3 * g.max()).sum())
+    assert reached[True] > 5 * reached[False]
+
+
 def test_seg_model_loss_and_prediction_shapes(batch):
     torch.manual_seed(2)
     model = MJPModel(TINY, "seg", views=2).eval()

@@ -177,6 +177,13 @@ class MJPModel(nn.Module):
         # training (small logit spread) makes masks voxel-level random, a different and much
         # milder kind of pruning than the region-wise masks that run at inference.
         self.noise_at: Literal["cell", "unit"] = "cell"
+        # Soft top-k path only: standardise each sample's cell logits (zero mean, unit std) before
+        # the noise and the sigmoid relaxation. Top-k is invariant to that, so the masks' order is
+        # unchanged, but the relaxation keeps a gradient for every cell: raw logits grow to tens
+        # in training (seen in the pruning pictures), and sigmoid((s - theta) / T) then passes a
+        # gradient only to the few cells at the top-k boundary. Off by default (experimental,
+        # `benchmarks/standardized_scores.py`).
+        self.standardize_soft_scores = False
 
     # ------------------------------------------------------------------------------ inputs
     def voxelize(self, batch: Batch) -> Voxels:
@@ -224,8 +231,12 @@ class MJPModel(nn.Module):
             if keep is None:
                 cell_scores = self.predictor(images, batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
                 unit_input = cell_scores
+                if mode == "soft" and selection == "topk" and self.standardize_soft_scores:
+                    flat = cell_scores.flatten(1)
+                    mean, std = flat.mean(1), flat.std(1).clamp(min=1e-6)
+                    unit_input = (cell_scores - mean.view(-1, 1, 1, 1)) / std.view(-1, 1, 1, 1)
                 if mode == "soft" and self.training and self.noise_at == "cell":
-                    unit_input = cell_scores + logistic_noise(cell_scores)
+                    unit_input = unit_input + logistic_noise(unit_input)
                 voxel_scores, token_scores = self.index_multiplier(unit_input, voxels.coords, frustum_points=geometry.points)
                 used = KeepMasks(
                     voxels=self._select(voxel_scores, ratio, mode, selection, voxels.coords[:, 0]),
