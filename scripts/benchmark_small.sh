@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The committed small-preset benchmark (results/README.md), as two lanes that run side by side on a
-# 2-core machine (one torch thread each): `scripts/benchmark_small.sh a` and `... b`.
+# 2-core machine (one torch thread each): `scripts/benchmark_small.sh a`, `... b` and `... c`.
 # Rows go to results/store; checkpoints, the shared anchors and the scene cache to runs/.
 # Lane a trains MJP det r = 0.5 first: lane b's matched comparison needs that row.
 set -euo pipefail
@@ -13,17 +13,21 @@ case "${1:-}" in
     $mjp sweep ratio --task det --from 0 --to 0.1 --step 0.1
     $mjp sweep ratio --task det --from 0.3 --to 0.3
     $mjp sweep ratio --task det --from 0.6 --to 0.6
-    $mjp sweep ratio --task seg --from 0 --to 0.1 --step 0.1
+    $mjp sweep ratio --task seg --from 0 --to 0
     $mjp sweep ratio --task seg --from 0.3 --to 0.5 --step 0.2
-    $mjp compare-methods --task det --methods random_cells,geometric,oracle
+    $mjp compare-methods --task det --methods random_cells,oracle,geometric
     ;;
   b)
     $mjp sweep views --views 2,4,6 --task det
     $mjp compare-methods --task det --methods random,weight,filter,structural,learned,magnitude
     .venv/bin/python benchmarks/paper_gflops.py --out results/paper_gflops --real ../shared/nuscenes-sample
     ;;
+  c)
+    # MJP with standardised logits in the soft relaxation (method mjp_std), beside MJP in Table III.
+    $mjp sweep ratio --task det --method mjp_std --from 0.5 --to 0.5
+    ;;
   *)
-    echo "usage: $0 a|b" >&2
+    echo "usage: $0 a|b|c" >&2
     exit 2
     ;;
 esac

@@ -118,6 +118,6 @@ def test_compare_methods_knob_curves_one_row_per_knob(tmp_path, monkeypatch):
 def test_methods_command_lists_every_registered_method():
     result = runner.invoke(app, ["methods"], env={"COLUMNS": "200"})
     assert result.exit_code == 0
-    for name in ("mjp", "weight", "filter", "structural", "learned", "magnitude", "random", "random_cells", "geometric", "oracle"):
+    for name in ("mjp", "mjp_std", "weight", "filter", "structural", "learned", "magnitude", "random", "random_cells", "geometric", "oracle"):
         assert f" {name} " in result.output
-    assert result.output.count("│ model │") == 5 and result.output.count("│ input │") == 5
+    assert result.output.count("│ model │") == 5 and result.output.count("│ input │") == 6

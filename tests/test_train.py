@@ -141,3 +141,16 @@ def test_two_threads_give_identical_weights_too(tmp_path, data):
     finally:
         torch.set_num_threads(before)
     assert _states_equal(a.model.state_dict(), b.model.state_dict())
+
+
+def test_soft_scores_option_names_its_own_run_and_keeps_old_keys():
+    from mjpbench.errors import InputError
+    from mjpbench.presets import TINY
+    from mjpbench.train.trainer import TrainSpec, build_model
+
+    raw, std = TrainSpec(TINY), TrainSpec(TINY, soft_scores="standardized")
+    assert "soft_scores" not in raw.to_dict() and std.to_dict()["soft_scores"] == "standardized"
+    assert raw.key != std.key
+    assert build_model(std).standardize_soft_scores and not build_model(raw).standardize_soft_scores
+    with pytest.raises(InputError, match="soft_scores"):
+        TrainSpec(TINY, soft_scores="cooked")

@@ -69,6 +69,8 @@ def train(
     out: Path = typer.Option(..., "--out", "-o", help="Run folder for the stage 2-4 checkpoints and run.json."),
     seed: int = typer.Option(0, "--seed", "-s", help="Seed for weights, data order and the synthetic world."),
     selection: str = typer.Option("topk", "--selection", help="topk (exact ratio) or threshold (0.5, as the paper)."),
+    soft_scores: str = typer.Option("raw", "--soft-scores",
+                                    help="raw or standardized: cell logits in the soft top-k relaxation (stages 2-3)."),
     anchors: Path = typer.Option(DEFAULT_ANCHORS, "--anchors", help="Content-addressed store of stage-1 anchors."),
     cache: Path = typer.Option(DEFAULT_CACHE, "--cache", help="Cache of rendered synthetic samples."),
     data: Path = typer.Option(None, "--data", help="Train on a nuScenes-format dataroot instead of synthetic scenes."),
@@ -92,7 +94,8 @@ def train(
         chosen = replace(chosen, train=replace(chosen.train, stage_iters=stage_iters))
     if not 1 <= stop_after <= 4:
         raise InputError(f"--stop-after: must be 1..4, got {stop_after}")
-    spec = TrainSpec(preset=chosen, task=task, ratio=ratio, views=views, seed=seed, selection=selection)
+    spec = TrainSpec(preset=chosen, task=task, ratio=ratio, views=views, seed=seed, selection=selection,
+                     soft_scores=soft_scores)
     dist = init_distributed()
     device = device_for(dist)
     console = Console(stderr=True)

@@ -78,11 +78,13 @@ class MJPPruner:
     name = "mjp"
     summary = "learned multi-modal joint input pruning (the paper): predictor + index multiplier, 4 stages"
     kind = "input"
+    soft_scores = "raw"
 
     def build(self, ctx: RunContext) -> PrunedModel:
         from mjpbench.train.trainer import TrainSpec, train_mjp
 
-        spec = TrainSpec(ctx.preset, ctx.task, ctx.ratio, ctx.views, ctx.seed, ctx.selection)
+        spec = TrainSpec(ctx.preset, ctx.task, ctx.ratio, ctx.views, ctx.seed, ctx.selection,
+                         soft_scores=self.soft_scores)
         # r = 0 (top-k) prunes nothing: the run is the shared stage-1 anchor itself.
         anchor_only = ctx.ratio == 0.0 and ctx.selection == "topk"
         result = train_mjp(spec, ctx.run_dir, ctx.anchors, ctx.train_data, ctx.val_data, on_event=ctx.on_event,
@@ -91,6 +93,15 @@ class MJPPruner:
         model = result.model.eval()
         mode = "off" if anchor_only else "hard"
         return PrunedModel(model, ctx.ratio, mode, ctx.selection, info={"anchor": str(result.anchor)})
+
+
+class MJPStandardizedPruner(MJPPruner):
+    """MJP trained with standardised cell logits on the soft top-k path (the relaxation keeps a
+    gradient for every cell instead of saturating); inference is MJP's, unchanged."""
+
+    name = "mjp_std"
+    summary = "MJP trained with per-sample standardised cell logits in the soft top-k relaxation"
+    soft_scores = "standardized"
 
 
 # The baselines import this module's types, so they are imported after them.
@@ -103,7 +114,7 @@ from mjpbench.methods.spvit import SPViTPruner  # noqa: E402
 
 METHODS: dict[str, Pruner] = {
     p.name: p
-    for p in (MJPPruner(), SlimmingPruner(), FilterL1Pruner(), DepGraphPruner(), SPViTPruner(),
+    for p in (MJPPruner(), MJPStandardizedPruner(), SlimmingPruner(), FilterL1Pruner(), DepGraphPruner(), SPViTPruner(),
               MagnitudePruner(), RandomPruner(), RandomCellsPruner(), GeometricPruner(), OraclePruner())
 }
 

@@ -39,7 +39,7 @@ from mjpbench.report.table import Cell, Column, Table
 
 MAIN_METHOD = "mjp"
 # Table III's order: the paper's four baselines, MJP, then the input-pruning baselines it lacks.
-METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "random", "random_cells", "geometric", "oracle")
+METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "random", "random_cells", "geometric", "oracle")
 METHOD_LABELS: dict[str, str] = {
     "weight": "Weight",
     "filter": "Filter",
@@ -48,6 +48,7 @@ METHOD_LABELS: dict[str, str] = {
     # Unstructured zeros save no dense compute: its GFLOPs column is dense MACs.
     "magnitude": "Magnitude (dense MACs)",
     "mjp": "MJP",
+    "mjp_std": "MJP (standardised logits)",
     "random": "Random drop",
     "random_cells": "Random cells",
     "geometric": "Geometric ROI",

@@ -43,6 +43,7 @@ from mjpbench.train.distributed import DistInfo, all_reduce_mean, barrier, broad
 from mjpbench.train.losses import LossWeights, consistency_loss, penalty_loss, sparsity_loss
 from mjpbench.train.schedule import lr_at, make_optimizer, set_lr
 
+SOFT_SCORES: tuple[str, ...] = ("raw", "standardized")
 GRAD_CLIP = 35.0  # BEVFusion's grad_clip max_norm
 LOG_EVERY = 10
 
@@ -58,6 +59,9 @@ class TrainSpec:
     seed: int = 0
     selection: str = "topk"
     weights: LossWeights = field(default_factory=LossWeights)
+    # "standardized": the soft top-k path standardises each sample's cell logits before the
+    # noise and the relaxation (`MJPModel.standardize_soft_scores`); "raw" uses them as they are.
+    soft_scores: str = "raw"
 
     def __post_init__(self) -> None:
         check_task(self.task)
@@ -65,13 +69,19 @@ class TrainSpec:
         check_views(self.views)
         if self.selection not in ("topk", "threshold"):
             raise InputError(f"selection: must be 'topk' or 'threshold', got {self.selection!r}")
+        if self.soft_scores not in SOFT_SCORES:
+            raise InputError(f"soft_scores: must be one of {', '.join(SOFT_SCORES)}, got {self.soft_scores!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        return canonical(self)
+        d = canonical(self)
+        if self.soft_scores == "raw":
+            # Runs made before this field existed keep their key (and so their checkpoints).
+            d.pop("soft_scores")
+        return d
 
     @property
     def key(self) -> str:
-        return config_hash(self)
+        return config_hash(self.to_dict())
 
 
 @dataclass
@@ -111,7 +121,9 @@ def _report_dict(report: EvalReport) -> dict[str, Any]:
 def build_model(spec: TrainSpec) -> MJPModel:
     """A freshly initialised model; the same seed gives the same weights."""
     torch.manual_seed(spec.seed)
-    return MJPModel(spec.preset, spec.task, spec.views)
+    model = MJPModel(spec.preset, spec.task, spec.views)
+    model.standardize_soft_scores = spec.soft_scores == "standardized"
+    return model
 
 
 def _anchor_state(model: MJPModel) -> dict[str, torch.Tensor]:
