@@ -20,11 +20,11 @@ case "${1:-}" in
   b)
     $mjp sweep views --views 2,4,6 --task det
     $mjp compare-methods --task det --methods random,weight,filter,structural,learned,magnitude
-    .venv/bin/python benchmarks/paper_gflops.py --out results/paper_gflops --real ../shared/nuscenes-sample
     ;;
   c)
     # MJP with standardised logits in the soft relaxation (method mjp_std), beside MJP in Table III.
     $mjp sweep ratio --task det --method mjp_std --from 0.5 --to 0.5
+    .venv/bin/python benchmarks/paper_gflops.py --out results/paper_gflops --real ../shared/nuscenes-sample
     ;;
   *)
     echo "usage: $0 a|b|c" >&2
