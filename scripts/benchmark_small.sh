@@ -24,6 +24,8 @@ case "${1:-}" in
   c)
     # MJP with standardised logits in the soft relaxation (method mjp_std), beside MJP in Table III.
     $mjp sweep ratio --task det --method mjp_std --from 0.5 --to 0.5
+    # The control: the anchor finetuned for the same budget, nothing pruned (Table III's last row).
+    $mjp sweep ratio --task det --method anchor_ft --from 0.5 --to 0.5
     .venv/bin/python benchmarks/paper_gflops.py --out results/paper_gflops --real ../shared/nuscenes-sample
     ;;
   *)

@@ -68,3 +68,28 @@ def test_learned_and_oracle_build_from_the_anchor(tmp_path):
     assert out.drop.tokens == pytest.approx(0.5)
     zero = METHODS["oracle"].build(RunContext(**{**ctx.__dict__, "ratio": 0.0}))
     assert zero.mode == "off" and zero.info["finetune_iters"] == 0
+
+
+def test_controls_and_variants_build_from_the_anchor(tmp_path):
+    """anchor_ft: the anchor finetuned, nothing pruned; random_cells and mjp_std build and prune r."""
+    torch.set_num_threads(1)
+    from dataclasses import replace
+
+    from mjpbench.model.batch import collate
+
+    preset = replace(TINY, train=replace(TINY.train, stage_iters=(1, 1, 1, 1)))
+    data = [synthetic_sample(0), synthetic_sample(1)]
+    ctx = RunContext(preset=preset, task="det", ratio=0.5, views=1, seed=0, selection="topk", run_dir=tmp_path / "run",
+                     anchors=tmp_path / "anchors", train_data=data, val_data=data[:1])
+    control = METHODS["anchor_ft"].build(ctx)
+    assert control.mode == "off" and control.ratio == 0.0 and control.info["finetune_iters"] == 3
+    anchor = ft.trained_anchor(ctx)
+    changed = [k for k, v in anchor.state_dict().items()
+               if v.dtype.is_floating_point and not torch.equal(v, control.model.state_dict()[k])]
+    assert changed and not any(k.startswith("predictor.") for k in changed)  # finetuned, predictor untouched
+    batch = collate(data[:1], preset, with_targets=False)
+    for name in ("random_cells", "mjp_std"):
+        built = METHODS[name].build(replace(ctx, run_dir=tmp_path / name))
+        with torch.no_grad():
+            out = built.model(batch, built.ratio, mode=built.mode)
+        assert built.mode == "hard" and out.drop.tokens == pytest.approx(0.5), name

@@ -125,3 +125,22 @@ def first_batch(ctx: RunContext, with_targets: bool = False) -> Batch:
     """One validation sample as a batch: the example input for graph tracing and knob search."""
     data = ctx.val_data if len(ctx.val_data) else ctx.train_data
     return collate([data[0]], ctx.preset, with_targets=with_targets).to(ctx.device)
+
+
+class FinetunedAnchor:
+    """Control: the anchor finetuned for the same budget with nothing pruned. The anchor is
+    trained for a fixed, short budget, so every method's finetuning also continues its training;
+    this row separates that gain from what pruning costs."""
+
+    name = "anchor_ft"
+    summary = "control: the anchor finetuned for MJP's stage 2-4 budget, nothing pruned"
+    kind = "control"
+
+    def build(self, ctx: RunContext):  # noqa: ANN201 - a PrunedModel
+        from mjpbench.methods.registry import PrunedModel
+
+        model = trained_anchor(ctx)
+        iters = finetune_budget(ctx.preset)
+        log = finetune(model, ctx, iters, mode="off", ratio=0.0)
+        return PrunedModel(model.eval(), 0.0, "off", "topk",
+                           info={"finetune_iters": iters, "finetune_seconds": log.seconds})

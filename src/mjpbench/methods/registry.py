@@ -107,6 +107,7 @@ class MJPStandardizedPruner(MJPPruner):
 # The baselines import this module's types, so they are imported after them.
 from mjpbench.methods.depgraph import DepGraphPruner  # noqa: E402
 from mjpbench.methods.filter_l1 import FilterL1Pruner  # noqa: E402
+from mjpbench.methods.finetune import FinetunedAnchor  # noqa: E402
 from mjpbench.methods.input_refs import GeometricPruner, OraclePruner, RandomCellsPruner, RandomPruner  # noqa: E402
 from mjpbench.methods.magnitude import MagnitudePruner  # noqa: E402
 from mjpbench.methods.slimming import SlimmingPruner  # noqa: E402
@@ -115,7 +116,7 @@ from mjpbench.methods.spvit import SPViTPruner  # noqa: E402
 METHODS: dict[str, Pruner] = {
     p.name: p
     for p in (MJPPruner(), MJPStandardizedPruner(), SlimmingPruner(), FilterL1Pruner(), DepGraphPruner(), SPViTPruner(),
-              MagnitudePruner(), RandomPruner(), RandomCellsPruner(), GeometricPruner(), OraclePruner())
+              MagnitudePruner(), RandomPruner(), RandomCellsPruner(), GeometricPruner(), OraclePruner(), FinetunedAnchor())
 }
 
 

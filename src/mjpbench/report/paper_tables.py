@@ -39,7 +39,7 @@ from mjpbench.report.table import Cell, Column, Table
 
 MAIN_METHOD = "mjp"
 # Table III's order: the paper's four baselines, MJP, then the input-pruning baselines it lacks.
-METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "random", "random_cells", "geometric", "oracle")
+METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "random", "random_cells", "geometric", "oracle", "anchor_ft")
 METHOD_LABELS: dict[str, str] = {
     "weight": "Weight",
     "filter": "Filter",
@@ -53,6 +53,7 @@ METHOD_LABELS: dict[str, str] = {
     "random_cells": "Random cells",
     "geometric": "Geometric ROI",
     "oracle": "Oracle (GT)",
+    "anchor_ft": "Anchor + finetune (control, nothing pruned)",
 }
 # The paper's comparison and views-ablation ratio; preferred when several ratios qualify.
 PAPER_COMPARISON_RATIO = 0.5
