@@ -81,6 +81,10 @@ def test_committed_specs_parse(name):
 def test_paper_spec_is_the_papers_grid():
     spec = load_spec(SWEEPS / "paper.toml")
     keys = spec.runs()
-    det = [(k.ratio, k.views) for k in keys if k.task == "det"]
+    det = [(k.ratio, k.views) for k in keys if k.task == "det" and k.method == "mjp"]
     assert det == [(r, 1) for r in (0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6)] + [(0.5, 2), (0.5, 4), (0.5, 6)]
+    from mjpbench.methods import METHODS
+
+    table3 = {k.method for k in keys if k.task == "det" and k.ratio == 0.5 and k.views == 1}
+    assert table3 == set(METHODS)  # every registered method once at r = 0.5
     assert spec.preset == "paper"
