@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -118,6 +120,8 @@ def test_compare_methods_knob_curves_one_row_per_knob(tmp_path, monkeypatch):
 def test_methods_command_lists_every_registered_method():
     result = runner.invoke(app, ["methods"], env={"COLUMNS": "200"})
     assert result.exit_code == 0
-    for name in ("mjp", "mjp_std", "weight", "filter", "structural", "learned", "magnitude", "random", "random_cells", "geometric", "oracle"):
+    for name in ("mjp", "mjp_std", "weight", "filter", "structural", "learned", "magnitude", "random", "random_cells",
+                 "geometric", "oracle", "anchor_ft"):
         assert f" {name} " in result.output
-    assert result.output.count("│ model │") == 5 and result.output.count("│ input │") == 6
+    kinds = re.findall(r"│ (model|input|control) +│", result.output)
+    assert (kinds.count("model"), kinds.count("input"), kinds.count("control")) == (5, 6, 1)
