@@ -133,7 +133,7 @@ def pareto_figure(sel: Selection) -> Figure | str:
     rows = subset(sel.ok, views=views) if views is not None else sel.ok
     if rows.empty:
         return "Pareto figure omitted: no successful rows."
-    fig = _new_figure(10.0, 4.2)
+    fig = _new_figure(10.0, 6.0)
     axes = fig.subplots(1, 2)
     methods = _method_order({str(m) for m in column(rows, "method")})
     for ax, (task, (metric, name)) in zip(axes, TASK_METRIC.items()):
@@ -156,7 +156,8 @@ def pareto_figure(sel: Selection) -> Figure | str:
                 ax.annotate(f"{ratio:g}", (gx, ay), textcoords="offset points", xytext=(4, 4), fontsize=7)
             drawn += 1
         if drawn:
-            ax.legend(fontsize=8)
+            # Below the panel: with a dozen methods an in-axes legend hides the points.
+            ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
         else:
             _empty(ax, f"no {task} rows")
         ax.set_xlabel("GFLOPs (MACs)")
