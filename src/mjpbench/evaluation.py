@@ -24,7 +24,7 @@ from mjpbench.metrics.detection.evaluate import evaluate_detection
 from mjpbench.metrics.segmentation import SegmentationMeter
 from mjpbench.model.batch import collate
 from mjpbench.model.heads.det_output import default_attribute
-from mjpbench.model.mjp_model import MJPModel
+from mjpbench.model.mjp_model import MJPModel, MJPOutput
 from mjpbench.object_voxels import build_truth, object_voxel_mask
 
 
@@ -89,7 +89,7 @@ def evaluate_model(
             out = model(batch, ratio=ratio, mode=mode, selection=selection)
             for key in drops:
                 drops[key] += getattr(out.drop, key) * len(chunk)
-            total, kept = _object_voxels(model, batch, chunk, out)
+            total, kept = _object_voxels(model, batch.points, chunk, out)
             objects_total, objects_kept = objects_total + total, objects_kept + kept
             pred = model.predict(out)
             if seg_meter is not None:
@@ -113,13 +113,13 @@ def evaluate_model(
     return EvalReport(task=model.task, metrics=metrics, drop=drop, samples=n)
 
 
-def _object_voxels(model: MJPModel, batch, chunk: Sequence[Sample], out) -> tuple[int, int]:
+def _object_voxels(model: MJPModel, clouds: Sequence[torch.Tensor], chunk: Sequence[Sample],
+                   out: MJPOutput) -> tuple[int, int]:
     """(object voxels in the batch, how many of them the keep mask kept)."""
     voxel_keep = None if out.keep is None else out.keep.voxels
-    voxels = model.voxelize(batch)
     cfg = model.cfg
     truth = build_truth(chunk, cfg.point_range)
-    vital = object_voxel_mask(voxels, batch.points, truth, model.task, cfg.point_range, cfg.voxel_size)
+    vital = object_voxel_mask(out.voxels, clouds, truth, model.task, cfg.point_range, cfg.voxel_size)
     total = int(vital.sum())
     if voxel_keep is None:
         return total, total

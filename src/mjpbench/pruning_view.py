@@ -71,7 +71,7 @@ def pruning_view(model: MJPModel, sample: Sample, ratio: float, selection: str =
         inv = np.linalg.inv(batch.img_aug[0, c].double().numpy())
         (x0, y0, _), (x1, y1, _) = inv @ np.array([0.0, 0.0, 1.0]), inv @ np.array([w_in, h_in, 1.0])
         token_extent[name] = (float(x0), float(x1), float(y0), float(y1))
-    voxels = model.voxelize(batch)
+    voxels = out.voxels
     voxel_keep = torch.ones(len(voxels), dtype=torch.bool) if out.keep.voxels is None else out.keep.voxels > 0.5
     p2v = voxels.point_to_voxel
     point_keep = ((p2v >= 0) & voxel_keep[p2v.clamp(min=0)]).numpy()

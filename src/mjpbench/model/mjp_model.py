@@ -92,6 +92,8 @@ class MJPOutput:
     bev: the BEV encoder output (B, fpn_channels, H, W), the feature L_cons compares.
     fused: the fuser output (B, fused_channels, H, W).
     keep: the keep masks used (None in mode "off"); cell_scores: predictor logits (B, Z, H, W).
+    voxels: every non-empty voxel of the batch, in the order `keep.voxels` refers to (before any
+    was dropped), so callers relating masks to voxels need not voxelize again.
     """
 
     preds: list[dict[str, Tensor]] | Tensor
@@ -100,6 +102,7 @@ class MJPOutput:
     keep: KeepMasks | None
     cell_scores: Tensor | None
     drop: DropFractions
+    voxels: Voxels
 
     def tensors(self) -> tuple[Tensor, ...]:
         """Every prediction tensor, the BEV feature, then the cell scores if the predictor ran.
@@ -181,8 +184,8 @@ class MJPModel(nn.Module):
         # the noise and the sigmoid relaxation. Top-k is invariant to that, so the masks' order is
         # unchanged, but the relaxation keeps a gradient for every cell: raw logits grow to tens
         # in training (seen in the pruning pictures), and sigmoid((s - theta) / T) then passes a
-        # gradient only to the few cells at the top-k boundary. Off by default (experimental,
-        # `benchmarks/standardized_scores.py`).
+        # gradient only to the few cells at the top-k boundary. Off by default; set from
+        # `TrainSpec.soft_scores` (method `mjp_std`).
         self.standardize_soft_scores = False
 
     # ------------------------------------------------------------------------------ inputs
@@ -220,7 +223,7 @@ class MJPModel(nn.Module):
             raise InputError(f"selection: must be 'topk' or 'threshold', got {selection!r}")
         images = batch.images
         bsz, n_cam = images.shape[:2]
-        voxels = self.voxelize(batch)
+        voxels = all_voxels = self.voxelize(batch)
         geometry = self.view_transform.geometry(batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
 
         cell_scores: Tensor | None = None
@@ -286,7 +289,8 @@ class MJPModel(nn.Module):
                 drop.points = float(1.0 - kept_points / max(n_points, 1))
             if used.tokens is not None:
                 drop.tokens = float(1.0 - (used.tokens > 0.5).double().mean())
-        return MJPOutput(preds=preds, bev=bev, fused=fused, keep=used, cell_scores=cell_scores, drop=drop)
+        return MJPOutput(preds=preds, bev=bev, fused=fused, keep=used, cell_scores=cell_scores, drop=drop,
+                         voxels=all_voxels)
 
     # ------------------------------------------------------------------------------ loss / predict
     def loss(self, output: MJPOutput, batch: Batch) -> dict[str, Tensor]:
