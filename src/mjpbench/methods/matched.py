@@ -13,7 +13,8 @@ default knob and is marked unmatched, never forced.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from functools import partial
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -68,6 +69,39 @@ def knob_is_flat(found: KnobMatch) -> bool:
     return len(found.evaluations) > 1 and len({g for _, g in found.evaluations}) == 1
 
 
+def _mjp_then(
+    spec: SweepSpec,
+    store: Path,
+    work: Path,
+    points: Sequence[tuple[RunKey, Callable[[], dict[str, Any]]]],
+    with_mjp: bool,
+    on_event: Callable[[SweepEvent], None] | None,
+    on_train_event: Callable[[Any], None] | None,
+) -> SweepSummary:
+    """MJP's rows of `spec` first (when `with_mjp`), then each point's row from its `make_row`,
+    skipping finished run ids; a point that raises becomes a failed row and the rest go on."""
+    on_event = on_event or (lambda _e: None)
+    store = result_store.check_writable(store)
+    first = (run_sweep(replace(spec, methods=("mjp",), grids=()), store, work, on_event=on_event,
+                       on_train_event=on_train_event) if with_mjp else SweepSummary(0, 0, 0, 0))
+    summary = SweepSummary(total=first.total + len(points), skipped=first.skipped, done=first.done,
+                           failed=first.failed, rows=list(first.rows))
+    done_ids = result_store.finished_ids(store)
+    for i, (key, make_row) in enumerate(points, start=first.total):
+        if key.run_id in done_ids:
+            summary.skipped += 1
+            on_event(SweepEvent("skip", key.run_id, i, summary.total))
+            continue
+        on_event(SweepEvent("start", key.run_id, i, summary.total))
+        try:
+            row = make_row()
+        except Exception as err:  # noqa: BLE001 - a failed run is a row, and the comparison goes on
+            row = failed_row(key, spec, err)
+        result_store.write_row(store, row)
+        on_event(SweepEvent(summary.record(row), key.run_id, i, summary.total, row))
+    return summary
+
+
 def run_matched(
     spec: SweepSpec,
     store: Path,
@@ -77,40 +111,26 @@ def run_matched(
     on_train_event: Callable[[Any], None] | None = None,
 ) -> SweepSummary:
     """Run MJP's rows, then every other method of `spec` at matched GFLOPs (module docstring)."""
-    on_event = on_event or (lambda _e: None)
-    store = result_store.check_writable(store)
-    mjp_spec = replace(spec, methods=("mjp",), grids=())
-    first = run_sweep(mjp_spec, store, work, on_event=on_event, on_train_event=on_train_event)
-    others = [k for k in spec.runs() if k.method != "mjp"]
-    summary = SweepSummary(total=first.total + len(others), skipped=first.skipped, done=first.done,
-                           failed=first.failed, rows=list(first.rows))
-    done_ids = result_store.finished_ids(store)
-    for i, key in enumerate(others, start=first.total):
-        mkey = matched_key(key)
-        if mkey.run_id in done_ids:
-            summary.skipped += 1
-            on_event(SweepEvent("skip", mkey.run_id, i, summary.total))
-            continue
-        on_event(SweepEvent("start", mkey.run_id, i, summary.total))
-        try:
-            target = _mjp_gflops(store, key)
-            found = search(spec, key, work, target, tol)
-            row = execute_run(spec, mkey, work, on_train_event, knob=None if found is None else found.knob)
-            row["match.target_gflops"] = target
-            # The finetuned model's own GFLOPs: equal to the search's for every method whose pruned
-            # shapes depend on the knob alone; slimming's global γ threshold is re-applied after
-            # sparsity training, so its layers (and MACs) can differ from the search's estimate.
-            row["match.achieved_relative_error"] = row["gflops"] / target - 1.0
-            row["match.matched"] = bool(found is not None and found.matched)
-            if found is not None:
-                row["match.search_gflops"] = found.gflops
-                row["match.relative_error"] = found.relative_error
-                row["match.evaluations"] = ";".join(f"{k:.4f}:{g:.6f}" for k, g in found.evaluations)
-        except Exception as err:  # noqa: BLE001 - a failed run is a row, and the comparison goes on
-            row = failed_row(mkey, spec, err)
-        result_store.write_row(store, row)
-        on_event(SweepEvent(summary.record(row), mkey.run_id, i, summary.total, row))
-    return summary
+    store = Path(store)
+
+    def matched_row(key: RunKey) -> dict[str, Any]:
+        target = _mjp_gflops(store, key)
+        found = search(spec, key, work, target, tol)
+        row = execute_run(spec, matched_key(key), work, on_train_event, knob=None if found is None else found.knob)
+        row["match.target_gflops"] = target
+        # The finetuned model's own GFLOPs: equal to the search's for every method whose pruned
+        # shapes depend on the knob alone; slimming's global γ threshold is re-applied after
+        # sparsity training, so its layers (and MACs) can differ from the search's estimate.
+        row["match.achieved_relative_error"] = row["gflops"] / target - 1.0
+        row["match.matched"] = bool(found is not None and found.matched)
+        if found is not None:
+            row["match.search_gflops"] = found.gflops
+            row["match.relative_error"] = found.relative_error
+            row["match.evaluations"] = ";".join(f"{k:.4f}:{g:.6f}" for k, g in found.evaluations)
+        return row
+
+    points = [(matched_key(k), partial(matched_row, k)) for k in spec.runs() if k.method != "mjp"]
+    return _mjp_then(spec, store, work, points, True, on_event, on_train_event)
 
 
 def knob_key(key: RunKey, knob: float) -> RunKey:
@@ -128,25 +148,6 @@ def run_knob_curves(
 ) -> SweepSummary:
     """Accuracy-vs-GFLOPs curves (the Pareto view): MJP's rows as in `spec`, and every other method
     at each of `knobs` (its own setting), one row per point keyed with the suffix "-k<knob>"."""
-    on_event = on_event or (lambda _e: None)
-    store = result_store.check_writable(store)
-    first = run_sweep(replace(spec, methods=("mjp",), grids=()), store, work, on_event=on_event,
-                      on_train_event=on_train_event) if "mjp" in spec.methods else SweepSummary(0, 0, 0, 0)
-    points = [(k, knob) for k in spec.runs() if k.method != "mjp" for knob in knobs]
-    summary = SweepSummary(total=first.total + len(points), skipped=first.skipped, done=first.done,
-                           failed=first.failed, rows=list(first.rows))
-    done_ids = result_store.finished_ids(store)
-    for i, (key, knob) in enumerate(points, start=first.total):
-        kkey = knob_key(key, knob)
-        if kkey.run_id in done_ids:
-            summary.skipped += 1
-            on_event(SweepEvent("skip", kkey.run_id, i, summary.total))
-            continue
-        on_event(SweepEvent("start", kkey.run_id, i, summary.total))
-        try:
-            row = execute_run(spec, kkey, work, on_train_event, knob=knob)
-        except Exception as err:  # noqa: BLE001 - a failed run is a row, and the sweep goes on
-            row = failed_row(kkey, spec, err)
-        result_store.write_row(store, row)
-        on_event(SweepEvent(summary.record(row), kkey.run_id, i, summary.total, row))
-    return summary
+    points = [(knob_key(k, knob), partial(execute_run, spec, knob_key(k, knob), work, on_train_event, knob=knob))
+              for k in spec.runs() if k.method != "mjp" for knob in knobs]
+    return _mjp_then(spec, store, work, points, "mjp" in spec.methods, on_event, on_train_event)
