@@ -50,14 +50,21 @@ def test_baselines_run_through_the_sweep_and_write_rows(tmp_path, monkeypatch):
     assert 0 < rows.loc["magnitude", "gflops_nonzero_theoretical"] < anchor_gflops
 
 
-def test_learned_and_oracle_build_from_the_anchor(tmp_path):
-    torch.set_num_threads(1)
+def _tiny_context(tmp_path, stage_iters: tuple[int, int, int, int]) -> tuple[RunContext, list]:
+    """A det context at r = 0.5 on the tiny preset with these stage budgets, and its two samples."""
     from dataclasses import replace
 
-    preset = replace(TINY, train=replace(TINY.train, stage_iters=(1, 1, 0, 0)))
+    preset = replace(TINY, train=replace(TINY.train, stage_iters=stage_iters))
     data = [synthetic_sample(0), synthetic_sample(1)]
     ctx = RunContext(preset=preset, task="det", ratio=0.5, views=1, seed=0, selection="topk", run_dir=tmp_path / "run",
                      anchors=tmp_path / "anchors", train_data=data, val_data=data[:1])
+    return ctx, data
+
+
+def test_learned_and_oracle_build_from_the_anchor(tmp_path):
+    torch.set_num_threads(1)
+    ctx, data = _tiny_context(tmp_path, (1, 1, 0, 0))
+    preset = ctx.preset
     learned = METHODS["learned"].build(ctx)
     assert learned.mode == "off" and learned.knob == 0.5 and learned.info["finetune_iters"] == 1
     oracle = METHODS["oracle"].build(ctx)
@@ -77,10 +84,8 @@ def test_controls_and_variants_build_from_the_anchor(tmp_path):
 
     from mjpbench.model.batch import collate
 
-    preset = replace(TINY, train=replace(TINY.train, stage_iters=(1, 1, 1, 1)))
-    data = [synthetic_sample(0), synthetic_sample(1)]
-    ctx = RunContext(preset=preset, task="det", ratio=0.5, views=1, seed=0, selection="topk", run_dir=tmp_path / "run",
-                     anchors=tmp_path / "anchors", train_data=data, val_data=data[:1])
+    ctx, data = _tiny_context(tmp_path, (1, 1, 1, 1))
+    preset = ctx.preset
     control = METHODS["anchor_ft"].build(ctx)
     assert control.mode == "off" and control.ratio == 0.0 and control.info["finetune_iters"] == 3
     anchor = ft.trained_anchor(ctx)

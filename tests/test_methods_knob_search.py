@@ -66,11 +66,16 @@ class UntrainedMJP:
         return PrunedModel(MJPModel(ctx.preset, ctx.task, ctx.views).eval(), ctx.ratio, "hard", ctx.selection)
 
 
-def test_compare_methods_matches_gflops_and_reports_the_search(tmp_path, monkeypatch):
+@pytest.fixture
+def stubbed_training(monkeypatch):
+    """An untrained MJP, no finetuning and one-iteration quick budgets: the wiring under test."""
     torch.set_num_threads(1)
     monkeypatch.setitem(registry.METHODS, "mjp", UntrainedMJP())
     monkeypatch.setattr(ft, "finetune", lambda *a, **k: ft.FinetuneLog([], 0.0))
     monkeypatch.setattr("mjpbench.cli.sweep.QUICK_BUDGET", dict(iters=(1, 1, 1, 1), train_samples=2, val_samples=1))
+
+
+def test_compare_methods_matches_gflops_and_reports_the_search(tmp_path, stubbed_training):
     store = tmp_path / "store"
     args = ["compare-methods", "--methods", "filter", "--task", "det", "--preset", "tiny", "--quick",
             "--store", str(store), "--work", str(tmp_path / "work")]
@@ -97,11 +102,7 @@ def test_compare_methods_match_refuses_jobs():
     assert result.exit_code == 2 and "one process" in result.output
 
 
-def test_compare_methods_knob_curves_one_row_per_knob(tmp_path, monkeypatch):
-    torch.set_num_threads(1)
-    monkeypatch.setitem(registry.METHODS, "mjp", UntrainedMJP())
-    monkeypatch.setattr(ft, "finetune", lambda *a, **k: ft.FinetuneLog([], 0.0))
-    monkeypatch.setattr("mjpbench.cli.sweep.QUICK_BUDGET", dict(iters=(1, 1, 1, 1), train_samples=2, val_samples=1))
+def test_compare_methods_knob_curves_one_row_per_knob(tmp_path, stubbed_training):
     store = tmp_path / "store"
     result = runner.invoke(app, ["compare-methods", "--methods", "mjp,structural", "--knobs", "0,0.5", "--task", "det",
                                  "--preset", "tiny", "--quick", "--store", str(store), "--work", str(tmp_path / "work")],
