@@ -1,5 +1,5 @@
 """Experiment: MJP stages 2-4 with standardised cell logits on the soft top-k path
-(`MJPModel.standardize_soft_scores`), against the default, from the shared stage-1 anchor.
+(`TrainSpec.soft_scores`, method `mjp_std`), against the default, from the shared stage-1 anchor.
 
 Prints the stage losses at the start and end of each stage, the final mAP / mIoU, the realized
 drops and the share of object voxels kept, as JSON. Same data, seed and budgets as
@@ -18,7 +18,6 @@ from pathlib import Path
 import torch
 
 from mjpbench.presets import get_preset
-from mjpbench.train import trainer
 from mjpbench.train.trainer import TrainSpec, train_mjp
 
 
@@ -37,15 +36,8 @@ def main() -> None:
     from mjpbench.cli.train import open_datasets
 
     preset = get_preset(args.preset)
-    spec = TrainSpec(preset=preset, task=args.task, ratio=args.ratio, views=args.views)
-    original = trainer.build_model
-
-    def build(spec_: TrainSpec):
-        model = original(spec_)
-        model.standardize_soft_scores = not args.default
-        return model
-
-    trainer.build_model = build
+    spec = TrainSpec(preset=preset, task=args.task, ratio=args.ratio, views=args.views,
+                     soft_scores="raw" if args.default else "standardized")
     train_set, val_set = open_datasets(preset, spec.seed, None, None, args.cache)
     result = train_mjp(spec, args.out, args.anchors, train_set, val_set)
     histories = {}
