@@ -35,6 +35,7 @@ from dataclasses import dataclass, field, replace
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
+from torch.utils._python_dispatch import _get_current_dispatch_mode
 
 Triple = tuple[int, int, int]
 
@@ -72,6 +73,7 @@ class KernelMap:
     bounds: tuple[int, ...]
     identity_offset: int | None
     signature: tuple[object, ...] = ()
+    _reductions: dict[tuple[str, torch.dtype], Tensor] = field(default_factory=dict, repr=False)
 
     @property
     def num_offsets(self) -> int:
@@ -89,6 +91,30 @@ class KernelMap:
     def num_pairs(self) -> int:
         """All (input, output, offset) pairs: each costs C_in * C_out multiply-accumulates."""
         return sum(self.pair_counts)
+
+    def reduction(self, side: str, dtype: torch.dtype) -> Tensor:
+        """CSR matrix (V_side, P) of ones that sums per-pair rows onto their output ("out") or
+        input ("in") site; built once per map and shared by every layer that reuses the map.
+
+        A submanifold map's input side is its output side mirrored (pair p of offset k, from a
+        to b, is a pair of offset K - 1 - k from b to a), so it costs one gather, not a build.
+        """
+        key = (side, dtype)
+        cached = self._reductions.get(key)
+        if cached is not None:
+            return cached
+        if side == "in" and self.identity_offset is not None:
+            by_out = self.reduction("out", dtype)
+            mirror = _mirror_positions(self.bounds).to(by_out.col_indices().device)
+            cached = torch.sparse_csr_tensor(
+                by_out.crow_indices(), mirror[by_out.col_indices()], by_out.values(), size=by_out.shape,
+                check_invariants=False,
+            )
+        else:
+            sites = self.out_coords if side == "out" else self.in_coords
+            cached = _site_reduction(self.out_idx if side == "out" else self.in_idx, int(sites.shape[0]), self.bounds, dtype)
+        self._reductions[key] = cached
+        return cached
 
 
 @dataclass(eq=False)
@@ -131,11 +157,92 @@ class SparseFeatures:
         return grid.view(self.batch_size, z, y, x, channels).permute(0, 4, 1, 2, 3)
 
 
+def _offset_of_pairs(bounds: Sequence[int], device: torch.device) -> Tensor:
+    n_offsets = len(bounds) - 1
+    counts = torch.tensor([bounds[k + 1] - bounds[k] for k in range(n_offsets)], device=device)
+    return torch.repeat_interleave(torch.arange(n_offsets, device=device), counts)
+
+
+def _mirror_positions(bounds: Sequence[int]) -> Tensor:
+    """For every pair position p of offset k, the position of the same rank in offset K - 1 - k."""
+    n_offsets = len(bounds) - 1
+    shift = torch.tensor([bounds[n_offsets - 1 - k] - bounds[k] for k in range(n_offsets)])
+    return torch.arange(bounds[-1]) + shift[_offset_of_pairs(bounds, shift.device)]
+
+
+def _site_reduction(site_of_pair: Tensor, n_sites: int, bounds: Sequence[int], dtype: torch.dtype) -> Tensor:
+    """CSR (n_sites, P) with a one at (site_of_pair[p], p): a counting sort of the pairs by site.
+
+    Each site meets at most one pair per offset and pairs come grouped by increasing offset, so a
+    pair's place in its site's row is the number of earlier offsets that reach the site: a
+    cumulative sum over a (n_sites, K) mark table, with no comparison sort.
+    """
+    device = site_of_pair.device
+    n_offsets = len(bounds) - 1
+    n_pairs = int(site_of_pair.shape[0])
+    cell = site_of_pair * n_offsets + _offset_of_pairs(bounds, device)
+    marks = torch.zeros(n_sites * n_offsets, dtype=torch.int32, device=device)
+    marks.index_fill_(0, cell, 1)
+    place = torch.cumsum(marks, 0, dtype=torch.int32).index_select(0, cell).long() - 1
+    col = torch.empty(n_pairs, dtype=torch.long, device=device)
+    col.index_copy_(0, place, torch.arange(n_pairs, device=device))
+    crow = torch.zeros(n_sites + 1, dtype=torch.long, device=device)
+    torch.cumsum(marks.view(n_sites, n_offsets).sum(1), 0, out=crow[1:])
+    return torch.sparse_csr_tensor(
+        crow, col, torch.ones(n_pairs, dtype=dtype, device=device), size=(n_sites, n_pairs), check_invariants=False
+    )
+
+
 def _linear_keys(coords: Tensor, shape: Sequence[int], border: Sequence[int]) -> Tensor:
     """One int64 per site; `border` pads each axis so neighbours never wrap onto another row."""
     z, y, x = (int(s) + 2 * int(p) for s, p in zip(shape, border))
     b, cz, cy, cx = coords.unbind(1)
     return ((b * z + cz + border[0]) * y + cy + border[1]) * x + cx + border[2]
+
+
+# Largest grid (cells, batch and border included) looked up through a dense int32 table: the
+# small preset's first stage at batch 2 is 22.7 M cells (91 MB, allocated once per process);
+# larger grids (the paper preset) use a sorted-key binary search instead.
+DENSE_LOOKUP_MAX_CELLS = 1 << 25
+
+
+class _DenseLookup:
+    """A persistent int32 table over linearised grid cells, -1 everywhere except while in use.
+
+    Writing the sites' indices into their cells and reading the cells of shifted keys finds
+    neighbours with one gather per query instead of a binary search (13 searches of every site per
+    submanifold map were a third of the encoder's forward). Afterwards only the written cells are
+    reset, so the table is never cleared as a whole.
+    """
+
+    def __init__(self) -> None:
+        self._tables: dict[torch.device, Tensor] = {}
+
+    def lookup(self, keys: Tensor, queries: Tensor, n_cells: int) -> Tensor:
+        """Index of the site at each query key (queries must lie in [0, n_cells)), or -1."""
+        table = self._tables.get(keys.device)
+        if table is None or table.numel() < n_cells:
+            table = torch.full((n_cells,), -1, dtype=torch.int32, device=keys.device)
+            self._tables[keys.device] = table
+        table.index_copy_(0, keys, torch.arange(int(keys.shape[0]), dtype=torch.int32, device=keys.device))
+        try:
+            return table[queries]
+        finally:
+            table.index_fill_(0, keys, -1)
+
+
+_DENSE_LOOKUP = _DenseLookup()
+
+
+def _find_sites(keys: Tensor, queries: Tensor, n_cells: int) -> Tensor:
+    """For every query key, the index of the site with that key, or -1 (keys are unique)."""
+    if n_cells <= DENSE_LOOKUP_MAX_CELLS:
+        return _DENSE_LOOKUP.lookup(keys, queries, n_cells).long()
+    sorted_keys, sorted_to_site = torch.sort(keys)
+    n_sites = int(keys.shape[0])
+    pos = torch.searchsorted(sorted_keys, queries).clamp(max=max(n_sites - 1, 0))
+    hit = sorted_keys[pos] == queries
+    return torch.where(hit, sorted_to_site[pos], torch.full_like(pos, -1))
 
 
 def build_submanifold_map(
@@ -144,48 +251,57 @@ def build_submanifold_map(
     """Kernel map of a submanifold conv (output sites = input sites, odd kernel, 'same' padding).
 
     Output site i at c and offset k (displacement d = k - centre) read input c + d when active.
-    The map is symmetric — pair (j -> i) at d is pair (i -> j) at -d — so only half of the
-    offsets are looked up and the other half are their mirrors.
+    The map is symmetric — pair (j -> i) at d is pair (i -> j) at -d — so only the offsets after
+    the centre are looked up (all of them in one query) and the others are their mirrors.
     """
     ks = _triple(kernel_size)
     if any(k % 2 == 0 for k in ks):
         raise ValueError(f"submanifold conv needs odd kernel sizes, got {ks}")
     half = tuple(k // 2 for k in ks)
     device = coords.device
-    n_sites = int(coords.shape[0])
     keys = _linear_keys(coords, spatial_shape, half)
-    sorted_keys, sorted_to_site = torch.sort(keys)
-    _, py, px = (int(s) + 2 * p for s, p in zip(spatial_shape, half))
+    pz, py, px = (int(s) + 2 * p for s, p in zip(spatial_shape, half))
+    n_cells = (int(coords[:, 0].max()) + 1 if coords.shape[0] else 1) * pz * py * px
     n_offsets = ks[0] * ks[1] * ks[2]
     centre = n_offsets // 2
-    site = torch.arange(n_sites, device=device)
-    per_offset_in: list[Tensor | None] = [None] * n_offsets
-    per_offset_out: list[Tensor | None] = [None] * n_offsets
-    for k in range(centre + 1, n_offsets):
+    upper = range(centre + 1, n_offsets)
+    deltas = []
+    for k in upper:
         dz, rem = divmod(k, ks[1] * ks[2])
         dy, dx = divmod(rem, ks[2])
-        delta = ((dz - half[0]) * py + (dy - half[1])) * px + (dx - half[2])
-        query = keys + delta
-        pos = torch.searchsorted(sorted_keys, query).clamp(max=max(n_sites - 1, 0))
-        found = sorted_keys[pos] == query
-        neighbour = sorted_to_site[pos[found]]
-        here = site[found]
-        per_offset_in[k], per_offset_out[k] = neighbour, here
-        mirror = n_offsets - 1 - k
-        per_offset_in[mirror], per_offset_out[mirror] = here, neighbour
-    empty = torch.zeros(0, dtype=torch.long, device=device)
-    ins = [t if t is not None else empty for t in per_offset_in]
-    outs = [t if t is not None else empty for t in per_offset_out]
-    sizes = [int(t.shape[0]) for t in ins]
+        deltas.append(((dz - half[0]) * py + (dy - half[1])) * px + (dx - half[2]))
+    queries = keys.unsqueeze(0) + torch.tensor(deltas, dtype=keys.dtype, device=device).unsqueeze(1)
+    neighbours = _find_sites(keys, queries.reshape(-1), n_cells).view(len(deltas), -1)
+    found = neighbours >= 0
+    upper_offset, here = found.nonzero(as_tuple=True)  # grouped by offset, sites ascending
+    there = neighbours[found]
+    counts = found.sum(1).tolist()
+    starts = [0]
+    for c in counts:
+        starts.append(starts[-1] + int(c))
+    # Offset k < centre is the mirror of K - 1 - k: its pairs are the mirror's with in/out swapped.
+    ins: list[Tensor] = []
+    outs: list[Tensor] = []
+    sizes: list[int] = []
+    for k in range(n_offsets):
+        if k == centre:
+            sizes.append(0)
+            continue
+        j = (n_offsets - 1 - k if k < centre else k) - centre - 1
+        seg_here, seg_there = here[starts[j] : starts[j + 1]], there[starts[j] : starts[j + 1]]
+        ins.append(seg_here if k < centre else seg_there)
+        outs.append(seg_there if k < centre else seg_here)
+        sizes.append(counts[j])
     bounds = [0]
-    for s in sizes:
-        bounds.append(bounds[-1] + s)
+    for size in sizes:
+        bounds.append(bounds[-1] + size)
+    empty = torch.zeros(0, dtype=torch.long, device=device)
     return KernelMap(
         in_coords=coords,
         out_coords=coords,
         out_shape=tuple(int(s) for s in spatial_shape),  # type: ignore[arg-type]
-        in_idx=torch.cat(ins),
-        out_idx=torch.cat(outs),
+        in_idx=torch.cat(ins) if ins else empty,
+        out_idx=torch.cat(outs) if outs else empty,
         bounds=tuple(bounds),
         identity_offset=centre,
         signature=("subm", ks),
@@ -257,13 +373,12 @@ def build_strided_map(
 
 
 def _gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
+    """The textbook loop in plain ops, one `mm` per offset: what MAC counters trace and count."""
     n_out = int(kmap.out_coords.shape[0])
     if kmap.identity_offset is not None:
         out = features @ weight[kmap.identity_offset]
     else:
         out = features.new_zeros((n_out, int(weight.shape[2])))
-    # One GEMM per offset on that offset's gathered rows, scattered straight into the output
-    # (measured faster than one gather + one concatenated scatter: no extra copy of all products).
     for k, (start, end) in enumerate(zip(kmap.bounds[:-1], kmap.bounds[1:])):
         if end > start:
             rows = features.index_select(0, kmap.in_idx[start:end])
@@ -271,20 +386,113 @@ def _gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap) -> T
     return out
 
 
-class _SparseConvFunction(torch.autograd.Function):
-    """The same gather-GEMM-scatter with a hand-written backward.
+class _Scratch:
+    """Reusable flat buffers for the per-offset gathered rows and the per-pair products.
 
-    Autograd through the plain loop allocates a zero (V, C_in) gradient per offset for every
-    `index_select` and sums them; here the input gradient is one buffer that every offset's
-    transposed GEMM scatters into (the transposed kernel map), and the weight gradient of offset
-    k is rows_k^T @ grad_out_k. Only the input features and the weights are saved.
+    A fresh multi-megabyte tensor per offset and layer is a fresh mmap whose first touch
+    page-faults (measured 3.4x slower than `index_select(out=)` into mapped memory). The buffers
+    live only inside one forward or backward call (results are new tensors), so one buffer per
+    slot, device and dtype serves every layer in turn.
     """
+
+    def __init__(self) -> None:
+        self._flat: dict[tuple[str, torch.device, torch.dtype], Tensor] = {}
+
+    def get(self, slot: str, rows: int, cols: int, like: Tensor) -> Tensor:
+        key = (slot, like.device, like.dtype)
+        flat = self._flat.get(key)
+        need = rows * cols
+        if flat is None or flat.numel() < need:
+            flat = torch.empty(need + need // 4 + 1, device=like.device, dtype=like.dtype)
+            self._flat[key] = flat
+        return flat[:need].view(rows, cols)
+
+
+_SCRATCH = _Scratch()
+
+
+def _offset_ranges(kmap: KernelMap) -> list[tuple[int, int, int]]:
+    """(offset, start, end) of every offset that has pairs (the identity offset has none)."""
+    return [(k, s, e) for k, (s, e) in enumerate(zip(kmap.bounds[:-1], kmap.bounds[1:])) if e > s]
+
+
+def _max_pairs(kmap: KernelMap) -> int:
+    return max((e - s for s, e in zip(kmap.bounds[:-1], kmap.bounds[1:])), default=0)
+
+
+def _fast_forward(features: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
+    """Per offset, gather its input rows into a cache-sized buffer and GEMM them straight into
+    that offset's block of a product buffer; then one atomic-free CSR reduction sums each output
+    site's products (no `index_add_`, whose per-call sort and row-wise adds dominated before)."""
+    n_pairs = int(kmap.in_idx.shape[0])
+    centre = kmap.identity_offset
+    c_in, c_out = int(weight.shape[1]), int(weight.shape[2])
+    if centre is not None:
+        out = features @ weight[centre]
+    else:
+        out = features.new_zeros((int(kmap.out_coords.shape[0]), c_out))
+    if n_pairs == 0:
+        return out
+    rows = _SCRATCH.get("rows", _max_pairs(kmap), c_in, features)
+    products = _SCRATCH.get("products", n_pairs, c_out, features)
+    for k, start, end in _offset_ranges(kmap):
+        block = rows[: end - start]
+        torch.index_select(features, 0, kmap.in_idx[start:end], out=block)
+        torch.mm(block, weight[k], out=products[start:end])
+    return torch.sparse.addmm(out, kmap.reduction("out", features.dtype), products)
+
+
+def _fast_backward(
+    features: Tensor, weight: Tensor, kmap: KernelMap, grad_out: Tensor, need_in: bool, need_w: bool
+) -> tuple[Tensor | None, Tensor | None]:
+    """One pass over the offsets: gather the offset's output gradients (and, for the weight
+    gradient, its input rows again: cheaper than keeping every layer's gathered rows), then
+    grad W_k = rows^T @ grad_k and the input-gradient products grad_k @ W_k^T, which the
+    transposed map (the CSR by input site) sums onto the input sites."""
+    n_pairs = int(kmap.in_idx.shape[0])
+    centre = kmap.identity_offset
+    c_in, c_out = int(weight.shape[1]), int(weight.shape[2])
+    grad_in = grad_w = None
+    if need_in:
+        grad_in = grad_out @ weight[centre].t() if centre is not None else features.new_zeros(features.shape)
+    if need_w:
+        grad_w = torch.zeros_like(weight)
+        if centre is not None:
+            torch.mm(features.t(), grad_out, out=grad_w[centre])
+    if n_pairs == 0 or not (need_in or need_w):
+        return grad_in, grad_w
+    widest = _max_pairs(kmap)
+    grad_rows = _SCRATCH.get("grad_rows", widest, c_out, features)
+    rows = _SCRATCH.get("rows", widest, c_in, features) if grad_w is not None else None
+    products = _SCRATCH.get("products", n_pairs, c_in, features) if grad_in is not None else None
+    for k, start, end in _offset_ranges(kmap):
+        g = grad_rows[: end - start]
+        torch.index_select(grad_out, 0, kmap.out_idx[start:end], out=g)
+        if grad_w is not None and rows is not None:
+            r = rows[: end - start]
+            torch.index_select(features, 0, kmap.in_idx[start:end], out=r)
+            torch.mm(r.t(), g, out=grad_w[k])
+        if products is not None:
+            torch.mm(g, weight[k].t(), out=products[start:end])
+    if grad_in is not None and products is not None:
+        grad_in = torch.sparse.addmm(grad_in, kmap.reduction("in", features.dtype), products)
+    return grad_in, grad_w
+
+
+def _counted() -> bool:
+    """True while a tracer (fvcore) or a dispatch mode (torch's FlopCounterMode) watches the ops:
+    then the plain loop runs, so the counters see exactly the per-offset `mm`s and no CSR product."""
+    return torch.jit.is_tracing() or _get_current_dispatch_mode() is not None
+
+
+class _SparseConvFunction(torch.autograd.Function):
+    """Gather-GEMM-reduce forward with a hand-written backward (only inputs and weights saved)."""
 
     @staticmethod
     def forward(ctx: torch.autograd.function.FunctionCtx, features: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
         ctx.save_for_backward(features, weight)
         ctx.kmap = kmap  # type: ignore[attr-defined]
-        return _gather_gemm_scatter(features, weight, kmap)
+        return _fast_forward(features, weight, kmap)
 
     @staticmethod
     @torch.autograd.function.once_differentiable
@@ -292,43 +500,25 @@ class _SparseConvFunction(torch.autograd.Function):
         ctx: torch.autograd.function.FunctionCtx, grad_out: Tensor
     ) -> tuple[Tensor | None, Tensor | None, None]:
         features, weight = ctx.saved_tensors  # type: ignore[attr-defined]
-        kmap: KernelMap = ctx.kmap  # type: ignore[attr-defined]
         need_in, need_w = ctx.needs_input_grad[0], ctx.needs_input_grad[1]  # type: ignore[attr-defined]
-        grad_out = grad_out.contiguous()
-        grad_in = grad_w = None
-        centre = kmap.identity_offset
-        if need_in:
-            if centre is not None:
-                grad_in = grad_out @ weight[centre].t()
-            else:
-                grad_in = features.new_zeros(features.shape)
-        if need_w:
-            grad_w = torch.zeros_like(weight)
-            if centre is not None:
-                grad_w[centre] = features.t() @ grad_out
-        for k, (start, end) in enumerate(zip(kmap.bounds[:-1], kmap.bounds[1:])):
-            if end == start:
-                continue
-            in_idx = kmap.in_idx[start:end]
-            grad_rows = grad_out.index_select(0, kmap.out_idx[start:end])
-            if grad_in is not None:
-                grad_in.index_add_(0, in_idx, grad_rows @ weight[k].t())
-            if grad_w is not None:
-                grad_w[k] = features.index_select(0, in_idx).t() @ grad_rows
+        grad_in, grad_w = _fast_backward(features, weight, ctx.kmap, grad_out.contiguous(), need_in, need_w)  # type: ignore[attr-defined]
         return grad_in, grad_w, None
 
 
 def gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
     """(V_out, C_out) = sum over offsets k of scatter(out_idx_k, features[in_idx_k] @ weight[k]).
 
-    Under autograd this runs as `_SparseConvFunction` (lean backward); when traced (fvcore) or
-    without gradients it runs the plain ops, so a tracer sees every `mm`.
+    Runs the fast path (`_fast_forward`, and `_SparseConvFunction`'s backward under autograd)
+    unless a MAC counter watches, when it runs the plain per-offset loop that the counter sees.
+    Both compute the same sums, in a different order (equal within float rounding).
     """
+    if _counted():
+        return _gather_gemm_scatter(features, weight, kmap)
     needs_grad = torch.is_grad_enabled() and (features.requires_grad or weight.requires_grad)
-    if needs_grad and not torch.jit.is_tracing():
+    if needs_grad:
         out: Tensor = _SparseConvFunction.apply(features, weight, kmap)
         return out
-    return _gather_gemm_scatter(features, weight, kmap)
+    return _fast_forward(features, weight, kmap)
 
 
 class _SparseConvBase(nn.Module):
