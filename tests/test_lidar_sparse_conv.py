@@ -282,3 +282,81 @@ def test_channel_mismatch_and_even_kernel_raise():
         SubMConv3d(4, 2)(x)
     with pytest.raises(ValueError, match="odd"):
         SubMConv3d(3, 2, 2)
+
+
+# --- the fast path (per-offset GEMMs into a product buffer, CSR reductions) -----------------------
+
+
+def _plain_reference(features, weight, kmap):
+    """Today's textbook loop (index_select / mm / index_add_) differentiated by autograd."""
+    from mjpbench.model.lidar.sparse_conv import _gather_gemm_scatter
+
+    return _gather_gemm_scatter(features, weight, kmap)
+
+
+@pytest.mark.parametrize("strided", [False, True])
+def test_fast_path_matches_the_plain_loop_in_float32_forward_and_backward(strided):
+    from mjpbench.model.lidar.sparse_conv import _SparseConvFunction
+
+    shape = (9, 20, 20)
+    x = random_sparse(900, 16, shape=shape, seed=4)
+    coords = x.coords
+    kmap = (
+        build_strided_map(coords, shape, (3, 3, 3), (2, 2, 2), (1, 1, 1))
+        if strided
+        else build_submanifold_map(coords, shape, 3)
+    )
+    gen = torch.Generator().manual_seed(9)
+    feats = x.features.float()
+    weight = torch.randn(27, 16, 24, generator=gen)
+    probe = torch.randn(int(kmap.out_coords.shape[0]), 24, generator=gen)
+
+    f1, w1 = feats.clone().requires_grad_(True), weight.clone().requires_grad_(True)
+    (_SparseConvFunction.apply(f1, w1, kmap) * probe).sum().backward()
+    f2, w2 = feats.clone().requires_grad_(True), weight.clone().requires_grad_(True)
+    reference = _plain_reference(f2, w2, kmap)
+    (reference * probe).sum().backward()
+
+    with torch.no_grad():
+        fast = _SparseConvFunction.apply(feats, weight, kmap)
+    torch.testing.assert_close(fast, reference.detach(), rtol=1e-5, atol=1e-5)
+    for got, want in ((f1.grad, f2.grad), (w1.grad, w2.grad)):
+        assert float((got - want).abs().max() / want.abs().max()) < 1e-5
+
+
+def test_dense_lookup_and_binary_search_build_the_same_map(monkeypatch):
+    import mjpbench.model.lidar.sparse_conv as sc
+
+    coords = random_sites(150, shape=(6, 9, 11), seed=3)
+    dense = build_submanifold_map(coords, (6, 9, 11), 3)
+    monkeypatch.setattr(sc, "DENSE_LOOKUP_MAX_CELLS", 0)
+    searched = build_submanifold_map(coords, (6, 9, 11), 3)
+    assert dense.bounds == searched.bounds
+    assert torch.equal(dense.in_idx, searched.in_idx) and torch.equal(dense.out_idx, searched.out_idx)
+
+
+def test_dense_lookup_table_is_left_empty_after_a_build():
+    import mjpbench.model.lidar.sparse_conv as sc
+
+    build_submanifold_map(random_sites(80, seed=6), SHAPE, 3)
+    for table in sc._DENSE_LOOKUP._tables.values():
+        assert bool((table == -1).all())
+
+
+@pytest.mark.parametrize("side", ["out", "in"])
+def test_reductions_sum_each_pair_onto_its_site(side):
+    coords = random_sites(70, seed=7)
+    for kmap in (build_submanifold_map(coords, SHAPE, 3), build_strided_map(coords, SHAPE, (3, 3, 3), (2, 2, 2), (1, 1, 1))):
+        sites = kmap.out_idx if side == "out" else kmap.in_idx
+        n_sites = int((kmap.out_coords if side == "out" else kmap.in_coords).shape[0])
+        expected = torch.zeros(n_sites, int(sites.shape[0]), dtype=torch.float64)
+        expected[sites, torch.arange(int(sites.shape[0]))] = 1.0
+        got = kmap.reduction(side, torch.float64).to_dense()
+        assert torch.equal(got, expected)
+        # rows list their pairs in increasing offset (the summation order is fixed)
+        csr = kmap.reduction(side, torch.float64)
+        crow, col = csr.crow_indices().tolist(), csr.col_indices().tolist()
+        offset_of = torch.bucketize(torch.tensor(col), torch.tensor(kmap.bounds[1:]), right=True).tolist()
+        for r in range(n_sites):
+            row_offsets = offset_of[crow[r] : crow[r + 1]]
+            assert row_offsets == sorted(row_offsets)

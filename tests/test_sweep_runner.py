@@ -2,6 +2,7 @@
 rows, resume after an interruption, failed runs recorded, CLI exit codes and messages."""
 
 import json
+import re
 
 import pytest
 import torch
@@ -13,7 +14,8 @@ from mjpbench.methods.registry import PrunedModel
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.store import load_rows, row_path
 from mjpbench.sweep.runner import SweepEvent, parse_shard, run_sweep
-from mjpbench.sweep.spec import parse_spec
+from mjpbench.sweep.spec import load_spec, parse_spec
+from mjpbench.train.trainer import StageEvent
 
 runner = CliRunner()
 TINY_BUDGET = {"iters": [1, 1, 1, 1], "train_samples": 1, "val_samples": 1}
@@ -32,6 +34,20 @@ class UntrainedMJP:
         return PrunedModel(model, ctx.ratio, "off" if ctx.ratio == 0 else "hard", ctx.selection)
 
 
+class Chatty(UntrainedMJP):
+    """The stand-in, reporting a two-iteration stage through the run's training callback."""
+
+    name = "chatty"
+
+    def build(self, ctx):
+        report = ctx.on_event or (lambda _e: None)
+        report(StageEvent("start", 4, 0, 2))
+        for step in (1, 2):
+            report(StageEvent("step", 4, step, 2, {"task": 1.5}, 1e-3, 2.0))
+        report(StageEvent("done", 4))
+        return super().build(ctx)
+
+
 class Broken:
     name = "broken"
     summary = "always fails"
@@ -45,6 +61,7 @@ class Broken:
 def stand_in_methods(monkeypatch):
     monkeypatch.setitem(registry.METHODS, "untrained", UntrainedMJP())
     monkeypatch.setitem(registry.METHODS, "broken", Broken())
+    monkeypatch.setitem(registry.METHODS, "chatty", Chatty())
 
 
 def _spec(methods=("untrained",), ratios=(0.0, 0.5)):
@@ -175,11 +192,79 @@ def test_parallel_jobs_train_the_shared_anchor_once(tmp_path):
     """--jobs 2 with the real MJP method on a toy budget: the anchor wave runs first, then the rest."""
     spec = parse_spec({"name": "j", "preset": "tiny", "methods": ["mjp"], "ratios": [0.0, 0.5],
                        "budget": TINY_BUDGET, "measure": {"samples": 1, "repeats": 1}}, "j.toml")
-    summary = run_sweep(spec, tmp_path / "store", tmp_path / "work", jobs=2)
+    events: list[SweepEvent] = []
+    training: list[StageEvent] = []
+    summary = run_sweep(spec, tmp_path / "store", tmp_path / "work", jobs=2, on_event=events.append,
+                        on_train_event=training.append)
     assert (summary.done, summary.failed) == (2, 0), [r.get("error") for r in summary.rows]
+    # The workers' progress reaches this process: each run starts before its row, and its
+    # training events come back tagged with its run id.
+    ids = [k.run_id for k in spec.runs()]
+    for run_id in ids:
+        kinds = [e.kind for e in events if e.run_id == run_id]
+        assert kinds == ["start", "done"], (run_id, kinds)
+    anchor_run, pruned_run = ids  # ratios 0.0 (the anchor alone) and 0.5
+
+    def stages(run_id, kind):
+        return sorted(e.stage for e in training if e.run == run_id and e.kind == kind)
+
+    assert stages(anchor_run, "done") == [1] and stages(pruned_run, "done") == [2, 3, 4]
+    assert stages(pruned_run, "skip") == [1]  # trained once, by the first wave
+    assert stages(anchor_run, "step") and stages(pruned_run, "step")
     anchors = list((tmp_path / "work" / "anchors").glob("*/stage1.pt"))
     assert len(anchors) == 1
     from mjpbench.report.outputs import report_outputs
 
     table = report_outputs(load_rows(tmp_path / "store"), "store").files["tables.md"].decode()
     assert "GFLOPs (MACs)" in table and "Anchor" in table
+
+
+def _chatty_spec(tmp_path):
+    spec = tmp_path / "grid.toml"
+    spec.write_text('name = "g"\npreset = "tiny"\nmethods = ["chatty"]\nratios = [0.0, 0.5]\n'
+                    '[budget]\niters = [1, 1, 1, 1]\ntrain_samples = 1\nval_samples = 1\n[measure]\nsamples = 1\nrepeats = 1\n')
+    return spec
+
+
+def _log_texts(stderr: str) -> list[str]:
+    """The text of each timestamped progress line ("14:02:13 [0:00:00] text")."""
+    return [m.group(1) for m in re.finditer(r"^\d\d:\d\d:\d\d \[\d+:\d\d:\d\d\] (.*)$", stderr, re.M)]
+
+
+def test_a_sweep_through_a_pipe_prints_points_stages_and_rows(tmp_path):
+    """CliRunner's streams are not terminals: a sweep logs plain lines, and its table keeps its headers."""
+    spec = _chatty_spec(tmp_path)
+    args = ["run", str(spec), "--store", str(tmp_path / "store"), "--work", str(tmp_path / "w")]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    first, second = (k.run_id for k in load_spec(spec).runs())
+    texts = _log_texts(result.stderr)
+    assert texts[0] == "sweep g started: 2 points, jobs 1"
+    assert texts[1] == f"point 1/2 started: {first}"
+    assert texts[2] == "point 1/2 stage 4 started: 2 iterations"
+    assert re.fullmatch(r"point 1/2 stage 4 1/2 task=1\.5 lr=1\.00e-03 2\.00 it/s, stage time \S+, ETA 0:00:00", texts[3])
+    assert re.fullmatch(r"point 1/2 stage 4 2/2 task=1\.5 .*", texts[4])
+    assert texts[5].startswith("point 1/2 stage 4 done in ")
+    assert re.fullmatch(rf"point 1/2 row written \(ok\) in \d+:\d\d:\d\d: {first}; 1 left, ETA \d+:\d\d:\d\d", texts[6])
+    assert texts[7] == f"point 2/2 started: {second}"
+    assert re.fullmatch(rf"point 2/2 row written \(ok\) in \S+: {second}; 0 left", texts[-2])
+    assert re.fullmatch(r"sweep g finished in \S+: 2 run, 0 already done, 0 failed", texts[-1])
+    # The summary table is printed wide: every header whole, on one line.
+    header = next(line for line in result.stdout.splitlines() if "method" in line)
+    for word in ("task", "method", "ratio", "views", "knob", "status", "GFLOPs (MACs)", "latency ms", "mAP / mIoU",
+                 "drop vox/tok"):
+        assert word in header, header
+    assert "…" not in result.stdout
+
+    again = runner.invoke(app, args)
+    assert again.exit_code == 0, again.output
+    assert _log_texts(again.stderr)[1:3] == [f"point 1/2 already done: {first}", f"point 2/2 already done: {second}"]
+
+
+def test_a_failed_point_logs_its_error(tmp_path):
+    spec = tmp_path / "grid.toml"
+    spec.write_text('name = "g"\npreset = "tiny"\nmethods = ["broken"]\nratios = [0.5]\n')
+    result = runner.invoke(app, ["run", str(spec), "--store", str(tmp_path / "s"), "--work", str(tmp_path / "w")])
+    assert result.exit_code == 1
+    assert any(re.fullmatch(r"point 1/1 row written \(failed\) in \S+: .*broken.* \(RuntimeError: out of cheese\); 0 left", t)
+               for t in _log_texts(result.stderr)), result.stderr

@@ -2,6 +2,7 @@
 
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -154,3 +155,22 @@ def test_soft_scores_option_names_its_own_run_and_keeps_old_keys():
     assert build_model(std).standardize_soft_scores and not build_model(raw).standardize_soft_scores
     with pytest.raises(InputError, match="soft_scores"):
         TrainSpec(TINY, soft_scores="cooked")
+
+
+def test_train_command_through_a_pipe_prints_plain_progress_lines(tmp_path):
+    """CliRunner's streams are not terminals: progress comes as timestamped lines on stderr."""
+    args = ["train", "--preset", "tiny", "--task", "det", "--ratio", "0.5", "--iters", "1,1,1,1",
+            "--out", str(tmp_path / "run"), "--anchors", str(tmp_path / "anchors"), "--cache", str(tmp_path / "cache"),
+            "--stop-after", "2"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    lines = result.stderr.splitlines()
+    stamped = [line for line in lines if re.match(r"\d\d:\d\d:\d\d \[\d+:\d\d:\d\d\] ", line)]
+    texts = [line.split("] ", 1)[1] for line in stamped]
+    assert texts[0].startswith("train det preset tiny r=0.5 views=1 seed=0: stages 1..2")
+    assert "stage 1 started: 1 iterations" in texts and "stage 2 started: 1 iterations" in texts
+    assert any(re.match(r"stage 1 1/1 total=\S+ task=\S+ lr=\S+ [\d.]+ it/s, stage time \d+:\d\d:\d\d, ETA 0:00:00$", t) for t in texts)
+    assert any(t.startswith("stage 1 eval at step 1: val mAP ") for t in texts)
+    assert any(t.startswith("stage 2 done in ") for t in texts)
+    assert texts[-1].startswith("train finished in ") and "stages run [1, 2]" in texts[-1]
+    assert "stages run [1, 2], skipped []" in result.stdout  # the summary still goes to stdout

@@ -7,10 +7,10 @@ import math
 from pathlib import Path
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from mjpbench.cli import app
+from mjpbench.cli.progress import output_console, print_table
 from mjpbench.errors import InputError
 from mjpbench.metrics import evaluate_detection
 from mjpbench.metrics.detection.boxes import DetectionBoxes
@@ -45,12 +45,12 @@ def det_cli(
     if as_json:
         typer.echo(json.dumps(json_ready(result)))
         return
-    console = Console()
+    console = output_console(highlight=True)
     summary = Table(title="nuScenes detection", caption="config detection_cvpr_2019; no bike-rack filter")
     for key in ("mAP", "NDS", *("m" + TP_METRIC_SHORT[m] for m in TP_METRICS)):
         summary.add_column(key, justify="right")
     summary.add_row(*(_fmt(result[k]) for k in ("mAP", "NDS", *("m" + TP_METRIC_SHORT[m] for m in TP_METRICS))))
-    console.print(summary)
+    print_table(console, summary)
     units = ", ".join(f"{k} in {v}" for k, v in _UNITS.items())
     per_class = Table(title="per class", caption=units)
     per_class.add_column("class", no_wrap=True)
@@ -59,7 +59,7 @@ def det_cli(
         per_class.add_column(TP_METRIC_SHORT[metric], justify="right")
     for name, row in result["per_class"].items():
         per_class.add_row(name, _fmt(row["AP"]), *(_fmt(row[TP_METRIC_SHORT[m]]) for m in TP_METRICS))
-    console.print(per_class)
+    print_table(console, per_class)
 
 
 @eval_app.command("seg")
@@ -78,7 +78,7 @@ def seg_cli(
     for name, value in result["per_class_IoU"].items():
         table.add_row(name, _fmt(value))
     table.add_row("[bold]mIoU[/bold]", f"[bold]{_fmt(result['mIoU'])}[/bold]")
-    Console().print(table)
+    print_table(output_console(highlight=True), table)
 
 
 @eval_app.command("gt")

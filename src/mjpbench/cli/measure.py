@@ -10,12 +10,13 @@ from rich.console import Console
 from rich.table import Table
 
 from mjpbench.cli import app
+from mjpbench.cli.progress import output_console, print_table
 from mjpbench.measure.flops import MODULE_NAMES
 
 
 def _console() -> Console:
-    # Created per call so CliRunner's redirected stdout is the one written to.
-    return Console(highlight=False, soft_wrap=True)
+    # Created per call so CliRunner's redirected stdout is the one written to (wide when not a terminal).
+    return output_console(soft_wrap=True)
 
 
 @app.command("measure")
@@ -79,7 +80,7 @@ def measure_cli(
     if lat is not None:
         total += [f"{lat.median_ms:.1f}", f"{lat.p90_ms:.1f}"]
     table.add_row(*total, style="bold")
-    console.print(table)
+    print_table(console, table)
     unsupported = result.flops.unsupported_ops
     console.print("uncounted ops: " + (", ".join(f"{k} x{v}" for k, v in sorted(unsupported.items())) if unsupported else "none"))
     d = result.drop

@@ -10,12 +10,13 @@ from rich.console import Console
 from rich.table import Table
 
 from mjpbench.cli import app
+from mjpbench.cli.progress import output_console, print_table
 from mjpbench.errors import InputError
 
 
 def _console() -> Console:
-    # Created per call so CliRunner's redirected stdout is the one written to.
-    return Console(highlight=False, soft_wrap=True)
+    # Created per call so CliRunner's redirected stdout is the one written to (wide when not a terminal).
+    return output_console(soft_wrap=True)
 
 
 def _check_out(out: Path) -> None:
@@ -67,7 +68,7 @@ def report_cli(
         summary.add_row(t.title, str(len(t.rows)))
     if report.failed is not None:
         summary.add_row("[red]Failed runs[/red]", str(len(report.failed.rows)))
-    console.print(summary)
+    print_table(console, summary)
     for note in result.notes:
         console.print(f"[yellow]note[/yellow]: {note}")
     console.print(f"wrote {len(result.files)} files to {out}: {', '.join(result.files)}")

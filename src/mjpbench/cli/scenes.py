@@ -10,10 +10,11 @@ from pathlib import Path
 import numpy as np
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from mjpbench.cli import app
+from mjpbench.cli.progress import Reporter, output_console, print_table
 from mjpbench.errors import InputError
 
 scenes_app = typer.Typer(help="Make, inspect and picture scenes (synthetic or nuScenes dataroots).", no_args_is_help=True)
@@ -21,8 +22,9 @@ app.add_typer(scenes_app, name="scenes")
 
 
 def _console() -> Console:
-    # Created per call so CliRunner's redirected stdout is the one written to.
-    return Console(highlight=False, soft_wrap=True)
+    # Created per call so CliRunner's redirected stdout is the one written to; wide when not a
+    # terminal, so tables keep their headers whole in logs.
+    return output_console(soft_wrap=True)
 
 
 def _counts_table(title: str, counts: dict[str, int], key: str = "class") -> Table:
@@ -55,25 +57,25 @@ def make(
 
     classes: Counter[str] = Counter()
     points: list[int] = []
-    progress = Progress(
-        TextColumn("generating"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-        console=Console(stderr=True), transient=True,
-    )  # fmt: skip
+    # A bar on a terminal; plain lines in a log (`mjpbench.cli.progress`).
+    reporter = Reporter(Console(stderr=True), TextColumn("generating"), BarColumn(), MofNCompleteColumn(),
+                        TimeElapsedColumn(), transient=True)
 
-    def produce(task: int) -> Iterator:
+    def produce() -> Iterator:
+        advance = reporter.count("generating", count)  # here: once the writer has checked OUT
         for index in range(count):
             sample = generate_sample(chosen, seed, index)
             classes.update(sample.boxes.names)
             points.append(len(sample.points))
             yield sample
-            progress.advance(task)  # after the writer has stored the sample
+            advance()  # after the writer has stored the sample
 
-    with progress:
-        written = write_dataroot(produce(progress.add_task("generating", total=count)), out, overwrite=overwrite)
+    with reporter:
+        written = write_dataroot(produce(), out, overwrite=overwrite)
     console = _console()
     console.print(f"wrote {written} samples to {out}  (preset {chosen.name}, seed {seed}, version v1.0-synthetic)")
     console.print(f"points per sample: mean {np.mean(points):,.0f}, min {min(points):,}, max {max(points):,}")
-    console.print(_counts_table("boxes per class", dict(sorted(classes.items()))))
+    print_table(console, _counts_table("boxes per class", dict(sorted(classes.items()))))
 
 
 @scenes_app.command("show")
@@ -149,8 +151,8 @@ def info(
         record = db.tables["sample"][token]
         scene = db.tables["scene"].get(record.get("scene_token", ""), {}).get("name", "")
         samples.add_row(str(i), token, scene, str(len(db.annotations.get(token, []))))
-    console.print(samples)
+    print_table(console, samples)
     if len(tokens) < len(db):
         console.print(f"... {len(db) - len(tokens)} more (use --limit 0 to list all)")
-    console.print(_counts_table("boxes per detection class", class_counts(db)))
-    console.print(_counts_table("boxes per category", category_counts(db), key="category"))
+    print_table(console, _counts_table("boxes per detection class", class_counts(db)))
+    print_table(console, _counts_table("boxes per category", category_counts(db), key="category"))

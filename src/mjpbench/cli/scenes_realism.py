@@ -10,9 +10,9 @@ from __future__ import annotations
 from pathlib import Path
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
+from mjpbench.cli.progress import output_console, print_table
 from mjpbench.cli.scenes import scenes_app
 from mjpbench.errors import InputError
 
@@ -70,8 +70,8 @@ def realism(
         within = "-" if row["within"] is None else ("yes" if row["within"] else "no")
         ratio = "-" if row["ratio"] != row["ratio"] else f"{row['ratio']:.2f}"
         table.add_row(row["metric"], _format(row["metric"], row["synthetic"]), _format(row["metric"], row["real"]), ratio, within)
-    console = Console(highlight=False, soft_wrap=True)
-    console.print(table)
+    console = output_console(soft_wrap=True)
+    print_table(console, table)
     console.print(f"real sample: {real}")
     console.print(
         f"generation speed: {speed['samples_per_s']:.2f} samples/s (wall clock), "

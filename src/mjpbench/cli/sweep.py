@@ -7,10 +7,11 @@ from pathlib import Path
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from mjpbench.cli import app
+from mjpbench.cli.progress import Reporter, output_console, print_table
 from mjpbench.errors import InputError
 
 sweep_app = typer.Typer(help="Ablation sweeps over the pruning ratio or the predictor's views.", no_args_is_help=True)
@@ -64,7 +65,8 @@ def _spec(name: str, quick: bool, **fields):
 
 def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, quick: bool = False,
             matched: bool = False, knobs: tuple[float, ...] = ()) -> None:
-    """Run a sweep with progress on stderr and a summary table on stdout.
+    """Run a sweep with progress on stderr (bars on a terminal, plain lines otherwise; see
+    `mjpbench.cli.progress`) and a summary table on stdout.
 
     `matched`: MJP first, then the other methods at MJP's GFLOPs; `knobs`: the other methods at
     each of these settings instead (accuracy-vs-GFLOPs curves); see `mjpbench.methods.matched`."""
@@ -72,30 +74,13 @@ def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, 
 
     store = store or (QUICK_STORE if quick else DEFAULT_STORE)
     shard_t = parse_shard(shard)
-    err = Console(stderr=True)
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  TextColumn("{task.fields[info]}"), console=err) as progress:
-        grid = progress.add_task(f"sweep {spec.name}", total=len(spec.runs()[shard_t[0]:: shard_t[1]]), info="")
-        stage_bar: dict[str, int] = {}
-
-        def on_event(event) -> None:
-            if event.kind in ("skip", "done", "failed"):
-                progress.advance(grid)
-            if event.kind == "start":
-                progress.update(grid, info=event.run_id)
-            elif event.kind == "failed":
-                progress.console.print(f"[red]failed[/red] {event.run_id}: {event.row.get('error')}")
-
-        def on_train(event) -> None:
-            if event.kind == "start":
-                for t in stage_bar.values():
-                    progress.remove_task(t)
-                stage_bar.clear()
-                stage_bar["bar"] = progress.add_task(f"  stage {event.stage}", total=event.total, info="")
-            elif event.kind == "step" and "bar" in stage_bar:
-                terms = " ".join(f"{k}={v:.3g}" for k, v in event.losses.items())
-                progress.update(stage_bar["bar"], completed=event.step, info=f"{terms} {event.its_per_s:.2f} it/s")
-
+    keys = spec.runs()[shard_t[0]:: shard_t[1]]
+    points = sum(len(knobs) if knobs and k.method != "mjp" else 1 for k in keys)
+    reporter = Reporter(Console(stderr=True), TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                        TimeElapsedColumn(), TextColumn("{task.fields[info]}"), stage_bars="current")
+    with reporter:
+        reporter.sweep_begin(spec.name, points, jobs)
+        on_event, on_train = reporter.sweep_event, reporter.stage_event
         if knobs:
             from mjpbench.methods.matched import run_knob_curves
 
@@ -105,8 +90,8 @@ def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, 
 
             summary = run_matched(spec, store, work, on_event=on_event, on_train_event=on_train)
         else:
-            summary = run_sweep(spec, store, work, jobs=jobs, shard=shard_t, on_event=on_event,
-                                on_train_event=on_train if jobs == 1 else None)
+            summary = run_sweep(spec, store, work, jobs=jobs, shard=shard_t, on_event=on_event, on_train_event=on_train)
+        reporter.sweep_end(spec.name, summary)
     _print_summary(spec, store, summary, matched, knobs)
     if summary.failed:
         raise typer.Exit(1)
@@ -115,7 +100,7 @@ def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, 
 def _print_summary(spec, store: Path, summary, matched: bool = False, knobs: tuple[float, ...] = ()) -> None:
     from mjpbench.store import load_rows
 
-    console = Console(highlight=False)
+    console = output_console()
     frame = load_rows(store)
     ids = {k.run_id for k in spec.runs()}
     if matched:
@@ -137,7 +122,7 @@ def _print_summary(spec, store: Path, summary, matched: bool = False, knobs: tup
             _fmt(r.get("gflops"), ".2f"), _fmt(r.get("latency_ms_median"), ".1f"), _fmt(metric, ".4f"),
             f"{_fmt(r.get('ratio_realized_voxels'), '.2f')}/{_fmt(r.get('ratio_realized_tokens'), '.2f')}",
         )
-    console.print(table)
+    print_table(console, table)
     console.print(f"rows in {store}")
 
 
@@ -260,7 +245,7 @@ def list_methods() -> None:
     table.add_column("what it does")
     for m in METHODS.values():
         table.add_row(m.name, m.kind, m.summary)
-    Console(highlight=False).print(table)
+    print_table(output_console(), table)
 
 
 app.add_typer(results_app, name="results")
@@ -285,4 +270,4 @@ def results_list(store: Path = typer.Option(DEFAULT_STORE, "--store", help="Resu
 
     frame = load_rows(store)
     cols = [c for c in ("run_id", "status", "gflops", "metric.mAP", "metric.mIoU", "error") if c in frame.columns]
-    Console(highlight=False).print(frame[cols].to_string(index=False) if not frame.empty else f"{store}: no rows")
+    output_console().print(frame[cols].to_string(index=False) if not frame.empty else f"{store}: no rows")

@@ -7,13 +7,15 @@ Runs in one process, or data-parallel under torchrun:
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from mjpbench.cli import app
+from mjpbench.cli.progress import Reporter, hms, output_console
 from mjpbench.errors import InputError
 
 DEFAULT_ANCHORS = Path("runs/anchors")
@@ -48,16 +50,16 @@ def open_datasets(preset, seed: int, data: Path | None, val_data: Path | None, c
     return train, val
 
 
-def warm(datasets, console: Console, show: bool) -> None:
+def warm(datasets, console: Console, show: bool, since: float | None = None) -> None:
     """Render (and cache) every sample once up front, so training steps time the model only."""
     total = sum(len(d) for d in datasets)
-    with Progress(TextColumn("scenes"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=console, transient=True, disable=not show) as progress:
-        task = progress.add_task("scenes", total=total)
+    with Reporter(console, TextColumn("scenes"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  show=show, transient=True, since=since) as reporter:
+        advance = reporter.count("scenes", total)
         for d in datasets:
             for i in range(len(d)):
                 d[i]
-                progress.advance(task)
+                advance()
 
 
 @app.command("train")
@@ -96,38 +98,27 @@ def train(
         raise InputError(f"--stop-after: must be 1..4, got {stop_after}")
     spec = TrainSpec(preset=chosen, task=task, ratio=ratio, views=views, seed=seed, selection=selection,
                      soft_scores=soft_scores)
+    started = time.monotonic()
     dist = init_distributed()
     device = device_for(dist)
     console = Console(stderr=True)
     show = dist.is_main and not json_out
-    train_set, val_set = open_datasets(chosen, seed, data, val_data, cache)
-    if dist.is_main:
-        warm((train_set, val_set), console, show)
-    torch.manual_seed(seed)
-
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[info]}"),
                TimeElapsedColumn(), TimeRemainingColumn())
-    with Progress(*columns, console=console, disable=not show) as progress:
-        bars: dict[int, int] = {}
+    # On a terminal, a bar per stage; in a log (file, pipe, CI), plain lines (`mjpbench.cli.progress`).
+    reporter = Reporter(console, *columns, show=show, since=started)
+    reporter.log(f"train {task} preset {chosen.name} r={ratio} views={views} seed={seed}: stages 1..{stop_after}, "
+                 f"iterations {','.join(map(str, chosen.train.stage_iters))}, run folder {out}")
+    train_set, val_set = open_datasets(chosen, seed, data, val_data, cache)
+    if dist.is_main:
+        warm((train_set, val_set), console, show, since=started)
+    torch.manual_seed(seed)
 
-        def on_event(event) -> None:
-            if event.kind == "start":
-                bars[event.stage] = progress.add_task(f"stage {event.stage}", total=event.total, info="")
-            elif event.kind == "step":
-                terms = " ".join(f"{k}={v:.4g}" for k, v in event.losses.items())
-                info = f"{terms} lr={event.lr:.2e} {event.its_per_s:.2f} it/s"
-                progress.update(bars[event.stage], completed=event.step, info=info)
-                if show and not console.is_terminal:
-                    # Logs (files, CI) get plain lines: a progress bar only renders on a terminal.
-                    progress.console.print(f"stage {event.stage} {event.step}/{event.total} {info}")
-            elif event.kind == "eval" and show:
-                key = "mAP" if "mAP" in event.metrics else "mIoU"
-                progress.console.print(f"stage 1 step {event.step}: val {key} = {event.metrics[key]:.4f}")
-            elif event.kind == "skip" and show:
-                progress.console.print(f"stage {event.stage}: finished earlier, loaded its checkpoint")
-
-        result = train_mjp(spec, out, anchors, train_set, val_set, on_event=on_event, dist=dist,
+    with reporter:
+        result = train_mjp(spec, out, anchors, train_set, val_set, on_event=reporter.stage_event, dist=dist,
                            device=device, stop_after=stop_after)
+        reporter.log(f"train finished in {hms(result.seconds)}: stages run {result.stages_run}, "
+                     f"skipped {result.stages_skipped}")
 
     summary = {
         "run_dir": str(result.run_dir),
@@ -149,7 +140,7 @@ def train(
     if json_out:
         typer.echo(json.dumps(json_ready(summary)))
         return
-    stdout = Console(highlight=False)
+    stdout = output_console()
     key = "mAP" if task == "det" else "mIoU"
     if result.anchor_eval is not None:
         stdout.print(f"anchor (stage 1, r=0): val {key} = {result.anchor_eval[key]:.4f}")

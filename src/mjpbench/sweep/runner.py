@@ -4,20 +4,22 @@ Resumable: runs whose row says "ok" are skipped, so a killed sweep rerun loses n
 repeats nothing; checkpoints are reused (the stage-1 anchor once per task, preset and seed). A
 failing run is recorded as a row with status "failed" and its error, and the sweep goes on.
 `jobs` > 1 runs points in parallel processes on one machine (anchors first, since runs share
-them); `shard` = (i, n) takes every n-th run from the i-th, so machines can split a grid into
-stores of their own that `merge_stores` joins.
+them), and their workers' "start" and training events come back to the caller's callbacks;
+`shard` = (i, n) takes every n-th run from the i-th, so machines can split a grid into stores of
+their own that `merge_stores` joins.
 """
 
 from __future__ import annotations
 
 import datetime as _dt
 import os
+import queue
 import subprocess
 import time
 import traceback
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field, replace
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -28,6 +30,8 @@ from mjpbench import store as result_store
 from mjpbench.errors import InputError
 from mjpbench.store import RunKey
 from mjpbench.sweep.spec import SweepSpec
+
+REPORT_POLL_S = 0.5  # how often a parallel sweep passes its workers' progress on
 
 
 @dataclass
@@ -175,11 +179,29 @@ def failed_row(key: RunKey, spec: SweepSpec, error: BaseException) -> dict[str, 
             "finished_at": _now()}
 
 
-def _run_and_store(spec: SweepSpec, key: RunKey, store: Path, work: Path, threads: int | None) -> dict[str, Any]:
+# A worker process's channel back to the sweep (set by `_init_worker`): ("start", run_id, None)
+# when a run begins there, ("train", run_id, StageEvent) for its training progress.
+_REPORTS: Any = None
+
+
+def _init_worker(reports: Any) -> None:
+    global _REPORTS
+    _REPORTS = reports
+
+
+def _run_and_store(spec: SweepSpec, key: RunKey, store: Path, work: Path, threads: int | None,
+                   report_training: bool = False) -> dict[str, Any]:
     if threads:
         torch.set_num_threads(threads)
+    reports = _REPORTS
+    on_train_event = None
+    if reports is not None:
+        reports.put(("start", key.run_id, None))
+        if report_training:
+            def on_train_event(event: Any) -> None:
+                reports.put(("train", key.run_id, replace(event, run=key.run_id)))
     try:
-        row = execute_run(spec, key, work)
+        row = execute_run(spec, key, work, on_train_event)
     except Exception as err:  # noqa: BLE001 - a failed run is a row, and the sweep goes on
         row = failed_row(key, spec, err)
     result_store.write_row(store, row)
@@ -232,13 +254,42 @@ def run_sweep(
             seen.add((k.task, k.seed))
             first_wave.append(k)
     second_wave = [k for k in todo if k not in first_wave]
+    # A run's "start" event is sent when a worker begins it, and its training events (tagged with
+    # the run id) come back through a queue; all callbacks run here, in this thread.
     threads = max(1, (os.cpu_count() or 1) // jobs)
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+    context = get_context("spawn")
+    reports = context.Queue()
+    started: set[str] = set()
+
+    def start(run_id: str) -> None:
+        if run_id not in started:
+            started.add(run_id)
+            on_event(SweepEvent("start", run_id, index_of[run_id], len(keys)))
+
+    def drain() -> None:
+        while True:
+            try:
+                kind, run_id, event = reports.get_nowait()
+            except queue.Empty:
+                return
+            if kind == "start":
+                start(run_id)
+            elif on_train_event is not None:
+                on_train_event(event)
+
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_init_worker,
+                             initargs=(reports,)) as pool:
         for wave in (first_wave, second_wave):
-            futures = {}
-            for k in wave:
-                on_event(SweepEvent("start", k.run_id, index_of[k.run_id], len(keys)))
-                futures[pool.submit(_run_and_store, spec, k, store, work, threads)] = k
-            for fut in as_completed(futures):
-                record(fut.result(), index_of[futures[fut].run_id])
+            futures = {pool.submit(_run_and_store, spec, k, store, work, threads, on_train_event is not None): k
+                       for k in wave}
+            pending = set(futures)
+            while pending:
+                finished, pending = wait(pending, timeout=REPORT_POLL_S, return_when=FIRST_COMPLETED)
+                drain()
+                for fut in finished:
+                    run_id = futures[fut].run_id
+                    start(run_id)  # in case its message is still in flight
+                    record(fut.result(), index_of[run_id])
+    drain()
+    reports.close()
     return summary

@@ -86,7 +86,10 @@ class TrainSpec:
 
 @dataclass
 class StageEvent:
-    """Progress: kind is "start", "step", "eval", "done" or "skip" (stage already finished)."""
+    """Progress: kind is "start", "step", "eval", "done" or "skip" (stage already finished).
+
+    `run`: which run the event belongs to, where one caller watches several at once (the sweep
+    runner's worker processes set it to the run id); empty otherwise."""
 
     kind: str
     stage: int
@@ -96,6 +99,7 @@ class StageEvent:
     lr: float = 0.0
     its_per_s: float = 0.0
     metrics: dict[str, Any] | None = None
+    run: str = ""
 
 
 @dataclass

@@ -29,6 +29,7 @@ BatchNorm's training statistics are weighted by site weight.
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 
@@ -105,11 +106,14 @@ class KernelMap:
             return cached
         if side == "in" and self.identity_offset is not None:
             by_out = self.reduction("out", dtype)
-            mirror = _mirror_positions(self.bounds).to(by_out.col_indices().device)
-            cached = torch.sparse_csr_tensor(
-                by_out.crow_indices(), mirror[by_out.col_indices()], by_out.values(), size=by_out.shape,
-                check_invariants=False,
-            )
+            crow, cols = by_out.crow_indices(), by_out.col_indices()
+            mirror = _mirror_positions(self.bounds).to(device=cols.device, dtype=cols.dtype)
+            # Mirroring turns a row's increasing offsets into decreasing ones: reverse each row so
+            # that columns stay sorted within rows (CSR's invariant, and a fixed summation order).
+            row_start, row_end = crow[:-1].long(), crow[1:].long()
+            row = torch.repeat_interleave(torch.arange(int(row_start.shape[0]), device=crow.device), row_end - row_start)
+            source = row_start[row] + row_end[row] - 1 - torch.arange(int(cols.shape[0]), device=crow.device)
+            cached = _csr(crow, mirror[cols.long()[source].long()], by_out.values(), tuple(by_out.shape))
         else:
             sites = self.out_coords if side == "out" else self.in_coords
             cached = _site_reduction(self.out_idx if side == "out" else self.in_idx, int(sites.shape[0]), self.bounds, dtype)
@@ -188,9 +192,17 @@ def _site_reduction(site_of_pair: Tensor, n_sites: int, bounds: Sequence[int], d
     col.index_copy_(0, place, torch.arange(n_pairs, device=device))
     crow = torch.zeros(n_sites + 1, dtype=torch.long, device=device)
     torch.cumsum(marks.view(n_sites, n_offsets).sum(1), 0, out=crow[1:])
-    return torch.sparse_csr_tensor(
-        crow, col, torch.ones(n_pairs, dtype=dtype, device=device), size=(n_sites, n_pairs), check_invariants=False
-    )
+    # int32 indices where they fit: with int64 ones the CPU kernel converts them on every product.
+    index_dtype = torch.int32 if n_pairs < 2**31 - 1 else torch.long
+    return _csr(crow.to(index_dtype), col.to(index_dtype), torch.ones(n_pairs, dtype=dtype, device=device), (n_sites, n_pairs))
+
+
+def _csr(crow: Tensor, col: Tensor, values: Tensor, size: tuple[int, ...]) -> Tensor:
+    with warnings.catch_warnings():
+        # torch flags CSR as beta once per process; the two ops used here (construction, CSR @ dense)
+        # are covered by this module's tests.
+        warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta state")
+        return torch.sparse_csr_tensor(crow, col, values, size=size, check_invariants=False)
 
 
 def _linear_keys(coords: Tensor, shape: Sequence[int], border: Sequence[int]) -> Tensor:
