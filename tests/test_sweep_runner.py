@@ -268,3 +268,23 @@ def test_a_failed_point_logs_its_error(tmp_path):
     assert result.exit_code == 1
     assert any(re.fullmatch(r"point 1/1 row written \(failed\) in \S+: .*broken.* \(RuntimeError: out of cheese\); 0 left", t)
                for t in _log_texts(result.stderr)), result.stderr
+
+
+def test_scene_cache_is_warmed_across_workers_with_the_samples_training_reads(tmp_path):
+    from concurrent.futures import ThreadPoolExecutor
+
+    from mjpbench.data.dataset import SceneDataset
+    from mjpbench.sweep.runner import warm_scene_cache
+
+    spec = parse_spec({"name": "w", "preset": "tiny", "methods": ["untrained"], "ratios": [0.0],
+                       "budget": {"iters": [1, 1, 1, 1], "train_samples": 3, "val_samples": 2},
+                       "measure": {"samples": 1, "repeats": 1}}, "w.toml")
+    cache = tmp_path / "cache"
+    with ThreadPoolExecutor(2) as pool:
+        rendered = warm_scene_cache(spec, [0, 1], cache, pool, workers=2)
+    assert rendered == 2 * (3 + 2)
+    assert len(list(cache.rglob("*.npz"))) == 10
+    preset = spec.preset_obj()
+    warmed = SceneDataset.synthetic(preset, 1, "val", 2, cache_dir=cache)[1]
+    fresh = SceneDataset.synthetic(preset, 1, "val", 2)[1]
+    assert (warmed.points == fresh.points).all()

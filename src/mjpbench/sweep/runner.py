@@ -96,6 +96,33 @@ def _datasets(spec: SweepSpec, seed: int, cache: Path):
     return train, val
 
 
+def _render_scenes(spec: SweepSpec, seed: int, cache: Path, split: str, indices: list[int]) -> int:
+    """Render (or find cached) the given samples of one split into the scene cache."""
+    train, val = _datasets(spec, seed, cache)
+    dataset = train if split == "train" else val
+    for i in indices:
+        dataset[i]
+    return len(indices)
+
+
+def warm_scene_cache(spec: SweepSpec, seeds: list[int], cache: Path, pool: Any, workers: int) -> int:
+    """Render every synthetic sample the runs of `seeds` will read, split across the pool's
+    workers (each sample is one file, written atomically, the same whichever worker renders it),
+    so that the first training run does not render them one by one on a single core."""
+    if spec.train_data is not None:
+        return 0
+    preset = spec.preset_obj()
+    chunks = []
+    for seed in seeds:
+        for split, count in (("train", preset.train.train_samples), ("val", preset.train.val_samples)):
+            for w in range(workers):
+                share = list(range(w, count, workers))
+                if share:
+                    chunks.append((seed, split, share))
+    futures = [pool.submit(_render_scenes, spec, seed, cache, split, share) for seed, split, share in chunks]
+    return sum(f.result() for f in futures)
+
+
 def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callable[[Any], None] | None = None,
                 knob: float | None = None) -> dict[str, Any]:
     """Train/build, evaluate and measure one run; return its row (status "ok").
@@ -256,7 +283,11 @@ def run_sweep(
     second_wave = [k for k in todo if k not in first_wave]
     # A run's "start" event is sent when a worker begins it, and its training events (tagged with
     # the run id) come back through a queue; all callbacks run here, in this thread.
-    threads = max(1, (os.cpu_count() or 1) // jobs)
+    # Cores split evenly between the runs of a wave: a lone first run (the shared anchor of a
+    # ratio sweep) gets all of them rather than one core while the others idle.
+    cores = os.cpu_count() or 1
+    # An explicit OMP_NUM_THREADS (the README's advice on a busy machine) caps every worker.
+    cap = int(os.environ["OMP_NUM_THREADS"]) if os.environ.get("OMP_NUM_THREADS", "").isdigit() else cores
     context = get_context("spawn")
     reports = context.Queue()
     started: set[str] = set()
@@ -279,7 +310,9 @@ def run_sweep(
 
     with ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_init_worker,
                              initargs=(reports,)) as pool:
+        warm_scene_cache(spec, sorted({k.seed for k in todo}), work / "cache", pool, jobs)
         for wave in (first_wave, second_wave):
+            threads = max(1, min(cap, cores // max(1, min(jobs, len(wave)))))
             futures = {pool.submit(_run_and_store, spec, k, store, work, threads, on_train_event is not None): k
                        for k in wave}
             pending = set(futures)
