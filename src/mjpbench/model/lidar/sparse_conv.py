@@ -28,6 +28,7 @@ BatchNorm's training statistics are weighted by site weight.
 
 from __future__ import annotations
 
+import itertools
 import math
 import warnings
 from collections.abc import Callable, Sequence
@@ -189,9 +190,9 @@ def _site_reduction(site_of_pair: Tensor, n_sites: int, bounds: Sequence[int], d
     marks.index_fill_(0, cell, 1)
     place = torch.cumsum(marks, 0, dtype=torch.int32).index_select(0, cell).long() - 1
     col = torch.empty(n_pairs, dtype=torch.long, device=device)
-    col.index_copy_(0, place, torch.arange(n_pairs, device=device))
+    col.scatter_(0, place, torch.arange(n_pairs, device=device))
     crow = torch.zeros(n_sites + 1, dtype=torch.long, device=device)
-    torch.cumsum(marks.view(n_sites, n_offsets).sum(1), 0, out=crow[1:])
+    torch.cumsum(torch.bincount(site_of_pair, minlength=n_sites), 0, out=crow[1:])
     # int32 indices where they fit: with int64 ones the CPU kernel converts them on every product.
     index_dtype = torch.int32 if n_pairs < 2**31 - 1 else torch.long
     return _csr(crow.to(index_dtype), col.to(index_dtype), torch.ones(n_pairs, dtype=dtype, device=device), (n_sites, n_pairs))
@@ -238,7 +239,7 @@ class _DenseLookup:
             self._tables[keys.device] = table
         table.index_copy_(0, keys, torch.arange(int(keys.shape[0]), dtype=torch.int32, device=keys.device))
         try:
-            return table[queries]
+            return table.index_select(0, queries)
         finally:
             table.index_fill_(0, keys, -1)
 
@@ -247,14 +248,15 @@ _DENSE_LOOKUP = _DenseLookup()
 
 
 def _find_sites(keys: Tensor, queries: Tensor, n_cells: int) -> Tensor:
-    """For every query key, the index of the site with that key, or -1 (keys are unique)."""
+    """For every query key, the index of the site with that key, or -1 (keys are unique); int32
+    from the dense table, int64 from the search."""
     if n_cells <= DENSE_LOOKUP_MAX_CELLS:
-        return _DENSE_LOOKUP.lookup(keys, queries, n_cells).long()
+        return _DENSE_LOOKUP.lookup(keys, queries, n_cells)
     sorted_keys, sorted_to_site = torch.sort(keys)
     n_sites = int(keys.shape[0])
     pos = torch.searchsorted(sorted_keys, queries).clamp(max=max(n_sites - 1, 0))
-    hit = sorted_keys[pos] == queries
-    return torch.where(hit, sorted_to_site[pos], torch.full_like(pos, -1))
+    hit = sorted_keys.index_select(0, pos) == queries
+    return torch.where(hit, sorted_to_site.index_select(0, pos), torch.full_like(pos, -1))
 
 
 def build_submanifold_map(
@@ -283,10 +285,10 @@ def build_submanifold_map(
         dy, dx = divmod(rem, ks[2])
         deltas.append(((dz - half[0]) * py + (dy - half[1])) * px + (dx - half[2]))
     queries = keys.unsqueeze(0) + torch.tensor(deltas, dtype=keys.dtype, device=device).unsqueeze(1)
-    neighbours = _find_sites(keys, queries.reshape(-1), n_cells).view(len(deltas), -1)
-    found = neighbours >= 0
+    neighbours = _find_sites(keys, queries.view(-1), n_cells)
+    found = (neighbours >= 0).view(len(deltas), -1)
     upper_offset, here = found.nonzero(as_tuple=True)  # grouped by offset, sites ascending
-    there = neighbours[found]
+    there = neighbours.index_select(0, upper_offset * int(keys.shape[0]) + here).long()
     counts = found.sum(1).tolist()
     starts = [0]
     for c in counts:
@@ -355,26 +357,28 @@ def build_strided_map(
         & valid_axes[2].view(1, 1, kx, n_sites)
     ).reshape(-1, n_sites)
     oz, oy, ox = out_shape
-    batch = coords[:, 0].view(1, 1, 1, n_sites)
-    keys = (
-        ((batch * oz + out_axes[0].view(kz, 1, 1, n_sites)) * oy + out_axes[1].view(1, ky, 1, n_sites)) * ox
-        + out_axes[2].view(1, 1, kx, n_sites)
-    ).reshape(-1, n_sites)
     offset_of_pair, in_idx = valid.nonzero(as_tuple=True)  # row-major: grouped by offset
-    unique_keys, out_idx = torch.unique(keys[offset_of_pair, in_idx], return_inverse=True)
-    per_offset = valid.sum(1).tolist()
+    # Output keys only for the valid pairs (a few per input), not for all K x V candidates.
+    # (integer division is slow on CPU: per-axis offsets come from a K-entry table)
+    per_axis = torch.tensor(list(itertools.product(range(kz), range(ky), range(kx))), device=device)
+    axis_offset = per_axis.index_select(0, offset_of_pair).unbind(1)
+    pair_batch = coords[:, 0].index_select(0, in_idx)
+    out_z, out_y, out_x = (
+        out_axes[a].view(-1).index_select(0, axis_offset[a] * n_sites + in_idx) for a in range(3)
+    )
+    keys = ((pair_batch * oz + out_z) * oy + out_y) * ox + out_x
+    unique_keys, out_idx = torch.unique(keys, return_inverse=True)
+    # Every pair knows its output's coordinates: scatter them rather than decode the keys (all
+    # pairs of one output write the same row).
+    out_coords = torch.empty((int(unique_keys.shape[0]), 4), dtype=coords.dtype, device=device)
+    out_coords.index_copy_(0, out_idx, torch.stack([pair_batch, out_z, out_y, out_x], 1))
+    per_offset = torch.bincount(offset_of_pair, minlength=kz * ky * kx).tolist()
     bounds = [0]
     for s in per_offset:
         bounds.append(bounds[-1] + int(s))
-    x = unique_keys % ox
-    rest = torch.div(unique_keys, ox, rounding_mode="floor")
-    y = rest % oy
-    rest = torch.div(rest, oy, rounding_mode="floor")
-    z = rest % oz
-    b = torch.div(rest, oz, rounding_mode="floor")
     return KernelMap(
         in_coords=coords,
-        out_coords=torch.stack([b, z, y, x], 1),
+        out_coords=out_coords,
         out_shape=out_shape,
         in_idx=in_idx,
         out_idx=out_idx,
@@ -432,10 +436,20 @@ def _max_pairs(kmap: KernelMap) -> int:
     return max((e - s for s, e in zip(kmap.bounds[:-1], kmap.bounds[1:])), default=0)
 
 
+def _uses_csr(kmap: KernelMap) -> bool:
+    """Whether products are summed by the map's CSR reductions or scattered offset by offset.
+
+    A submanifold map serves every layer of its stage, forward and backward, so building its
+    CSR once pays off; a strided map serves one layer, where building would cost more than the
+    per-offset `index_add_` of each offset's products (still hot in cache) that it saves."""
+    return kmap.identity_offset is not None
+
+
 def _fast_forward(features: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
-    """Per offset, gather its input rows into a cache-sized buffer and GEMM them straight into
-    that offset's block of a product buffer; then one atomic-free CSR reduction sums each output
-    site's products (no `index_add_`, whose per-call sort and row-wise adds dominated before)."""
+    """Per offset, gather its input rows into a cache-sized buffer and GEMM them into a product
+    buffer; then sum the products onto their output sites: one atomic-free CSR product for
+    shared (submanifold) maps, whose per-offset `index_add_`s dominated before, or per offset
+    for single-use (strided) maps."""
     n_pairs = int(kmap.in_idx.shape[0])
     centre = kmap.identity_offset
     c_in, c_out = int(weight.shape[1]), int(weight.shape[2])
@@ -445,13 +459,20 @@ def _fast_forward(features: Tensor, weight: Tensor, kmap: KernelMap) -> Tensor:
         out = features.new_zeros((int(kmap.out_coords.shape[0]), c_out))
     if n_pairs == 0:
         return out
-    rows = _SCRATCH.get("rows", _max_pairs(kmap), c_in, features)
-    products = _SCRATCH.get("products", n_pairs, c_out, features)
+    csr = _uses_csr(kmap)
+    widest = _max_pairs(kmap)
+    rows = _SCRATCH.get("rows", widest, c_in, features)
+    products = _SCRATCH.get("products", n_pairs if csr else widest, c_out, features)
     for k, start, end in _offset_ranges(kmap):
         block = rows[: end - start]
         torch.index_select(features, 0, kmap.in_idx[start:end], out=block)
-        torch.mm(block, weight[k], out=products[start:end])
-    return torch.sparse.addmm(out, kmap.reduction("out", features.dtype), products)
+        dest = products[start:end] if csr else products[: end - start]
+        torch.mm(block, weight[k], out=dest)
+        if not csr:
+            out.index_add_(0, kmap.out_idx[start:end], dest)
+    if csr:
+        out = torch.sparse.addmm(out, kmap.reduction("out", features.dtype), products)
+    return out
 
 
 def _fast_backward(
@@ -459,8 +480,8 @@ def _fast_backward(
 ) -> tuple[Tensor | None, Tensor | None]:
     """One pass over the offsets: gather the offset's output gradients (and, for the weight
     gradient, its input rows again: cheaper than keeping every layer's gathered rows), then
-    grad W_k = rows^T @ grad_k and the input-gradient products grad_k @ W_k^T, which the
-    transposed map (the CSR by input site) sums onto the input sites."""
+    grad W_k = rows^T @ grad_k and the input-gradient products grad_k @ W_k^T, summed onto the
+    input sites through the transposed map as in the forward (CSR by input site, or per offset)."""
     n_pairs = int(kmap.in_idx.shape[0])
     centre = kmap.identity_offset
     c_in, c_out = int(weight.shape[1]), int(weight.shape[2])
@@ -473,10 +494,11 @@ def _fast_backward(
             torch.mm(features.t(), grad_out, out=grad_w[centre])
     if n_pairs == 0 or not (need_in or need_w):
         return grad_in, grad_w
+    csr = _uses_csr(kmap)
     widest = _max_pairs(kmap)
     grad_rows = _SCRATCH.get("grad_rows", widest, c_out, features)
     rows = _SCRATCH.get("rows", widest, c_in, features) if grad_w is not None else None
-    products = _SCRATCH.get("products", n_pairs, c_in, features) if grad_in is not None else None
+    products = _SCRATCH.get("products", n_pairs if csr else widest, c_in, features) if grad_in is not None else None
     for k, start, end in _offset_ranges(kmap):
         g = grad_rows[: end - start]
         torch.index_select(grad_out, 0, kmap.out_idx[start:end], out=g)
@@ -484,9 +506,12 @@ def _fast_backward(
             r = rows[: end - start]
             torch.index_select(features, 0, kmap.in_idx[start:end], out=r)
             torch.mm(r.t(), g, out=grad_w[k])
-        if products is not None:
-            torch.mm(g, weight[k].t(), out=products[start:end])
-    if grad_in is not None and products is not None:
+        if grad_in is not None and products is not None:
+            dest = products[start:end] if csr else products[: end - start]
+            torch.mm(g, weight[k].t(), out=dest)
+            if not csr:
+                grad_in.index_add_(0, kmap.in_idx[start:end], dest)
+    if grad_in is not None and products is not None and csr:
         grad_in = torch.sparse.addmm(grad_in, kmap.reduction("in", features.dtype), products)
     return grad_in, grad_w
 
