@@ -25,12 +25,21 @@ import json
 import statistics
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+
+def apply_runtime_settings() -> None:
+    """What the CLI does before any work (`mjpbench.runtime`), where the tree has it: a worker on
+    an older revision runs as that revision's CLI did."""
+    try:
+        from mjpbench.runtime import tune_allocator
+    except ImportError:
+        return
+    tune_allocator()
 
 
 def _median_ms(fn, repeats: int) -> float:
@@ -135,8 +144,8 @@ def main() -> int:
     parser.add_argument("--rounds", type=int, default=5, help="alternating old/new processes with --against")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    warnings.filterwarnings("ignore", message="Sparse CSR tensor support is in beta state")
     torch.set_num_threads(1)
+    apply_runtime_settings()
     if args.worker:
         print(json.dumps(time_encoder(args.batch, args.repeats)))
         return 0

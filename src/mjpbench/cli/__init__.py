@@ -12,6 +12,7 @@ from typer.core import TyperGroup
 
 from mjpbench import __version__
 from mjpbench.errors import InputError
+from mjpbench.runtime import tune_allocator
 
 
 class _Group(TyperGroup):
@@ -60,4 +61,5 @@ _register()
 
 
 def main() -> None:
+    tune_allocator()
     app()

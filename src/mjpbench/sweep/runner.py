@@ -28,6 +28,7 @@ import torch
 
 from mjpbench import store as result_store
 from mjpbench.errors import InputError
+from mjpbench.runtime import tune_allocator
 from mjpbench.store import RunKey
 from mjpbench.sweep.spec import SweepSpec
 
@@ -213,6 +214,7 @@ _REPORTS: Any = None
 
 def _init_worker(reports: Any) -> None:
     global _REPORTS
+    tune_allocator()  # spawned workers do not run the CLI's main
     _REPORTS = reports
 
 
