@@ -111,3 +111,26 @@ def test_input_scale_shrinks_the_trunk_input_but_not_the_output() -> None:
     assert logits.shape == (1, 4, 16, 16)
     with pytest.raises(InputError, match=r"^input_scale: "):
         PruningIndexPredictor(1, (1,), (8,), GRID, RANGE, IMAGE, input_scale=0.0)
+
+
+def test_sampling_grid_is_reused_for_the_same_calibration_and_recomputed_for_another() -> None:
+    predictor = _predictor(2)
+    intrinsics, img_aug, camera_to_lidar = _rig(batch=2)
+    first = predictor.sampling_grid(intrinsics, img_aug, camera_to_lidar)
+    again = predictor.sampling_grid(intrinsics.clone(), img_aug.clone(), camera_to_lidar.clone())
+    assert again[0] is first[0]  # served from the cache
+    used = list(predictor.view_index)
+    fresh = predictor._project(intrinsics[:, used], img_aug[:, used], camera_to_lidar[:, used])
+    assert torch.equal(first[0], fresh[0]) and torch.equal(first[1], fresh[1])
+    moved = img_aug.clone()
+    moved[..., 0, 2] += 8.0  # a crop shifted by 8 pixels: another calibration
+    shifted = predictor.sampling_grid(intrinsics, moved, camera_to_lidar)
+    assert not torch.equal(shifted[0], first[0])
+
+
+def test_pointwise_mlp_equals_the_conv3d_layers() -> None:
+    from mjpbench.model.predictor import _pointwise_mlp
+
+    predictor = _predictor(1)
+    x = torch.randn(2, predictor.cell_head[0].in_channels, 3, 4, 5, generator=torch.Generator().manual_seed(1))
+    torch.testing.assert_close(_pointwise_mlp(predictor.cell_head, x), predictor.cell_head(x), rtol=1e-5, atol=1e-6)

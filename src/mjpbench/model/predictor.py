@@ -184,14 +184,28 @@ class PruningIndexPredictor(nn.Module):
         nn.init.zeros_(self.context.weight)  # starts as identity through the residual
         nn.init.zeros_(self.context.bias)
         self.register_buffer("centres", cell_centres(self.point_range, self.grid).to(torch.float32), persistent=False)
+        self._grid_cache: tuple[tuple[Tensor, ...], tuple[Tensor, Tensor]] | None = None
 
     def sampling_grid(self, intrinsics: Tensor, img_aug: Tensor, camera_to_lidar: Tensor) -> tuple[Tensor, Tensor]:
         """grid_sample coordinates (B, V, P, 2) in [-1, 1] and visibility (B, V, P) of the cell
-        centres in the used views; inputs are the batch's (B, 6, ...) calibration tensors."""
+        centres in the used views; inputs are the batch's (B, 6, ...) calibration tensors.
+
+        A pure function of the calibration, projected in float64 for every cell: the last result
+        is kept and reused while the same calibration comes again (every frame of one rig at
+        inference), which was a third of the predictor's time."""
         index = list(self.view_index)
-        uv, visible = project_to_input(
-            self.centres, intrinsics[:, index], img_aug[:, index], camera_to_lidar[:, index], self.image_size
-        )
+        calibration = (intrinsics[:, index], img_aug[:, index], camera_to_lidar[:, index])
+        cached = self._grid_cache
+        if cached is not None and all(
+            a.shape == b.shape and a.device == b.device and torch.equal(a, b) for a, b in zip(cached[0], calibration)
+        ):
+            return cached[1]
+        result = self._project(*calibration)
+        self._grid_cache = (tuple(t.detach().clone() for t in calibration), result)
+        return result
+
+    def _project(self, intrinsics: Tensor, img_aug: Tensor, camera_to_lidar: Tensor) -> tuple[Tensor, Tensor]:
+        uv, visible = project_to_input(self.centres, intrinsics, img_aug, camera_to_lidar, self.image_size)
         width, height = self.image_size
         # align_corners=False: -1 and 1 are the outer edges of the image, i.e. pixel coords 0 and W.
         norm = torch.stack([uv[..., 0] / width * 2 - 1, uv[..., 1] / height * 2 - 1], dim=-1)
@@ -219,5 +233,19 @@ class PruningIndexPredictor(nn.Module):
         embed = self.column_embed.unsqueeze(1) + self.slab_embed[:, :, None, None]  # (E, Z, H, W)
         flag = (seen > 0).to(pooled.dtype).view(batch, 1, slabs, height, width)
         cell_input = torch.cat([pooled, embed.expand(batch, -1, -1, -1, -1), flag], dim=1)
-        logits = self.cell_head(cell_input).squeeze(1)  # (B, Z, H, W)
+        logits = _pointwise_mlp(self.cell_head, cell_input).squeeze(1)  # (B, Z, H, W)
         return logits + self.context(logits)
+
+
+def _pointwise_mlp(mlp: nn.Sequential, x: Tensor) -> Tensor:
+    """`mlp` (1x1x1 Conv3d and ReLU layers) applied to (B, C, Z, H, W) as GEMMs over the flattened
+    cells: the same weights and result, but CPU conv3d has no fast path for 1x1x1 kernels (it ran
+    at a fifth of the speed of the equivalent conv1d)."""
+    batch, _, *cells = x.shape
+    out = x.flatten(2)
+    for layer in mlp:
+        if isinstance(layer, nn.Conv3d):
+            out = F.conv1d(out, layer.weight.flatten(2), layer.bias)
+        else:
+            out = layer(out)
+    return out.view(batch, -1, *cells)
