@@ -136,6 +136,41 @@ def per_layer(batch_size: int, repeats: int) -> list[dict[str, float]]:
     return rows
 
 
+def gradient_accuracy(batch_size: int) -> dict[str, float]:
+    """Parameter gradients of the train-mode encoder (loss: sum of sin of the BEV output) from the
+    fast path and from the plain per-offset loop (the textbook ops of earlier revisions), both in
+    float32, against the plain loop in float64: the largest relative L2 error of a parameter's
+    gradient. Twenty layers of batch-statistics BatchNorm amplify float32 rounding, so neither
+    float32 path matches the other to 1e-5 (each layer alone does, see the tests)."""
+    import copy
+
+    import mjpbench.model.lidar.sparse_conv as sc
+
+    encoder, sparse, _ = _encoder_and_input(batch_size)
+    encoder.train()
+
+    def grads(model, features, plain: bool) -> dict[str, torch.Tensor]:
+        fast = sc.gather_gemm_scatter
+        if plain:
+            sc.gather_gemm_scatter = sc._gather_gemm_scatter
+        try:
+            model(_with_features(sparse, features)).double().sin().sum().backward()
+        finally:
+            sc.gather_gemm_scatter = fast
+        return {n: p.grad.double() for n, p in model.named_parameters()}
+
+    truth = grads(copy.deepcopy(encoder).double(), sparse.features.double(), plain=True)
+    results = {"fast_float32": grads(copy.deepcopy(encoder), sparse.features, plain=False),
+               "plain_float32": grads(copy.deepcopy(encoder), sparse.features, plain=True)}
+
+    def worst(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> float:
+        return max(float((a[n] - b[n]).norm() / b[n].norm()) for n in b if float(b[n].norm()) > 1e-3)
+
+    return {"fast32_vs_float64": worst(results["fast_float32"], truth),
+            "plain32_vs_float64": worst(results["plain_float32"], truth),
+            "fast32_vs_plain32": worst(results["fast_float32"], results["plain_float32"])}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=15)
@@ -165,6 +200,10 @@ def main() -> int:
     print(f"forward {enc['forward_ms']:.1f} ms for {enc['macs'] / 1e9:.3f} GMAC = {enc_gmacs:.1f} GMAC/s; "
           f"torch.mm 1024^2 {mm:.1f} GMAC/s in the same process: {100 * enc_gmacs / mm:.0f} % (target >= 40 %)")
     print(f"forward + backward {enc['forward_backward_ms']:.1f} ms")
+    acc = gradient_accuracy(args.batch)
+    print(f"gradients (train mode, largest relative L2 error of a parameter): fast float32 vs float64 "
+          f"{acc['fast32_vs_float64']:.1e}, plain loop float32 vs float64 {acc['plain32_vs_float64']:.1e}, "
+          f"fast vs plain float32 {acc['fast32_vs_plain32']:.1e}")
     print("   layer     C_in C_out   sites    pairs      ms  GMAC/s  mm@shape GMAC/s")
     for row in per_layer(args.batch, args.repeats):
         print(f"   {row['kind']:<8} {row['c_in']:5d} {row['c_out']:5d} {row['sites']:7d} {row['pairs']:8d} "

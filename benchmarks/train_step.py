@@ -17,7 +17,10 @@ With `--against REV` the same steps are timed on REV's tree (a git worktree, see
 and the current one in alternating processes, and the speedups are printed (target >= 1.8x
 against 9360381 for the det training step).
 
-    .venv/bin/python benchmarks/train_step.py [--steps 6] [--stages 1,3] [--against 9360381 --rounds 3]
+    .venv/bin/python benchmarks/train_step.py [--steps 6] [--stages 1,3] [--against 9360381 --rounds 3 [--curve 50]]
+
+With `--curve N` the loss of N training steps from the same seed and scenes is also compared
+between the two trees (the float32 path must give the same curve within float tolerance).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ import collections
 import json
 import statistics
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -55,6 +59,28 @@ def _setup(stage: int, samples: int = 4):
     scenes = [generate_sample(SMALL, seed=0, index=i) for i in range(samples)]
     batches = [scenes[i : i + 2] for i in range(0, samples, 2)]
     return spec, model, params, optimizer, batches, (lambda group: collate(group, SMALL))
+
+
+def loss_curve(stage: int, steps: int, grads_to: str | None = None) -> list[float]:
+    """The total loss of each of `steps` training steps from the seeded initialisation (the same
+    scenes in the same order on every tree), for comparing implementations' numerics; the first
+    step's gradients are saved to `grads_to` (by parameter name)."""
+    from mjpbench.train.trainer import GRAD_CLIP, _stage_losses
+
+    torch.manual_seed(0)
+    spec, model, params, optimizer, batches, collate = _setup(stage, samples=8)
+    torch.manual_seed(1)  # the soft-pruning noise of stages 2-3 draws from here
+    curve = []
+    for i in range(steps):
+        losses = _stage_losses(model, model, stage, collate(batches[i % len(batches)]), spec)
+        optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        if i == 0 and grads_to:
+            torch.save({n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}, grads_to)
+        torch.nn.utils.clip_grad_norm_(params, GRAD_CLIP)
+        optimizer.step()
+        curve.append(float(losses["total"].detach()))
+    return curve
 
 
 def time_steps(stage: int, steps: int) -> dict[str, float]:
@@ -198,7 +224,11 @@ def main() -> int:
     parser.add_argument("--stages", default="1,3", help="comma-separated training stages to time (1-4)")
     parser.add_argument("--against", default=None, help="git revision to time side by side (e.g. 9360381)")
     parser.add_argument("--rounds", type=int, default=3, help="alternating old/new processes with --against")
+    parser.add_argument("--curve", type=int, default=0, metavar="N",
+                        help="with --against: also compare the loss of N training steps (float32) per stage")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--worker-curve", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--grads-to", default="", help=argparse.SUPPRESS)
     args = parser.parse_args()
     try:
         stages = [int(s) for s in args.stages.split(",")]
@@ -211,6 +241,9 @@ def main() -> int:
     apply_runtime_settings()
     if args.worker:
         print(json.dumps({str(s): time_steps(s, args.steps) for s in stages}))
+        return 0
+    if args.worker_curve:
+        print(json.dumps({str(s): loss_curve(s, args.curve, f"{args.grads_to}-stage{s}.pt") for s in stages}))
         return 0
     if args.against is not None:
         from against import RevisionError, resolve_revision
@@ -239,6 +272,32 @@ def main() -> int:
                 old = statistics.median(r[str(stage)][phase] for r in runs[args.against])
                 new = statistics.median(r[str(stage)][phase] for r in runs["current"])
                 print(f"stage {stage} {phase:<15} {args.against}: {old:8.1f}  current: {new:8.1f}  speedup {old / new:.2f}x")
+        if args.curve > 0:
+            from against import REPO, run_worker, worktree
+
+            with tempfile.TemporaryDirectory() as tmp, worktree(args.against) as old_tree:
+                curves = {}
+                for tree, src, prefix in ((args.against, old_tree / "src", "old"), ("current", REPO / "src", "new")):
+                    worker = ["--worker-curve", "--curve", str(args.curve), "--stages", args.stages,
+                              "--grads-to", str(Path(tmp) / prefix)]
+                    curves[tree] = [run_worker(src, __file__, worker)]
+                grad_error = {}
+                for stage in stages:
+                    old_g = torch.load(Path(tmp) / f"old-stage{stage}.pt")
+                    new_g = torch.load(Path(tmp) / f"new-stage{stage}.pt")
+                    # (a bias followed by BatchNorm has a zero gradient up to rounding: left out)
+                    grad_error[stage] = max(
+                        float((new_g[n] - g).norm() / g.norm()) for n, g in old_g.items() if float(g.norm()) > 1e-3
+                    )
+            for stage in stages:
+                print(f"stage {stage} first-step gradients: largest relative L2 difference of a parameter's gradient "
+                      f"{grad_error[stage]:.1e} (float32 rounding through batch-statistics BN; see sparse_speed.py)")
+                old_curve, new_curve = curves[args.against][0][str(stage)], curves["current"][0][str(stage)]
+                rel = [abs(a - b) / max(abs(a), 1e-12) for a, b in zip(old_curve, new_curve)]
+                print(f"stage {stage} loss over {args.curve} steps: {args.against} {old_curve[0]:.6g} -> {old_curve[-1]:.6g}, "
+                      f"current {new_curve[0]:.6g} -> {new_curve[-1]:.6g}")
+                print(f"   relative difference: first step (no update yet) {rel[0]:.1e}, largest {max(rel):.1e}, "
+                      f"last {rel[-1]:.1e}; per step: " + " ".join(f"{r:.0e}" for r in rel))
     return 0
 
 
