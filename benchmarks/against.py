@@ -41,6 +41,19 @@ def resolve_revision(rev: str) -> str:
     return proc.stdout.strip()
 
 
+def check_against(rev: str | None) -> bool:
+    """For a benchmark's --against: True if `rev` is None or a known revision; otherwise prints
+    the one-line error and returns False (the benchmark then exits with code 2)."""
+    if rev is None:
+        return True
+    try:
+        resolve_revision(rev)
+    except RevisionError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return False
+    return True
+
+
 @contextlib.contextmanager
 def worktree(rev: str) -> Iterator[Path]:
     """A detached checkout of `rev` in a temporary folder, removed afterwards."""

@@ -184,14 +184,10 @@ def main() -> int:
     if args.worker:
         print(json.dumps(time_encoder(args.batch, args.repeats)))
         return 0
-    if args.against is not None:
-        from against import RevisionError, resolve_revision
+    from against import check_against
 
-        try:
-            resolve_revision(args.against)
-        except RevisionError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
+    if not check_against(args.against):
+        return 2
 
     enc = time_encoder(args.batch, args.repeats)
     mm = mm_gmacs(1024, args.repeats)

@@ -83,28 +83,38 @@ def loss_curve(stage: int, steps: int, grads_to: str | None = None) -> list[floa
     return curve
 
 
-def time_steps(stage: int, steps: int) -> dict[str, float]:
-    """Median ms of the step's phases over `steps` timed steps (after WARMUP)."""
+PHASES = ("data (collate)", "forward + losses", "backward", "optimizer (clip + step)", "step")
+
+
+def _timed_step(stage, spec, model, params, optimizer, batch_group, collate) -> tuple[dict[str, float], tuple[float, float]]:
+    """One trainer step (collate, `_stage_losses`, backward, clip, AdamW): ms per phase, and the
+    clock at the start and end of the backward pass."""
     from mjpbench.train.trainer import GRAD_CLIP, _stage_losses
 
+    t0 = time.perf_counter()
+    batch = collate(batch_group)
+    t1 = time.perf_counter()
+    losses = _stage_losses(model, model, stage, batch, spec)
+    t2 = time.perf_counter()
+    optimizer.zero_grad(set_to_none=True)
+    losses["total"].backward()
+    t3 = time.perf_counter()
+    torch.nn.utils.clip_grad_norm_(params, GRAD_CLIP)
+    optimizer.step()
+    t4 = time.perf_counter()
+    phases = dict(zip(PHASES, (1e3 * (t1 - t0), 1e3 * (t2 - t1), 1e3 * (t3 - t2), 1e3 * (t4 - t3), 1e3 * (t4 - t0))))
+    return phases, (t2, t3)
+
+
+def time_steps(stage: int, steps: int) -> dict[str, float]:
+    """Median ms of the step's phases over `steps` timed steps (after WARMUP)."""
     spec, model, params, optimizer, batches, collate = _setup(stage)
     phases: dict[str, list[float]] = collections.defaultdict(list)
     for i in range(WARMUP + steps):
-        t0 = time.perf_counter()
-        batch = collate(batches[i % len(batches)])
-        t1 = time.perf_counter()
-        losses = _stage_losses(model, model, stage, batch, spec)
-        t2 = time.perf_counter()
-        optimizer.zero_grad(set_to_none=True)
-        losses["total"].backward()
-        t3 = time.perf_counter()
-        torch.nn.utils.clip_grad_norm_(params, GRAD_CLIP)
-        optimizer.step()
-        t4 = time.perf_counter()
+        timed, _ = _timed_step(stage, spec, model, params, optimizer, batches[i % len(batches)], collate)
         if i >= WARMUP:
-            for name, dt in (("data", t1 - t0), ("forward+losses", t2 - t1), ("backward", t3 - t2),
-                             ("optimizer", t4 - t3), ("step", t4 - t0)):
-                phases[name].append(dt * 1e3)
+            for name, ms in timed.items():
+                phases[name].append(ms)
     return {name: statistics.median(v) for name, v in phases.items()}
 
 
@@ -136,7 +146,6 @@ def profile_steps(stage: int, steps: int) -> dict[str, dict[str, float]]:
     """Per-module forward and backward medians (ms) plus the step's phases."""
     import mjpbench.model.lidar.sparse_conv as sparse_conv
     from mjpbench.model.mjp_model import MJPModel
-    from mjpbench.train.trainer import GRAD_CLIP, _stage_losses
 
     spec, model, params, optimizer, batches, collate = _setup(stage)
     forward: dict[str, float] = collections.defaultdict(float)
@@ -182,22 +191,11 @@ def profile_steps(stage: int, steps: int) -> dict[str, dict[str, float]]:
             forward.clear()
             timed_calls.clear()
             marks.clear()
-            t0 = time.perf_counter()
-            batch = collate(batches[i % len(batches)])
-            t1 = time.perf_counter()
-            losses = _stage_losses(model, model, stage, batch, spec)
-            t2 = time.perf_counter()
-            optimizer.zero_grad(set_to_none=True)
-            losses["total"].backward()
-            t3 = time.perf_counter()
-            torch.nn.utils.clip_grad_norm_(params, GRAD_CLIP)
-            optimizer.step()
-            t4 = time.perf_counter()
+            timed, (t2, t3) = _timed_step(stage, spec, model, params, optimizer, batches[i % len(batches)], collate)
             if i < WARMUP:
                 continue
-            for name, dt in (("data (collate)", t1 - t0), ("forward + losses", t2 - t1), ("backward", t3 - t2),
-                             ("optimizer (clip + step)", t4 - t3), ("step", t4 - t0)):
-                per_step["phase: " + name].append(dt * 1e3)
+            for name, ms in timed.items():
+                per_step["phase: " + name].append(ms)
             for name, dt in forward.items():
                 per_step["forward: " + name].append(dt * 1e3)
             for name, dt in timed_calls.items():
@@ -245,14 +243,10 @@ def main() -> int:
     if args.worker_curve:
         print(json.dumps({str(s): loss_curve(s, args.curve, f"{args.grads_to}-stage{s}.pt") for s in stages}))
         return 0
-    if args.against is not None:
-        from against import RevisionError, resolve_revision
+    from against import check_against
 
-        try:
-            resolve_revision(args.against)
-        except RevisionError as err:
-            print(f"error: {err}", file=sys.stderr)
-            return 2
+    if not check_against(args.against):
+        return 2
     for stage in stages:
         prof = profile_steps(stage, args.steps)
         print(f"== training step profile: small preset, det, batch 2, stage {stage}, one thread, "
@@ -268,10 +262,10 @@ def main() -> int:
         print(f"== against {args.against}: {args.rounds} alternating rounds of {args.steps} steps, "
               "median of round medians (ms) ==")
         for stage in stages:
-            for phase in ("forward+losses", "backward", "step"):
+            for phase in ("forward + losses", "backward", "step"):
                 old = statistics.median(r[str(stage)][phase] for r in runs[args.against])
                 new = statistics.median(r[str(stage)][phase] for r in runs["current"])
-                print(f"stage {stage} {phase:<15} {args.against}: {old:8.1f}  current: {new:8.1f}  speedup {old / new:.2f}x")
+                print(f"stage {stage} {phase:<17} {args.against}: {old:8.1f}  current: {new:8.1f}  speedup {old / new:.2f}x")
         if args.curve > 0:
             from against import REPO, run_worker, worktree
 
