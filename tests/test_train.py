@@ -174,3 +174,55 @@ def test_train_command_through_a_pipe_prints_plain_progress_lines(tmp_path):
     assert any(t.startswith("stage 2 done in ") for t in texts)
     assert texts[-1].startswith("train finished in ") and "stages run [1, 2]" in texts[-1]
     assert "stages run [1, 2], skipped []" in result.stdout  # the summary still goes to stdout
+
+
+class _Killed(Exception):
+    """Stands for the process being killed mid-stage."""
+
+
+@pytest.mark.parametrize("killed_in", [1, 3])
+def test_a_stage_killed_midway_resumes_to_the_weights_of_an_uninterrupted_run(tmp_path, data, killed_in):
+    # The killed stage long enough to be killed inside it: 12 steps, the kill on the step-10 log event,
+    # a partial checkpoint after every step (interval 0), so the run resumes from step 9.
+    iters = tuple(12 if stage == killed_in else 1 for stage in (1, 2, 3, 4))
+    preset = replace(PRESET, train=replace(PRESET.train, stage_iters=iters))
+    spec = TrainSpec(preset, ratio=0.5)
+    train, val = data
+    full = train_mjp(spec, tmp_path / "full", tmp_path / "anchors-full", train, val, checkpoint_every_s=0.0)
+
+    def kill(event):
+        if event.kind == "step" and event.stage == killed_in and event.step == 10:
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        train_mjp(spec, tmp_path / "run", tmp_path / "anchors", train, val, on_event=kill, checkpoint_every_s=0.0)
+    stage_file = (tmp_path / "anchors").rglob("stage1.pt") if killed_in == 1 else [tmp_path / "run" / f"stage{killed_in}.pt"]
+    partial = next((tmp_path / ("anchors" if killed_in == 1 else "run")).rglob(f"stage{killed_in}.partial.pt"))
+    assert torch.load(partial, weights_only=False)["step"] == 9
+    assert not any(Path(f).exists() for f in stage_file)
+
+    starts = []
+    resumed = train_mjp(spec, tmp_path / "run", tmp_path / "anchors", train, val,
+                        on_event=lambda e: starts.append((e.stage, e.step)) if e.kind == "start" else None,
+                        checkpoint_every_s=0.0)
+    assert (killed_in, 9) in starts  # the killed stage restarted from its partial, not from step 0
+    assert not partial.exists()  # removed once the stage's checkpoint is written
+    assert _states_equal(resumed.model.state_dict(), full.model.state_dict())
+    a = torch.load(resumed.anchor if killed_in == 1 else tmp_path / "run" / f"stage{killed_in}.pt", weights_only=False)
+    b = torch.load(full.anchor if killed_in == 1 else tmp_path / "full" / f"stage{killed_in}.pt", weights_only=False)
+    assert _states_equal(a["model"], b["model"]) and a["history"] == b["history"]
+
+
+def test_a_partial_checkpoint_of_another_run_is_refused(tmp_path, data):
+    preset = replace(PRESET, train=replace(PRESET.train, stage_iters=(1, 12, 1, 1)))
+    train, val = data
+
+    def kill(event):
+        if event.kind == "step" and event.stage == 2 and event.step == 10:
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        train_mjp(TrainSpec(preset, ratio=0.5), tmp_path / "run", tmp_path / "anchors", train, val,
+                  on_event=kill, checkpoint_every_s=0.0)
+    with pytest.raises(InputError, match="partial checkpoint of another run"):
+        train_mjp(TrainSpec(preset, ratio=0.3), tmp_path / "run", tmp_path / "anchors", train, val, checkpoint_every_s=0.0)

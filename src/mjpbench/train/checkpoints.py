@@ -44,3 +44,8 @@ def anchor_path(anchors_root: Path, preset: Preset, task: str, seed: int) -> Pat
 
 def stage_path(run_dir: Path, stage: int) -> Path:
     return run_dir / f"stage{stage}.pt"
+
+
+def partial_path(final: Path) -> Path:
+    """Where the stage that will write `final` keeps its in-progress checkpoint."""
+    return final.with_name(final.stem + ".partial.pt")

@@ -46,6 +46,9 @@ from mjpbench.train.schedule import lr_at, make_optimizer, set_lr
 SOFT_SCORES: tuple[str, ...] = ("raw", "standardized")
 GRAD_CLIP = 35.0  # BEVFusion's grad_clip max_norm
 LOG_EVERY = 10
+# A stage in progress is checkpointed this often (seconds of training), so a killed hour-long
+# anchor resumes where it was rather than from its start.
+CHECKPOINT_EVERY_S = 300.0
 
 
 @dataclass(frozen=True)
@@ -203,7 +206,20 @@ def _run_stage(
     on_event: EventFn,
     curve_eval: Callable[[int], None] | None = None,
     curve_points: Sequence[int] = (),
+    partial: Path | None = None,
+    checkpoint_every_s: float = CHECKPOINT_EVERY_S,
+    curve: list[dict[str, Any]] | None = None,
+    owner: str = "",
 ) -> list[dict[str, float]]:
+    """Train one stage; with `partial`, resume from it if it exists and save it (atomically)
+    every `checkpoint_every_s` seconds of training, so a killed stage loses at most that much.
+    `owner` names what the stage trains (the anchor's key for stage 1, which every run of the same
+    task, preset and seed shares; the run's spec key otherwise): a partial of another is refused.
+
+    The partial checkpoint holds everything the next step depends on: weights and BN statistics,
+    optimizer moments, the step, the data order and its generator, torch's RNG (the soft top-k
+    noise), the logging accumulators and history, and the stage-1 learning curve so far; so a
+    resumed stage ends with exactly the weights of an uninterrupted one."""
     cfg = spec.preset.train
     iters = cfg.stage_iters[stage - 1]
     if cfg.batch_size % dist.world_size:
@@ -218,10 +234,25 @@ def _run_stage(
     order: list[int] = []
     history: list[dict[str, float]] = []
     torch.manual_seed(spec.seed * 10 + stage)
-    on_event(StageEvent("start", stage, 0, iters))
-    t0 = time.perf_counter()
     running: dict[str, float] = {}
-    for step in range(iters):
+    first = 0
+    if partial is not None and partial.exists():
+        state = torch.load(partial, map_location="cpu", weights_only=False)
+        if state.get("owner") != owner or state.get("stage") != stage:
+            raise InputError(f"{partial}: a partial checkpoint of another run or stage; remove it to start the stage over")
+        core.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        first, order, history, running = state["step"], state["order"], state["history"], state["running"]
+        rng.bit_generator.state = state["data_rng"]
+        torch.set_rng_state(state["torch_rng"])
+        if torch.cuda.is_available() and state.get("cuda_rng") is not None:
+            torch.cuda.set_rng_state_all(state["cuda_rng"])
+        if curve is not None:
+            curve[:] = state["curve"]
+    on_event(StageEvent("start", stage, first, iters))
+    t0 = time.perf_counter()
+    last_save = t0
+    for step in range(first, iters):
         if len(order) < cfg.batch_size:
             order.extend(rng.permutation(len(data)).tolist())
         global_batch, order = order[: cfg.batch_size], order[cfg.batch_size :]
@@ -241,10 +272,21 @@ def _run_stage(
             mean = {k: all_reduce_mean(v / count, dist) for k, v in running.items()}
             running = {}
             history.append({"step": step + 1, "lr": lr, **mean})
-            rate = (step + 1) / max(time.perf_counter() - t0, 1e-9)
+            rate = (step + 1 - first) / max(time.perf_counter() - t0, 1e-9)
             on_event(StageEvent("step", stage, step + 1, iters, mean, lr, rate))
         if curve_eval is not None and (step + 1) in curve_points:
             curve_eval(step + 1)
+        if partial is not None and step + 1 < iters and time.perf_counter() - last_save >= checkpoint_every_s:
+            if dist.is_main:
+                checkpoints.atomic_save({
+                    "owner": owner, "stage": stage, "step": step + 1, "model": core.state_dict(),
+                    "optimizer": optimizer.state_dict(), "order": list(order), "data_rng": rng.bit_generator.state,
+                    "torch_rng": torch.get_rng_state(),
+                    "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+                    "history": history, "running": running, "curve": list(curve) if curve is not None else [],
+                }, partial)
+            barrier(dist)
+            last_save = time.perf_counter()
     broadcast_buffers(core, dist)
     return history
 
@@ -260,10 +302,12 @@ def train_mjp(
     device: torch.device | str = "cpu",
     curve_points: int = 4,
     stop_after: int = 4,
+    checkpoint_every_s: float = CHECKPOINT_EVERY_S,
 ) -> TrainResult:
     """Train (or resume) all four stages; return where the checkpoints are and what they score.
 
     A finished stage is never trained again: its checkpoint is loaded and the next stage starts.
+    A stage in progress is saved every `checkpoint_every_s` seconds and resumed from there.
     `stop_after` ends after that stage (1 trains only the shared anchor).
     """
     # Same seed, same machine → same weights: with several intra-op threads, CPU scatter/index
@@ -272,7 +316,8 @@ def train_mjp(
     was_deterministic = torch.are_deterministic_algorithms_enabled()
     torch.use_deterministic_algorithms(True, warn_only=True)
     try:
-        return _train_mjp(spec, run_dir, anchors_root, train_data, val_data, on_event, dist, device, curve_points, stop_after)
+        return _train_mjp(spec, run_dir, anchors_root, train_data, val_data, on_event, dist, device, curve_points,
+                          stop_after, checkpoint_every_s)
     finally:
         torch.use_deterministic_algorithms(was_deterministic)
 
@@ -288,6 +333,7 @@ def _train_mjp(
     device: torch.device | str,
     curve_points: int,
     stop_after: int,
+    checkpoint_every_s: float,
 ) -> TrainResult:
     on_event = on_event or (lambda _e: None)
     dist = dist or DistInfo()
@@ -319,7 +365,10 @@ def _train_mjp(
             model.train()
             _set_trainable(model, 1)
 
-        history = _run_stage(model, 1, spec, train_data, dist, device, on_event, curve_eval, points)
+        partial = checkpoints.partial_path(anchor)
+        history = _run_stage(model, 1, spec, train_data, dist, device, on_event, curve_eval, points,
+                             partial=partial, checkpoint_every_s=checkpoint_every_s, curve=curve,
+                             owner=checkpoints.anchor_key(spec.preset, spec.task, spec.seed))
         anchor_eval = curve[-1]["metrics"] if curve else evaluate_model(model, val_data, mode="off", device=device).metrics
         if dist.is_main:
             checkpoints.atomic_save(
@@ -327,6 +376,7 @@ def _train_mjp(
                  "learning_curve": curve, "spec": {"task": spec.task, "seed": spec.seed, "preset": spec.preset.name}},
                 anchor,
             )
+            partial.unlink(missing_ok=True)
         barrier(dist)
         stages_run.append(1)
         on_event(StageEvent("done", 1, metrics=anchor_eval))
@@ -345,7 +395,9 @@ def _train_mjp(
         for k in range(2, done + 1):
             on_event(StageEvent("skip", k))
     for stage in range(done + 1, min(stop_after, 4) + 1):
-        history = _run_stage(model, stage, spec, train_data, dist, device, on_event)
+        partial = checkpoints.partial_path(checkpoints.stage_path(run_dir, stage))
+        history = _run_stage(model, stage, spec, train_data, dist, device, on_event,
+                             partial=partial, checkpoint_every_s=checkpoint_every_s, owner=spec.key)
         blob = {"model": model.state_dict(), "stage": stage, "history": history, "spec": spec.to_dict(), "spec_key": spec.key}
         if stage == 4:
             report = evaluate_model(model, val_data, ratio=spec.ratio, mode="hard", selection=spec.selection, device=device)
@@ -353,6 +405,7 @@ def _train_mjp(
             blob["eval"] = final_eval
         if dist.is_main:
             checkpoints.atomic_save(blob, checkpoints.stage_path(run_dir, stage))
+            partial.unlink(missing_ok=True)
         barrier(dist)
         stages_run.append(stage)
         on_event(StageEvent("done", stage, metrics=None if stage < 4 else final_eval))
