@@ -27,6 +27,7 @@ from torch.nn import functional as F
 
 from mjpbench.data.classes import CAMERAS, PREDICTOR_VIEW_ORDER
 from mjpbench.errors import InputError
+from mjpbench.model.counting import is_counting
 
 # Cells closer than this to a camera plane are treated as behind it (projection blows up).
 _MIN_DEPTH = 0.1
@@ -195,6 +196,8 @@ class PruningIndexPredictor(nn.Module):
         inference), which was a third of the predictor's time."""
         index = list(self.view_index)
         calibration = (intrinsics[:, index], img_aug[:, index], camera_to_lidar[:, index])
+        if is_counting():  # counters see the projection's MACs on every frame
+            return self._project(*calibration)
         cached = self._grid_cache
         if cached is not None and all(
             a.shape == b.shape and a.device == b.device and torch.equal(a, b) for a, b in zip(cached[0], calibration)

@@ -37,7 +37,8 @@ from dataclasses import dataclass, field, replace
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
-from torch.utils._python_dispatch import _get_current_dispatch_mode
+
+from mjpbench.model.counting import is_counting
 
 Triple = tuple[int, int, int]
 
@@ -516,12 +517,6 @@ def _fast_backward(
     return grad_in, grad_w
 
 
-def _counted() -> bool:
-    """True while a tracer (fvcore) or a dispatch mode (torch's FlopCounterMode) watches the ops:
-    then the plain loop runs, so the counters see exactly the per-offset `mm`s and no CSR product."""
-    return torch.jit.is_tracing() or _get_current_dispatch_mode() is not None
-
-
 class _SparseConvFunction(torch.autograd.Function):
     """Gather-GEMM-reduce forward with a hand-written backward (only inputs and weights saved)."""
 
@@ -549,7 +544,7 @@ def gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap) -> Te
     unless a MAC counter watches, when it runs the plain per-offset loop that the counter sees.
     Both compute the same sums, in a different order (equal within float rounding).
     """
-    if _counted():
+    if is_counting():
         return _gather_gemm_scatter(features, weight, kmap)
     needs_grad = torch.is_grad_enabled() and (features.requires_grad or weight.requires_grad)
     if needs_grad:
