@@ -1,18 +1,25 @@
-"""Sparse 3D convolution in pure torch: gather-GEMM-scatter over cached kernel maps.
+"""Sparse 3D convolution in pure torch: gather-GEMM-reduce over cached kernel maps.
 
 Why pure torch: spconv's CPU build raises on backward, and training must run on CPU. The compute
 is the textbook one (Graham's SparseConvNet, spconv, MinkowskiEngine): a *kernel map* lists, for
 every kernel offset k, the pairs (input site, output site) it connects; then
 
-    out.index_add_(0, out_idx_k, in_features[in_idx_k] @ W_k)      for every offset k
+    out[o] = sum over pairs (i, o, k) of in_features[i] @ W_k
 
-The GEMMs are plain `torch.mm` on gathered rows, so a matmul FLOP counter (fvcore) sees exactly
-sum_k pairs_k * C_in * C_out multiply-accumulates, and autograd differentiates features and
-weights through index_select / mm / index_add.
+The plain form of that loop (`_gather_gemm_scatter`: per offset `index_select`, `mm`,
+`index_add_`) is what MAC counters see: when fvcore traces or a dispatch mode counts
+(`model.counting.is_counting`), it runs, and the counted matmuls are exactly
+sum_k pairs_k * C_in * C_out multiply-accumulates. Otherwise the same sums run faster
+(`_fast_forward`, `_SparseConvFunction`): per offset, gather its rows into a cache-sized buffer
+and GEMM them into a product buffer; then sum the products onto their sites with one CSR
+product (`KernelMap.reduction`, built once per map and shared by every layer and backward that
+uses the map), or, for single-use strided maps, per offset while the products are hot.
+`index_add_` sorts its index on every call and adds row by row, which dominated at our widths.
 
-Kernel maps are built with a sorted hash of linearised coordinates and `torch.searchsorted`
-(submanifold) or `torch.unique` (strided), fully vectorised, and cached in the tensor's
-`kernel_maps` dict under an `indice_key` (spconv's name), so every layer of a stage reuses one map.
+Kernel maps are built fully vectorised: submanifold neighbours through a dense int32 table of
+grid cells (a sorted-key binary search for grids too large for it), strided outputs with
+`torch.unique` over the valid pairs; they are cached in the tensor's `kernel_maps` dict under an
+`indice_key` (spconv's name), so every layer of a stage reuses one map.
 
 Weight layout: (K, C_in, C_out) with K = kz * ky * kx offsets in row-major (z, y, x) order;
 `dense_weight` turns it into `torch.nn.functional.conv3d`'s (C_out, C_in, kz, ky, kx), and a
