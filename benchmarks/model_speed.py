@@ -27,6 +27,7 @@ from mjpbench.measure.run import _forward_fn, _tensors_of, load_samples, measure
 from mjpbench.model.batch import collate
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.presets import PAPER, SMALL
+from mjpbench.runtime import tune_allocator
 
 PAPER_ANCHOR = {"det": 652.4, "seg": 683.8}
 
@@ -95,6 +96,7 @@ def main() -> None:
                         help="process: CPU time of this process, robust when other jobs share the CPU")
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads")
     args = parser.parse_args()
+    tune_allocator()  # as the CLI does before any work
     if args.threads:
         torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads")
