@@ -14,7 +14,7 @@ from mjpbench.errors import InputError
 from mjpbench.methods import registry
 from mjpbench.methods import finetune as ft
 from mjpbench.methods.knob_search import bisect_knob
-from mjpbench.methods.matched import knob_is_flat
+from mjpbench.sweep.matched import knob_is_flat
 from mjpbench.methods.registry import PrunedModel
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.store import load_rows

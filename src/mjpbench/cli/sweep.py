@@ -69,7 +69,7 @@ def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, 
     `mjpbench.cli.progress`) and a summary table on stdout.
 
     `matched`: MJP first, then the other methods at MJP's GFLOPs; `knobs`: the other methods at
-    each of these settings instead (accuracy-vs-GFLOPs curves); see `mjpbench.methods.matched`."""
+    each of these settings instead (accuracy-vs-GFLOPs curves); see `mjpbench.sweep.matched`."""
     from mjpbench.sweep.runner import parse_shard, run_sweep
 
     store = store or (QUICK_STORE if quick else DEFAULT_STORE)
@@ -82,11 +82,11 @@ def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, 
         reporter.sweep_begin(spec.name, points, jobs)
         on_event, on_train = reporter.sweep_event, reporter.stage_event
         if knobs:
-            from mjpbench.methods.matched import run_knob_curves
+            from mjpbench.sweep.matched import run_knob_curves
 
             summary = run_knob_curves(spec, store, work, knobs, on_event=on_event, on_train_event=on_train)
         elif matched:
-            from mjpbench.methods.matched import run_matched
+            from mjpbench.sweep.matched import run_matched
 
             summary = run_matched(spec, store, work, on_event=on_event, on_train_event=on_train)
         else:
@@ -104,11 +104,11 @@ def _print_summary(spec, store: Path, summary, matched: bool = False, knobs: tup
     frame = load_rows(store)
     ids = {k.run_id for k in spec.runs()}
     if matched:
-        from mjpbench.methods.matched import matched_key
+        from mjpbench.sweep.matched import matched_key
 
         ids |= {matched_key(k).run_id for k in spec.runs() if k.method != "mjp"}
     if knobs:
-        from mjpbench.methods.matched import knob_key
+        from mjpbench.sweep.matched import knob_key
 
         ids |= {knob_key(k, v).run_id for k in spec.runs() if k.method != "mjp" for v in knobs}
     frame = frame[frame["run_id"].isin(ids)] if not frame.empty else frame

@@ -84,7 +84,7 @@ def git_sha() -> str:
         return "unknown"
 
 
-def _datasets(spec: SweepSpec, seed: int, cache: Path):
+def datasets(spec: SweepSpec, seed: int, cache: Path):
     from mjpbench.data.dataset import SceneDataset
 
     preset = spec.preset_obj()
@@ -99,7 +99,7 @@ def _datasets(spec: SweepSpec, seed: int, cache: Path):
 
 def _render_scenes(spec: SweepSpec, seed: int, cache: Path, split: str, indices: list[int]) -> int:
     """Render (or find cached) the given samples of one split into the scene cache."""
-    train, val = _datasets(spec, seed, cache)
+    train, val = datasets(spec, seed, cache)
     dataset = train if split == "train" else val
     for i in indices:
         dataset[i]
@@ -138,7 +138,7 @@ def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callab
     started = time.perf_counter()
     preset = spec.preset_obj()
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    train_set, val_set = _datasets(spec, key.seed, work / "cache")
+    train_set, val_set = datasets(spec, key.seed, work / "cache")
     ctx = RunContext(preset=preset, task=key.task, ratio=key.ratio, views=key.views, seed=key.seed,
                      selection=spec.selection, run_dir=work / "runs" / key.run_id, anchors=work / "anchors",
                      train_data=train_set, val_data=val_set, device=device, on_event=on_train_event, knob=knob)

@@ -25,7 +25,7 @@ from mjpbench import store as result_store
 from mjpbench.methods.knob_search import TOLERANCE, KnobMatch, match_knob
 from mjpbench.methods.registry import RunContext, get_method
 from mjpbench.store import RunKey
-from mjpbench.sweep.runner import SweepEvent, SweepSummary, _datasets, execute_run, failed_row, run_sweep
+from mjpbench.sweep.runner import SweepEvent, SweepSummary, datasets, execute_run, failed_row, run_sweep
 from mjpbench.sweep.spec import SweepSpec
 
 MATCHED_SUFFIX = "matched"
@@ -54,7 +54,7 @@ def search(spec: SweepSpec, key: RunKey, work: Path, target: float, tol: float =
         return None
     preset = spec.preset_obj()
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    train_set, val_set = _datasets(spec, key.seed, work / "cache")
+    train_set, val_set = datasets(spec, key.seed, work / "cache")
     ctx = RunContext(preset=preset, task=key.task, ratio=key.ratio, views=key.views, seed=key.seed,
                      selection=spec.selection, run_dir=work / "runs" / key.run_id, anchors=work / "anchors",
                      train_data=train_set, val_data=val_set, device=device)
