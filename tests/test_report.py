@@ -201,7 +201,9 @@ def test_methods_table_averages_tasks_per_seed():
     assert table.text(mjp, "runs") == "2/2"
     # Filter has det rows only: its mIoU is missing and a note says its costs are det's alone.
     assert table.text(0, "mIoU") == "–" and table.text(0, "gflops") == "2.000" and table.text(0, "runs") == "1/0"
-    assert any(n.startswith("Filter: only det rows") for n in table.notes)
+    single = [n for n in table.notes if "only det rows" in n]
+    assert len(single) == 1 and single[0].startswith("Filter") and single[0].endswith(
+        ": only det rows, so GFLOPs, latency and drops are the det task's alone.")
     assert "average" in table.caption and "'methods' sweep" in table.caption
 
 
@@ -472,3 +474,13 @@ def test_format_selection_flags():
     out = report_outputs(frame, "s", markdown=False, latex=False)
     assert set(out.files) == {"ratio.png", "pareto.png"}  # views omitted: one view count per ratio
     assert any(n.startswith("Views figure omitted") for n in out.notes)
+
+
+def test_single_task_rows_get_one_note_per_task_naming_every_row():
+    from mjpbench.report.paper_tables import _single_task_notes
+
+    assert _single_task_notes([("Weight", "det"), ("2 views", "seg"), ("Filter", "det")]) == [
+        "Weight, Filter: only det rows, so GFLOPs, latency and drops are the det task's alone.",
+        "2 views: only seg rows, so GFLOPs, latency and drops are the seg task's alone.",
+    ]
+    assert _single_task_notes([]) == []

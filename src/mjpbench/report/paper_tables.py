@@ -115,6 +115,16 @@ def _drops(frame: pd.DataFrame) -> list[Stat]:
     return [_metric(frame, c, 100.0) for c in DROP_COLUMNS]
 
 
+def _single_task_notes(rows: list[tuple[str, str]]) -> list[str]:
+    """One note per task for the rows that ran only that task (the table averages det and seg)."""
+    return [
+        f"{', '.join(label for label, task in rows if task == only)}: only {only} rows, so GFLOPs, latency and "
+        f"drops are the {only} task's alone."
+        for only in ("det", "seg")
+        if any(task == only for _, task in rows)
+    ]
+
+
 def _mix_notes(label: str, frame: pd.DataFrame) -> list[str]:
     hashes = mixed_configs(frame)
     if not hashes:
@@ -301,6 +311,7 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
                 Column("runs", "Runs (det/seg)", "Runs (det/seg)")]
     body: list[tuple[Cell, ...]] = []
     notes: list[str] = []
+    single_task: list[tuple[str, str]] = []
     ratio = _pick_ratio(counts) if counts else None
     rows = subset(pool, ratio=ratio) if ratio is not None else pool.iloc[0:0]
     for method in _method_order({str(m) for m in column(rows, "method")}):
@@ -315,10 +326,9 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
                   *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS), f"{len(det)}/{len(seg)}"]
         body.append(tuple(cells))
         if det.empty or seg.empty:
-            only = "det" if seg.empty else "seg"
-            notes.append(f"{METHOD_LABELS.get(method, method)}: only {only} rows, so GFLOPs, latency and drops are "
-                         f"the {only} task's alone.")
+            single_task.append((METHOD_LABELS.get(method, method), "det" if seg.empty else "seg"))
         notes += _mix_notes(f"{method} r={ratio:.2f}" if ratio is not None else method, group)
+    notes = _single_task_notes(single_task) + notes
     where = "the 'methods' sweep" if from_sweep else "the ratio at which the most methods ran"
     ratio_text = f"r = {ratio:.2f}" if ratio is not None else "no ratio"
     caption = (f"Methods at {ratio_text} (preset {sel.preset}, predictor views {views}; rows from {where}). "
@@ -362,6 +372,7 @@ def views_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table
                 Column("runs", "Runs (det/seg)", "Runs (det/seg)")]
     body: list[tuple[Cell, ...]] = []
     notes: list[str] = []
+    single_task: list[tuple[str, str]] = []
     for views in int_values(rows, "views"):
         group = subset(rows, views=views)
         det, seg = subset(group, task="det"), subset(group, task="seg")
@@ -374,9 +385,9 @@ def views_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table
                   *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS), f"{len(det)}/{len(seg)}"]
         body.append(tuple(cells))
         if det.empty or seg.empty:
-            only = "det" if seg.empty else "seg"
-            notes.append(f"{views} views: only {only} rows, so GFLOPs, latency and drops are the {only} task's alone.")
+            single_task.append((f"{views} views", "det" if seg.empty else "seg"))
         notes += _mix_notes(f"views={views}", group)
+    notes = _single_task_notes(single_task) + notes
     caption = (f"Preset {sel.preset}, method mjp"
                f"{f', r = {ratio:.2f}' if ratio is not None else ''}. mAP (%) from det rows, mIoU (%) from seg "
                "rows; GFLOPs, latency and drops averaged over the two tasks as in Table III. "
