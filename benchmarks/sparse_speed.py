@@ -177,10 +177,13 @@ def main() -> int:
     parser.add_argument("--batch", type=int, default=2)
     parser.add_argument("--against", default=None, help="git revision to time side by side (e.g. 9360381)")
     parser.add_argument("--rounds", type=int, default=5, help="alternating old/new processes with --against")
+    parser.add_argument("--default-allocator", action="store_true",
+                        help="skip the CLI's allocator setting (mjpbench.runtime), to measure what it buys")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    apply_runtime_settings()
+    if not args.default_allocator:
+        apply_runtime_settings()
     if args.worker:
         print(json.dumps(time_encoder(args.batch, args.repeats)))
         return 0
@@ -192,7 +195,8 @@ def main() -> int:
     enc = time_encoder(args.batch, args.repeats)
     mm = mm_gmacs(1024, args.repeats)
     enc_gmacs = enc["macs"] / enc["forward_ms"] / 1e6
-    print(f"== sparse encoder, small preset, batch {args.batch} ({enc['voxels']} voxels), one thread ==")
+    allocator = "glibc defaults" if args.default_allocator else "the CLI's allocator setting"
+    print(f"== sparse encoder, small preset, batch {args.batch} ({enc['voxels']} voxels), one thread, {allocator} ==")
     print(f"forward {enc['forward_ms']:.1f} ms for {enc['macs'] / 1e9:.3f} GMAC = {enc_gmacs:.1f} GMAC/s; "
           f"torch.mm 1024^2 {mm:.1f} GMAC/s in the same process: {100 * enc_gmacs / mm:.0f} % (target >= 40 %)")
     print(f"forward + backward {enc['forward_backward_ms']:.1f} ms")

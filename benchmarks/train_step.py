@@ -3,7 +3,7 @@
 The step is the trainer's own (`_stage_losses`, backward, gradient clipping, AdamW): stage 1
 (the anchor: the whole model but the predictor, nothing pruned) and stage 3 (a pruned point:
 an unpruned no-grad forward for the consistency target, then the soft-pruned forward and the
-backward through predictor and backbones), det, batch 2 (the small preset's), one thread, on
+backward through predictor and backbones), det, batch 2 (the small preset's), one thread (`--threads` for the profile), on
 synthetic scenes rendered once up front.
 
 Printed for the current tree, per stage, medians over the timed steps:
@@ -222,6 +222,9 @@ def main() -> int:
     parser.add_argument("--stages", default="1,3", help="comma-separated training stages to time (1-4)")
     parser.add_argument("--against", default=None, help="git revision to time side by side (e.g. 9360381)")
     parser.add_argument("--rounds", type=int, default=3, help="alternating old/new processes with --against")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads for the profile (the comparison uses 1)")
+    parser.add_argument("--default-allocator", action="store_true",
+                        help="skip the CLI's allocator setting (mjpbench.runtime) for the profile")
     parser.add_argument("--curve", type=int, default=0, metavar="N",
                         help="with --against: also compare the loss of N training steps (float32) per stage")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -235,8 +238,9 @@ def main() -> int:
     except ValueError:
         print(f"error: --stages: expected numbers from 1 to 4 separated by commas, got {args.stages!r}", file=sys.stderr)
         return 2
-    torch.set_num_threads(1)
-    apply_runtime_settings()
+    torch.set_num_threads(1 if args.worker or args.worker_curve else max(1, args.threads))
+    if not args.default_allocator:
+        apply_runtime_settings()
     if args.worker:
         print(json.dumps({str(s): time_steps(s, args.steps) for s in stages}))
         return 0
@@ -249,7 +253,7 @@ def main() -> int:
         return 2
     for stage in stages:
         prof = profile_steps(stage, args.steps)
-        print(f"== training step profile: small preset, det, batch 2, stage {stage}, one thread, "
+        print(f"== training step profile: small preset, det, batch 2, stage {stage}, {torch.get_num_threads()} thread(s), "
               f"median of {args.steps} steps (ms) ==")
         for key, value in prof.items():
             if key != "stage":
