@@ -3,10 +3,11 @@
 glibc's malloc serves every allocation above its mmap threshold (128 KiB, rising only as far
 as the largest block freed so far) with a fresh mmap, and gives freed memory at the top of
 the heap back to the kernel. A training step allocates and frees thousands of tensors of
-0.1–10 MB (gathered rows, BEV maps, gradients), so each one is page-faulted in anew: measured
-on the small preset, the sparse encoder's forward ran 20 % faster once freed memory stayed
-mapped (the effect PyTorch's CPU tuning guides get from jemalloc or tcmalloc). The cost is
-that a process keeps its peak heap until it exits.
+0.1–10 MB (gathered rows, BEV maps, gradients), and each fresh mapping is page-faulted in anew
+(the cost PyTorch's CPU tuning guides avoid with jemalloc or tcmalloc). Keeping freed memory
+mapped removes that; how much it buys is not settled: one in-process comparison of the small
+preset's sparse encoder saw 15–20 %, the committed benchmarks (`results/speed/`) see nothing
+above this machine's noise. The cost is that a process keeps its peak heap until it exits.
 """
 
 from __future__ import annotations
