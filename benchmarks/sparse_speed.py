@@ -84,8 +84,8 @@ def time_encoder(batch_size: int, repeats: int) -> dict[str, float]:
 
     def forward_backward() -> None:
         encoder.train()
-        features = sparse.features.detach().clone().requires_grad_(False)
-        encoder(_with_features(sparse, features)).square().mean().backward()
+        # the VFE's output needs no gradient, as in training
+        encoder(_with_features(sparse, sparse.features)).square().mean().backward()
 
     fwd = _median_ms(forward, repeats)
     macs = int(encoder.last_macs)

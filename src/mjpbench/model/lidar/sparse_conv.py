@@ -298,9 +298,7 @@ def build_submanifold_map(
     upper_offset, here = found.nonzero(as_tuple=True)  # grouped by offset, sites ascending
     there = neighbours.index_select(0, upper_offset * int(keys.shape[0]) + here).long()
     counts = found.sum(1).tolist()
-    starts = [0]
-    for c in counts:
-        starts.append(starts[-1] + int(c))
+    starts = [0, *itertools.accumulate(counts)]
     # Offset k < centre is the mirror of K - 1 - k: its pairs are the mirror's with in/out swapped.
     ins: list[Tensor] = []
     outs: list[Tensor] = []
@@ -314,9 +312,7 @@ def build_submanifold_map(
         ins.append(seg_here if k < centre else seg_there)
         outs.append(seg_there if k < centre else seg_here)
         sizes.append(counts[j])
-    bounds = [0]
-    for size in sizes:
-        bounds.append(bounds[-1] + size)
+    bounds = [0, *itertools.accumulate(sizes)]
     empty = torch.zeros(0, dtype=torch.long, device=device)
     return KernelMap(
         in_coords=coords,
@@ -380,10 +376,7 @@ def build_strided_map(
     # pairs of one output write the same row).
     out_coords = torch.empty((int(unique_keys.shape[0]), 4), dtype=coords.dtype, device=device)
     out_coords.index_copy_(0, out_idx, torch.stack([pair_batch, out_z, out_y, out_x], 1))
-    per_offset = torch.bincount(offset_of_pair, minlength=kz * ky * kx).tolist()
-    bounds = [0]
-    for s in per_offset:
-        bounds.append(bounds[-1] + int(s))
+    bounds = [0, *itertools.accumulate(torch.bincount(offset_of_pair, minlength=kz * ky * kx).tolist())]
     return KernelMap(
         in_coords=coords,
         out_coords=out_coords,
@@ -403,10 +396,9 @@ def _gather_gemm_scatter(features: Tensor, weight: Tensor, kmap: KernelMap) -> T
         out = features @ weight[kmap.identity_offset]
     else:
         out = features.new_zeros((n_out, int(weight.shape[2])))
-    for k, (start, end) in enumerate(zip(kmap.bounds[:-1], kmap.bounds[1:])):
-        if end > start:
-            rows = features.index_select(0, kmap.in_idx[start:end])
-            out.index_add_(0, kmap.out_idx[start:end], rows @ weight[k])
+    for k, start, end in _offset_ranges(kmap):
+        rows = features.index_select(0, kmap.in_idx[start:end])
+        out.index_add_(0, kmap.out_idx[start:end], rows @ weight[k])
     return out
 
 
