@@ -10,11 +10,14 @@ class scores its best IoU over the thresholds, and mIoU is the mean over the six
 * Counts are exact int64 (BEVFusion sums them in float32, which rounds once a class's count
   passes 2**24 cells); the IoU is computed in float64.
 
-Memory does not grow with the number of samples: `update` keeps only (classes, thresholds) counts.
+Besides the totals, `update` keeps each sample's (classes, thresholds) counts (a few hundred
+integers a sample): `evidence()` returns them for the scene bootstrap, whose replicates sum them
+with each scene counted as often as it is drawn.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -57,6 +60,7 @@ class SegmentationMeter:
         self.fp = np.zeros((n_c, n_t), np.int64)
         self.fn = np.zeros((n_c, n_t), np.int64)
         self.num_samples = 0
+        self._per_sample: list[np.ndarray] = []  # (3, classes, thresholds): TP, FP, FN
 
     def update(self, pred: Any, gt: Any) -> None:
         """Add a batch: `pred` (N, C, H, W) probabilities, `gt` (N, C, H, W) booleans (numpy or
@@ -74,10 +78,21 @@ class SegmentationMeter:
             if not (np.issubdtype(g.dtype, np.integer) or np.issubdtype(g.dtype, np.floating)) or not np.isin(g, (0, 1)).all():
                 raise InputError(f"gt: expected booleans (or 0/1), got dtype {g.dtype} with other values")
             g = g.astype(bool)
-        n_t = len(self.thresholds)
+        for n in range(p.shape[0]):
+            counts = self._sample_counts(p[n], g[n])
+            self._per_sample.append(counts)
+            self.tp += counts[0]
+            self.fp += counts[1]
+            self.fn += counts[2]
+        self.num_samples += int(p.shape[0])
+
+    def _sample_counts(self, p: np.ndarray, g: np.ndarray) -> np.ndarray:
+        """(3, classes, thresholds) TP, FP, FN of one sample's (C, H, W) probabilities and masks."""
+        n_c, n_t = len(self.class_names), len(self.thresholds)
+        counts = np.zeros((3, n_c, n_t), np.int64)
         for c in range(n_c):
-            probs = p[:, c].reshape(-1).astype(np.float64, copy=False)
-            mask = g[:, c].reshape(-1)
+            probs = p[c].reshape(-1).astype(np.float64, copy=False)
+            mask = g[c].reshape(-1)
             # Number of thresholds each probability reaches; a cell is positive at threshold i
             # exactly when level > i. NaN reaches none (NaN >= t is False).
             level = np.searchsorted(self._thr, probs, side="right")
@@ -87,14 +102,12 @@ class SegmentationMeter:
             # positives at threshold i: cells with level >= i + 1 (a reversed cumulative sum)
             pos_at = np.cumsum(pos_hist[::-1])[::-1][1:]
             neg_at = np.cumsum(neg_hist[::-1])[::-1][1:]
-            self.tp[c] += pos_at
-            self.fp[c] += neg_at
-            self.fn[c] += int(pos_hist.sum()) - pos_at
-        self.num_samples += int(p.shape[0])
+            counts[:, c] = pos_at, neg_at, int(pos_hist.sum()) - pos_at
+        return counts
 
     def iou(self) -> np.ndarray:
         """(classes, thresholds) IoU of everything seen so far."""
-        return self.tp / (self.tp + self.fp + self.fn + IOU_EPS)
+        return _iou(self.tp, self.fp, self.fn)
 
     def compute(self) -> dict[str, Any]:
         """{"mIoU": float, "per_class_IoU": {class: best IoU over thresholds}}."""
@@ -103,3 +116,37 @@ class SegmentationMeter:
             "mIoU": float(best.mean()),
             "per_class_IoU": {name: float(v) for name, v in zip(self.class_names, best)},
         }
+
+    def evidence(self, scenes: tuple[str, ...]) -> SegmentationEvidence:
+        """The per-sample counts so far, one sample per scene token in `scenes`."""
+        if len(scenes) != len(self._per_sample):
+            raise ValueError(f"{len(scenes)} scene tokens for {len(self._per_sample)} samples")
+        counts = np.stack(self._per_sample) if self._per_sample else np.zeros((0, 3, *self.tp.shape), np.int64)
+        return SegmentationEvidence(tuple(scenes), counts)
+
+
+def _iou(tp: np.ndarray, fp: np.ndarray, fn: np.ndarray) -> np.ndarray:
+    return tp / (tp + fp + fn + IOU_EPS)
+
+
+@dataclass(frozen=True)
+class SegmentationEvidence:
+    """Per-scene TP, FP, FN counts, (scenes, 3, classes, thresholds): what mIoU is computed
+    from, for any resampling of the scenes."""
+
+    scenes: tuple[str, ...]
+    counts: np.ndarray
+
+    task = "seg"
+
+    def metrics(self, weights: np.ndarray | None = None) -> dict[str, float]:
+        """mIoU with scene s counted `weights[s]` times (None: once each)."""
+        total = self.counts.sum(axis=0) if weights is None else np.tensordot(weights, self.counts, axes=1)
+        return {"mIoU": float(_iou(*total).max(axis=1).mean())}
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"scenes": np.asarray(self.scenes, dtype=str), "counts": self.counts}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> SegmentationEvidence:
+        return cls(tuple(str(s) for s in arrays["scenes"]), np.asarray(arrays["counts"], np.int64))

@@ -86,12 +86,16 @@ def devkit_order(boxes: DetectionBoxes, rows: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class _ClassMatches:
+class ClassMatches:
     """Greedy-matching outcome of one class for every distance threshold."""
 
     pred_rows: np.ndarray  # (P,) prediction rows in processing order (descending score)
     matched_gt: np.ndarray  # (T, P) ground-truth row matched by each prediction, -1 if none
-    npos: int
+    gt_rows: np.ndarray  # (G,) the class's evaluated ground-truth rows
+
+    @property
+    def npos(self) -> int:
+        return len(self.gt_rows)
 
 
 def _rank_within_group(groups: np.ndarray) -> np.ndarray:
@@ -112,7 +116,7 @@ def match_class(
     pred: DetectionBoxes,
     pred_rows: np.ndarray,
     dist_ths: tuple[float, ...],
-) -> _ClassMatches:
+) -> ClassMatches:
     """Greedy matching of one class's predictions to its ground truth at several thresholds.
 
     `gt_rows` and `pred_rows` are this class's rows in devkit order; predictions of `pred` refer
@@ -123,7 +127,7 @@ def match_class(
     order = pred_rows[np.argsort(pred.score[pred_rows], kind="stable")[::-1]]
     matched = np.full((n_th, len(order)), -1, np.int64)
     if len(order) == 0 or len(gt_rows) == 0:
-        return _ClassMatches(order, matched, len(gt_rows))
+        return ClassMatches(order, matched, gt_rows)
 
     # Pad each sample's ground truth (devkit order within the sample) into a (S, G) table.
     gt_sample = gt.sample[gt_rows]
@@ -160,51 +164,60 @@ def match_class(
         t_i, p_i = np.nonzero(hit)
         taken[t_i, s[p_i], best[t_i, p_i]] = True
         matched[t_i, pos[p_i]] = gt_table[s[p_i], best[t_i, p_i]]
-    return _ClassMatches(order, matched, len(gt_rows))
+    return ClassMatches(order, matched, gt_rows)
+
+
+def tp_errors(gt: DetectionBoxes, pred: DetectionBoxes, gt_rows: np.ndarray, pred_rows: np.ndarray,
+              class_name: str) -> dict[str, np.ndarray]:
+    """The five TP errors of matched (ground truth, prediction) row pairs, keyed as `ERROR_KEYS`."""
+    period = np.pi if class_name == "barrier" else 2 * np.pi
+    return {
+        "trans_err": center_distance(gt.translation[gt_rows, :2], pred.translation[pred_rows, :2]),
+        "vel_err": velocity_l2(gt.velocity[gt_rows], pred.velocity[pred_rows]),
+        "scale_err": 1 - scale_iou(gt.size[gt_rows], pred.size[pred_rows]),
+        "orient_err": yaw_diff(gt.yaw[gt_rows], pred.yaw[pred_rows], period=period),
+        "attr_err": 1 - attr_acc(gt.attribute[gt_rows], pred.attribute[pred_rows], NO_ATTRIBUTE),
+    }
 
 
 def accumulate(
     gt: DetectionBoxes,
     pred: DetectionBoxes,
-    matches: _ClassMatches,
+    matches: ClassMatches,
     th_index: int,
     class_name: str,
 ) -> DetectionMetricData:
     """Precision/recall curve and TP-error curves of one class at one threshold."""
-    if matches.npos == 0:
-        return DetectionMetricData.no_predictions()
     matched_gt = matches.matched_gt[th_index]
     is_tp = matched_gt >= 0
-    if not is_tp.any():
-        return DetectionMetricData.no_predictions()
+    errors = tp_errors(gt, pred, matched_gt[is_tp], matches.pred_rows[is_tp], class_name)
+    return curves(is_tp, pred.score[matches.pred_rows], matches.npos, errors)
 
+
+def curves(is_tp: np.ndarray, conf: np.ndarray, npos: float,
+           errors: dict[str, np.ndarray] | None) -> DetectionMetricData:
+    """The curves from predictions in processing order: `is_tp` and `conf` per prediction,
+    `npos` ground-truth boxes, `errors` per true positive (in the same order; None when only the
+    precision curve is wanted: the error curves are then ones). Also what a scene bootstrap
+    evaluates, with each prediction repeated as often as its scene is drawn."""
+    if npos == 0 or not is_tp.any():
+        return DetectionMetricData.no_predictions()
     tp = np.cumsum(is_tp).astype(float)
     fp = np.cumsum(~is_tp).astype(float)
-    conf = pred.score[matches.pred_rows]
     prec = tp / (fp + tp)
-    rec = tp / float(matches.npos)
+    rec = tp / float(npos)
     rec_interp = np.linspace(0, 1, N_RECALL)
     prec = np.interp(rec_interp, rec, prec, right=0)
     conf_interp = np.interp(rec_interp, rec, conf, right=0)
 
-    g = matched_gt[is_tp]
-    p = matches.pred_rows[is_tp]
-    period = np.pi if class_name == "barrier" else 2 * np.pi
-    errors = {
-        "trans_err": center_distance(gt.translation[g, :2], pred.translation[p, :2]),
-        "vel_err": velocity_l2(gt.velocity[g], pred.velocity[p]),
-        "scale_err": 1 - scale_iou(gt.size[g], pred.size[p]),
-        "orient_err": yaw_diff(gt.yaw[g], pred.yaw[p], period=period),
-        "attr_err": 1 - attr_acc(gt.attribute[g], pred.attribute[p], NO_ATTRIBUTE),
-    }
     match_conf = conf[is_tp]
     # TP errors as functions of confidence: running means, re-sampled at the curve's confidences
     # (reversed, since np.interp needs increasing x).
-    curves = {
+    error_curves = {
         key: np.interp(conf_interp[::-1], match_conf[::-1], cummean(err)[::-1])[::-1]
         for key, err in errors.items()
-    }
-    return DetectionMetricData(recall=rec_interp, precision=prec, confidence=conf_interp, **curves)
+    } if errors is not None else {key: np.ones(N_RECALL) for key in ERROR_KEYS}
+    return DetectionMetricData(recall=rec_interp, precision=prec, confidence=conf_interp, **error_curves)
 
 
 def calc_ap(md: DetectionMetricData, min_recall: float, min_precision: float) -> float:

@@ -23,6 +23,7 @@ from mjpbench.metrics.detection.algo import (
     calc_tp,
     devkit_order,
     filter_boxes,
+    ClassMatches,
     match_class,
 )
 from mjpbench.metrics.detection.boxes import DetectionBoxes
@@ -147,6 +148,40 @@ def _aligned_samples(gt: DetectionBoxes, pred: DetectionBoxes) -> DetectionBoxes
     )
 
 
+def match_classes(
+    gt: DetectionBoxes, pred: DetectionBoxes, config: DetectionConfig
+) -> tuple[DetectionBoxes, dict[str, ClassMatches]]:
+    """The devkit's checks, filtering and greedy matching: `pred` re-indexed onto `gt`'s samples
+    and each class's matches at every distance threshold (what every metric is computed from)."""
+    counts = np.bincount(pred.sample, minlength=len(pred.sample_tokens)) if len(pred) else np.zeros(1, np.int64)
+    if counts.max() > config.max_boxes_per_sample:
+        worst = int(np.argmax(counts))
+        raise InputError(
+            f"predictions: sample '{pred.sample_tokens[worst]}' has {int(counts[worst])} boxes, "
+            f"more than max_boxes_per_sample={config.max_boxes_per_sample}"
+        )
+    # Tie-breaking follows each file's own sample-grouped order, so order rows before re-indexing.
+    pred_rows_all = devkit_order(pred, filter_boxes(pred, config))
+    gt_rows_all = devkit_order(gt, filter_boxes(gt, config))
+    pred = _aligned_samples(gt, pred)
+    matches: dict[str, ClassMatches] = {}
+    for name in config.class_names:
+        label = DETECTION_CLASSES.index(name)
+        gt_rows = gt_rows_all[gt.label[gt_rows_all] == label]
+        pred_rows = pred_rows_all[pred.label[pred_rows_all] == label]
+        matches[name] = match_class(gt, gt_rows, pred, pred_rows, config.dist_ths)
+    return pred, matches
+
+
+def class_tp_errors(md_tp: DetectionMetricData, name: str, config: DetectionConfig) -> dict[str, float]:
+    """A class's TP errors from its curves at the TP threshold; NaN where undefined for it."""
+    undefined = UNDEFINED_TP_METRICS.get(name, frozenset())
+    return {
+        metric: math.nan if metric in undefined else calc_tp(md_tp, config.min_recall, metric)
+        for metric in TP_METRICS
+    }
+
+
 def evaluate_detection(
     gt: DetectionBoxes,
     pred: DetectionBoxes,
@@ -161,36 +196,15 @@ def evaluate_detection(
         >>> result = evaluate_detection(gt_boxes, pred_boxes)
         >>> result.mAP, result.NDS, result.per_class["car"]["AP"]
     """
-    counts = np.bincount(pred.sample, minlength=len(pred.sample_tokens)) if len(pred) else np.zeros(1, np.int64)
-    if counts.max() > config.max_boxes_per_sample:
-        worst = int(np.argmax(counts))
-        raise InputError(
-            f"predictions: sample '{pred.sample_tokens[worst]}' has {int(counts[worst])} boxes, "
-            f"more than max_boxes_per_sample={config.max_boxes_per_sample}"
-        )
-    # Tie-breaking follows each file's own sample-grouped order, so order rows before re-indexing.
-    pred_rows_all = devkit_order(pred, filter_boxes(pred, config))
-    gt_rows_all = devkit_order(gt, filter_boxes(gt, config))
-    pred = _aligned_samples(gt, pred)
-
+    pred, matches = match_classes(gt, pred, config)
     label_aps: dict[str, dict[float, float]] = {}
     label_tp_errors: dict[str, dict[str, float]] = {}
     metric_data: dict[tuple[str, float], DetectionMetricData] = {}
-    th_tp_index = config.dist_ths.index(config.dist_th_tp)
-    for name in config.class_names:
-        label = DETECTION_CLASSES.index(name)
-        gt_rows = gt_rows_all[gt.label[gt_rows_all] == label]
-        pred_rows = pred_rows_all[pred.label[pred_rows_all] == label]
-        matches = match_class(gt, gt_rows, pred, pred_rows, config.dist_ths)
+    for name, class_matches in matches.items():
         label_aps[name] = {}
         for t, th in enumerate(config.dist_ths):
-            md = accumulate(gt, pred, matches, t, name)
+            md = accumulate(gt, pred, class_matches, t, name)
             metric_data[(name, th)] = md
             label_aps[name][th] = calc_ap(md, config.min_recall, config.min_precision)
-        md_tp = metric_data[(name, config.dist_ths[th_tp_index])]
-        undefined = UNDEFINED_TP_METRICS.get(name, frozenset())
-        label_tp_errors[name] = {
-            metric: math.nan if metric in undefined else calc_tp(md_tp, config.min_recall, metric)
-            for metric in TP_METRICS
-        }
+        label_tp_errors[name] = class_tp_errors(metric_data[(name, config.dist_th_tp)], name, config)
     return DetectionResult(label_aps=label_aps, label_tp_errors=label_tp_errors, config=config, metric_data=metric_data)
