@@ -11,6 +11,9 @@ Row fields (flat, so a row is one line of a table):
     gflops (total, MACs), gflops.<module>, params, latency_ms_median, latency_ms_p90,
     latency_ms.<module>, metric.<name> (mAP, NDS, mATE..mAAE, mIoU, iou.<class>, ap.<class>),
     device, torch, git_sha, config_hash, seconds, finished_at
+Added by `mjpbench latency` (one interleaved timing pass of every finished run, after a sweep):
+    latency_interleaved_ms_median, _ms_p90, _ratio (median / its anchor's median, null without
+    an anchor in the pass), _anchor (that run's id), _pass (the pass id), _threads, _repeats, _device
 """
 
 from __future__ import annotations
@@ -30,6 +33,15 @@ from mjpbench.fileio import atomic_write_text, dumps
 ROWS_DIR = "rows"
 KEY_COLUMNS: tuple[str, ...] = ("task", "preset", "method", "ratio", "views", "seed")
 FIRST_COLUMNS: tuple[str, ...] = ("run_id", "status", *KEY_COLUMNS, "selection", "knob")
+# The fields of the interleaved latency pass (`mjpbench.measure.interleaved`), which the report reads.
+INTERLEAVED_MEDIAN = "latency_interleaved_ms_median"
+INTERLEAVED_P90 = "latency_interleaved_ms_p90"
+INTERLEAVED_RATIO = "latency_interleaved_ratio"
+INTERLEAVED_ANCHOR = "latency_interleaved_anchor"
+INTERLEAVED_PASS = "latency_interleaved_pass"
+INTERLEAVED_THREADS = "latency_interleaved_threads"
+INTERLEAVED_REPEATS = "latency_interleaved_repeats"
+INTERLEAVED_DEVICE = "latency_interleaved_device"
 
 
 @dataclass(frozen=True)

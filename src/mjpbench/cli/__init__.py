@@ -54,6 +54,7 @@ def _register() -> None:
     from mjpbench.cli import measure as _measure  # noqa: F401
     from mjpbench.cli import train as _train  # noqa: F401
     from mjpbench.cli import sweep as _sweep  # noqa: F401
+    from mjpbench.cli import latency as _latency  # noqa: F401
     from mjpbench.cli import report as _report  # noqa: F401
 
 

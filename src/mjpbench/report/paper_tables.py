@@ -15,6 +15,7 @@ with source `PAPER_SOURCE`.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import pandas as pd
@@ -27,7 +28,6 @@ from mjpbench.report.aggregate import (
     Selection,
     Stat,
     column,
-    devices,
     int_values,
     mixed_configs,
     primary_views,
@@ -35,6 +35,7 @@ from mjpbench.report.aggregate import (
     stat,
     subset,
 )
+from mjpbench.report.latency_source import LatencySource, latency_source
 from mjpbench.report.table import Cell, Column, Table
 
 MAIN_METHOD = "mjp"
@@ -69,7 +70,6 @@ DET_ERRORS: tuple[str, ...] = ("mATE", "mASE", "mAOE", "mAVE", "mAAE")
 
 SOURCE_COLUMN = Column("source", "Source", "Source")
 GFLOPS_COLUMN = Column("gflops", "GFLOPs (MACs)", "GFLOPs (MACs)", "sig")
-LATENCY_COLUMN = Column("latency", "Latency (ms)", "Latency (ms)", "ms")
 DROP_COLUMNS_OUT: tuple[Column, ...] = (
     Column("drop_voxels", "Drop vox. (%)", r"Drop vox.\ (\%)", "pct"),
     Column("drop_points", "Drop pts (%)", r"Drop pts (\%)", "pct"),
@@ -93,12 +93,6 @@ def _source(sel: Selection) -> str:
     return f"ours ({sel.preset})"
 
 
-def _latency_note(frame: pd.DataFrame) -> str:
-    where = "; ".join(devices(frame)) or "unknown device"
-    return (f"Latency: median of batch-1 forwards on {where}, voxelization included, and the predictor for "
-            "pruned rows (absolute times on shared CPUs mean little: compare rows measured alike).")
-
-
 def _ratio_label(ratio: float, group: pd.DataFrame) -> str:
     """The paper's row names. Rows kept by the 0.5 threshold (selection "threshold") prune what
     the predictor says rather than exactly r, so r = 0 is no anchor there."""
@@ -109,6 +103,15 @@ def _ratio_label(ratio: float, group: pd.DataFrame) -> str:
 
 def _metric(frame: pd.DataFrame, name: str, scale: float = 1.0) -> Stat:
     return stat(column(frame, name)).scaled(scale)
+
+
+def _latency_cells(lat: LatencySource, group: pd.DataFrame, average: Callable[[pd.DataFrame, str], Stat]) -> list[Stat]:
+    """The Latency cell and, for the interleaved pass, its "× anchor" cell, averaged like the
+    table's other cells (`_metric` per task, `_task_mean` across the tasks)."""
+    cells = [average(group, lat.field)]
+    if lat.ratio_field is not None:
+        cells.append(average(group, lat.ratio_field))
+    return cells
 
 
 def _drops(frame: pd.DataFrame) -> list[Stat]:
@@ -178,27 +181,28 @@ def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> T
     rows, views = _task_rows(sel, "det")
     if rows.empty and not options.with_paper:
         return "Table I (detection) omitted: no successful det rows of method mjp."
+    lat = latency_source(rows)
     columns = [Column("model", "Model", "Model")]
     if options.with_paper:
         columns.append(SOURCE_COLUMN)
-    columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, LATENCY_COLUMN,
+    columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, *lat.columns,
                 Column("mAP", "mAP", "mAP", "pct"), Column("NDS", "NDS", "NDS", "pct"),
                 *(Column(e, e, e, "err") for e in DET_ERRORS), *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
     body: list[tuple[Cell, ...]] = []
-    notes: list[str] = []
+    notes: list[str] = list(lat.notes)
     for ratio in sorted_ratios(rows):
         group = subset(rows, ratio=ratio)
         cells: list[Cell] = [_ratio_label(ratio, group)]
         if options.with_paper:
             cells.append(_source(sel))
-        cells += [Stat(ratio, None, 1), _metric(group, "gflops"), _metric(group, "latency_ms_median"),
+        cells += [Stat(ratio, None, 1), _metric(group, "gflops"), *_latency_cells(lat, group, _metric),
                   _metric(group, "metric.mAP", 100.0), _metric(group, "metric.NDS", 100.0),
                   *(_metric(group, f"metric.{e}") for e in DET_ERRORS), *_drops(group), str(len(group))]
         body.append(tuple(cells))
         notes += _mix_notes(f"det r={ratio:.2f}", group)
     caption = (f"Preset {sel.preset}, method mjp, predictor views {views}. "
                "mAP and NDS in %; mATE..mAAE as the nuScenes devkit reports them. "
-               f"{GFLOPS_NOTE} {_latency_note(rows)} {DROP_NOTE} {STATS_NOTE}")
+               f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}")
     if rows.empty:
         caption = "No successful det rows of method mjp here; only the paper's reported rows."
     value_keys = {"gflops": "gflops", "latency": "latency_ms_median", "mAP": "mAP", "NDS": "NDS",
@@ -212,28 +216,29 @@ def segmentation_table(sel: Selection, options: BuildOptions = BuildOptions()) -
     rows, views = _task_rows(sel, "seg")
     if rows.empty and not options.with_paper:
         return "Table II (segmentation) omitted: no successful seg rows of method mjp."
+    lat = latency_source(rows)
     columns = [Column("model", "Model", "Model")]
     if options.with_paper:
         columns.append(SOURCE_COLUMN)
-    columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, LATENCY_COLUMN,
+    columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, *lat.columns,
                 Column("mIoU", "mIoU", "mIoU", "pct"),
                 *(Column(f"iou.{c}", MAP_CLASS_HEADERS[c], MAP_CLASS_HEADERS[c], "pct") for c in MAP_LAYERS),
                 *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
     body: list[tuple[Cell, ...]] = []
-    notes: list[str] = []
+    notes: list[str] = list(lat.notes)
     for ratio in sorted_ratios(rows):
         group = subset(rows, ratio=ratio)
         cells: list[Cell] = [_ratio_label(ratio, group)]
         if options.with_paper:
             cells.append(_source(sel))
-        cells += [Stat(ratio, None, 1), _metric(group, "gflops"), _metric(group, "latency_ms_median"),
+        cells += [Stat(ratio, None, 1), _metric(group, "gflops"), *_latency_cells(lat, group, _metric),
                   _metric(group, "metric.mIoU", 100.0),
                   *(_metric(group, f"metric.iou.{c}", 100.0) for c in MAP_LAYERS), *_drops(group), str(len(group))]
         body.append(tuple(cells))
         notes += _mix_notes(f"seg r={ratio:.2f}", group)
     caption = (f"Preset {sel.preset}, method mjp, predictor views {views}. "
                "IoUs in % (BEVFusion's protocol: best over thresholds 0.35..0.65, mean over the six classes). "
-               f"{GFLOPS_NOTE} {_latency_note(rows)} {DROP_NOTE} {STATS_NOTE}")
+               f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}")
     if rows.empty:
         caption = "No successful seg rows of method mjp here; only the paper's reported rows."
     value_keys = {"gflops": "gflops", "latency": "latency_ms_median", "mIoU": "mIoU",
@@ -303,17 +308,18 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
         counts = {r: n for r, n in counts.items() if n >= 2}
     if not counts and not options.with_paper:
         return "Table III (methods) omitted: no 'methods' sweep rows and no ratio with two or more methods."
+    ratio = _pick_ratio(counts) if counts else None
+    rows = subset(pool, ratio=ratio) if ratio is not None else pool.iloc[0:0]
+    lat = latency_source(rows)
     columns = [Column("method", "Method", "Method")]
     if options.with_paper:
         columns.append(SOURCE_COLUMN)
     columns += [Column("ratio", "r", "$r$", "ratio"), Column("mAP", "mAP", "mAP", "pct"),
-                Column("mIoU", "mIoU", "mIoU", "pct"), GFLOPS_COLUMN, LATENCY_COLUMN, *DROP_COLUMNS_OUT,
+                Column("mIoU", "mIoU", "mIoU", "pct"), GFLOPS_COLUMN, *lat.columns, *DROP_COLUMNS_OUT,
                 Column("runs", "Runs (det/seg)", "Runs (det/seg)")]
     body: list[tuple[Cell, ...]] = []
     notes: list[str] = []
     single_task: list[tuple[str, str]] = []
-    ratio = _pick_ratio(counts) if counts else None
-    rows = subset(pool, ratio=ratio) if ratio is not None else pool.iloc[0:0]
     for method in _method_order({str(m) for m in column(rows, "method")}):
         group = subset(rows, method=method)
         det, seg = subset(group, task="det"), subset(group, task="seg")
@@ -322,20 +328,20 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
             cells.append(_source(sel))
         cells += [Stat(float(ratio), None, 1) if ratio is not None else MISSING,
                   _metric(det, "metric.mAP", 100.0), _metric(seg, "metric.mIoU", 100.0),
-                  _task_mean(group, "gflops"), _task_mean(group, "latency_ms_median"),
+                  _task_mean(group, "gflops"), *_latency_cells(lat, group, _task_mean),
                   *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS), f"{len(det)}/{len(seg)}"]
         body.append(tuple(cells))
         if det.empty or seg.empty:
             single_task.append((METHOD_LABELS.get(method, method), "det" if seg.empty else "seg"))
         notes += _mix_notes(f"{method} r={ratio:.2f}" if ratio is not None else method, group)
-    notes = _single_task_notes(single_task) + notes
+    notes = _single_task_notes(single_task) + list(lat.notes) + notes
     where = "the 'methods' sweep" if from_sweep else "the ratio at which the most methods ran"
     ratio_text = f"r = {ratio:.2f}" if ratio is not None else "no ratio"
     caption = (f"Methods at {ratio_text} (preset {sel.preset}, predictor views {views}; rows from {where}). "
                "mAP (%) from det rows, mIoU (%) from seg rows. GFLOPs, latency and drops average the two tasks "
                "as the paper reports the average performance across them: for each seed the mean of its det and "
                "seg runs, then the mean over seeds. "
-               f"{GFLOPS_NOTE} {_latency_note(rows)} {DROP_NOTE} {STATS_NOTE}")
+               f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}")
     if not counts:
         caption = ("No 'methods' sweep rows and no ratio with two or more methods here; "
                    "only the paper's reported rows.")
@@ -364,11 +370,12 @@ def views_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table
     rows, ratio = views_rows(sel)
     if rows.empty and not options.with_paper:
         return "Views table omitted: no mjp rows with two or more predictor view counts at one ratio."
+    lat = latency_source(rows)
     columns = [Column("views", "Views", "Views")]
     if options.with_paper:
         columns.append(SOURCE_COLUMN)
     columns += [Column("ratio", "r", "$r$", "ratio"), Column("mAP", "mAP", "mAP", "pct"),
-                Column("mIoU", "mIoU", "mIoU", "pct"), GFLOPS_COLUMN, LATENCY_COLUMN, *DROP_COLUMNS_OUT,
+                Column("mIoU", "mIoU", "mIoU", "pct"), GFLOPS_COLUMN, *lat.columns, *DROP_COLUMNS_OUT,
                 Column("runs", "Runs (det/seg)", "Runs (det/seg)")]
     body: list[tuple[Cell, ...]] = []
     notes: list[str] = []
@@ -381,17 +388,17 @@ def views_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table
             cells.append(_source(sel))
         cells += [Stat(float(ratio), None, 1) if ratio is not None else MISSING,
                   _metric(det, "metric.mAP", 100.0), _metric(seg, "metric.mIoU", 100.0),
-                  _task_mean(group, "gflops"), _task_mean(group, "latency_ms_median"),
+                  _task_mean(group, "gflops"), *_latency_cells(lat, group, _task_mean),
                   *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS), f"{len(det)}/{len(seg)}"]
         body.append(tuple(cells))
         if det.empty or seg.empty:
             single_task.append((f"{views} views", "det" if seg.empty else "seg"))
         notes += _mix_notes(f"views={views}", group)
-    notes = _single_task_notes(single_task) + notes
+    notes = _single_task_notes(single_task) + list(lat.notes) + notes
     caption = (f"Preset {sel.preset}, method mjp"
                f"{f', r = {ratio:.2f}' if ratio is not None else ''}. mAP (%) from det rows, mIoU (%) from seg "
                "rows; GFLOPs, latency and drops averaged over the two tasks as in Table III. "
-               f"{GFLOPS_NOTE} {_latency_note(rows)} {STATS_NOTE}")
+               f"{GFLOPS_NOTE} {lat.caption} {STATS_NOTE}")
     if rows.empty:
         caption = ("No mjp rows with two or more view counts at one ratio here; "
                    "only the paper's reported end points.")

@@ -130,6 +130,7 @@ def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callab
 
     `knob`: the method's own setting when not its default for the ratio (matched-GFLOPs runs)."""
     from mjpbench.evaluation import evaluate_model
+    from mjpbench.final_model import FinalModel, final_model_path, save_final_model
     from mjpbench.measure.latency import device_name
     from mjpbench.measure.run import measure_model
     from mjpbench.methods import get_method
@@ -149,6 +150,10 @@ def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callab
     m = measure_model(preset, key.task, pruned.ratio if pruned.mode != "off" else 0.0, views=key.views,
                       threshold=pruned.selection == "threshold", repeats=spec.measure.repeats,
                       model=pruned.model, loaded=measured, device=str(device))
+    # The model as evaluated, for `mjpbench latency` (all runs timed again in one process later).
+    save_final_model(final_model_path(work, key.run_id), FinalModel(
+        key.run_id, pruned.model, m.ratio, m.mode, pruned.selection, key.task, key.preset, key.views, key.seed,
+        None if spec.train_data is None else str(spec.val_data or spec.train_data)))
     row: dict[str, Any] = {
         "run_id": key.run_id, "status": "ok", "error": None, "sweep": spec.name,
         "task": key.task, "preset": key.preset, "method": key.method, "ratio": key.ratio,
