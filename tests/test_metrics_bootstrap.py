@@ -15,7 +15,7 @@ from mjpbench.metrics import evaluate_detection
 from mjpbench.metrics.bootstrap import paired_difference, percentile_interval, replicate_metrics, scene_weights
 from mjpbench.metrics.detection.boxes import DetectionBoxes
 from mjpbench.metrics.detection.evidence import detection_evidence
-from mjpbench.metrics.evidence import load_bootstrap, load_evidence, save_evidence
+from mjpbench.metrics.evidence import bootstrap_of, load_bootstrap, load_evidence, save_bootstrap, save_evidence
 from mjpbench.metrics.io import parse_detection_results
 from mjpbench.metrics.segmentation import SegmentationMeter
 
@@ -184,14 +184,14 @@ def test_a_broken_evidence_file_is_a_one_line_error(tmp_path: Path) -> None:
         load_evidence(tmp_path / "absent.npz")
 
 
-def test_evidence_files_store_the_fixed_replicates(tmp_path: Path) -> None:
+def test_bootstrap_files_store_the_fixed_replicates(tmp_path: Path) -> None:
     gt, pred = _case(7)
     evidence = detection_evidence(gt, pred)
-    save_evidence(tmp_path / "a.npz", evidence, replicates=30)
+    save_bootstrap(tmp_path / "a.npz", bootstrap_of(evidence, replicates=30))
     worse = dataclasses.replace(pred, score=np.random.default_rng(1).random(len(pred)))
-    save_evidence(tmp_path / "b.npz", detection_evidence(gt, worse), replicates=30)
+    save_bootstrap(tmp_path / "b.npz", bootstrap_of(detection_evidence(gt, worse), replicates=30))
     a, b = load_bootstrap(tmp_path / "a.npz"), load_bootstrap(tmp_path / "b.npz")
-    assert a.pairs_with(b) and a.metrics == evidence.metrics()
+    assert a.pairs_with(b) and a.metrics == evidence.metrics() and a.scenes == evidence.scenes
     expected = replicate_metrics(evidence, scene_weights(N_SCENES, replicates=30))
     assert a.replicates["mAP"].tolist() == expected["mAP"].tolist()
     # the paired difference from stored replicates equals the one computed from the evidence

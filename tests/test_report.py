@@ -95,9 +95,14 @@ def sel():
 
 # --- numbers and formatting -------------------------------------------------------------------
 
-def test_stat_mean_and_sample_std_skip_missing():
+def test_stat_mean_sample_std_and_t_interval_skip_missing():
     s = stat([1.0, None, float("nan"), 3.0])
     assert s.mean == 2.0 and s.std == pytest.approx(np.sqrt(2.0)) and s.n == 2
+    # t(0.975, 1) = 12.7062: half-width 12.7062 * sqrt(2) / sqrt(2)
+    assert s.spread.half == pytest.approx(12.706204736) and s.spread.basis == "t"
+    assert (s.spread.low, s.spread.high) == pytest.approx((2.0 - 12.706204736, 2.0 + 12.706204736))
+    # three seeds 1, 2, 6: mean 3, s = sqrt(7), half = 4.302653 * sqrt(7) / sqrt(3)
+    assert stat([1.0, 2.0, 6.0]).spread.half == pytest.approx(4.302652730 * np.sqrt(7) / np.sqrt(3))
     assert stat([5.0]) == Stat(5.0, None, 1)
     assert stat([None, float("nan")]).mean is None
 
@@ -106,8 +111,9 @@ def test_cells_format_by_kind():
     assert format_cell(Stat(652.4, None, 1), "sig") == "652.4"
     assert format_cell(Stat(0.17445029, None, 1), "sig") == "0.1745"
     assert format_cell(Stat(3452.62, None, 1), "sig") == "3452.6"
-    assert format_cell(Stat(7.1, 0.1414, 2), "sig") == "7.100 ± 0.141"
-    assert format_cell(Stat(66.8, 0.31, 2), "pct") == "66.8 ± 0.3"
+    assert format_cell(stat([7.0, 7.2]), "sig") == "7.100 ± 1.271"  # 12.706 * 0.1414 / sqrt(2)
+    assert format_cell(stat([66.5, 67.1]), "pct") == "66.8 ± 3.8"
+    assert format_cell(Stat(7.1, 0.1414, 2), "sig") == "7.100"  # a std alone is not an interval
     assert format_cell(Stat(0.2424, None, 1), "err") == "0.242"
     assert format_cell(Stat(None, None, 0), "pct") == "–"
     assert format_cell(Stat(None, None, 0), "pct", missing="--") == "--"
@@ -120,11 +126,11 @@ def test_detection_table_exact_cells(sel):
     assert isinstance(table, Table)
     assert [table.text(i, "model") for i in range(len(table.rows))] == ["MJP (Anchor)", "MJP (50% Pruned)"]
     assert table.text(0, "ratio") == "0.00" and table.text(1, "ratio") == "0.50"
-    # Anchor: two seeds, mean ± sample std.
-    assert table.text(0, "mAP") == "61.0 ± 1.4"
+    # Anchor: two seeds, mean ± the 95 % t half-width, t(0.975, 1) * s / sqrt(2) = 8.985 s.
+    assert table.text(0, "mAP") == "61.0 ± 12.7"  # s = 1.414
     assert table.text(0, "NDS") == "70.0 ± 0.0"
-    assert table.text(0, "mATE") == "0.260 ± 0.014"
-    assert table.text(0, "latency") == "102.0 ± 2.8"
+    assert table.text(0, "mATE") == "0.260 ± 0.127"  # s = 0.01414
+    assert table.text(0, "latency") == "102.0 ± 25.4"  # s = 2.828
     assert table.text(0, "gflops") == "10.00 ± 0.00"
     assert table.text(0, "runs") == "2"
     # r = 0.5: the failed seed-1 run (gflops 999) is not averaged in; views 4 and method random are not rows.
@@ -134,7 +140,7 @@ def test_detection_table_exact_cells(sel):
     assert (table.text(1, "drop_voxels"), table.text(1, "drop_points"), table.text(1, "drop_tokens")) == ("50.0", "61.2", "50.0")
     assert [c.header for c in table.columns][:4] == ["Model", "r", "GFLOPs (MACs)", "Latency (ms)"]
     assert "predictor views 1" in table.caption and DEVICE in table.caption
-    assert "± sample standard deviation" in table.caption
+    assert "95 % t-interval" in table.caption
 
 
 def test_segmentation_table_exact_cells(sel):
@@ -172,6 +178,20 @@ def test_mixed_configurations_are_flagged():
     assert any("2 configurations" in n and "aaaa0000, bbbb1111" in n for n in table.notes)
 
 
+def test_a_report_never_averages_rows_of_different_configurations_or_scenes():
+    rows = [make_row("det", config="aaaa0000", metric__mAP=0.2), make_row("det", seed=1, config="bbbb1111", metric__mAP=0.4),
+            make_row("det", seed=2, config="bbbb1111", metric__mAP=0.6, eval_scenes="s200")]
+    report = build_report(select(frame_of(*rows), "store"))
+    titles = [t.title for t in report.tables]
+    assert titles == ["Table I: 3D detection [config aaaa0000]", "Table I: 3D detection [config bbbb1111]",
+                      "Table I: 3D detection [config bbbb1111, scenes s200]"]
+    assert [t.text(0, "mAP") for t in report.tables] == ["20.0", "40.0", "60.0"]  # one run each, never a mean
+    assert any("3 variants" in n and "never averaged together" in n for n in report.omitted)
+    assert len({t.key for t in report.tables}) == 3
+    out = report_outputs(frame_of(*rows), "store", markdown=False, latex=False)
+    assert any(name.startswith("ratio-config-aaaa0000") for name in out.files) or any("[config aaaa0000]" in n for n in out.notes)
+
+
 # --- Table III and views ----------------------------------------------------------------------
 
 def methods_rows() -> list[dict[str, Any]]:
@@ -194,8 +214,8 @@ def test_methods_table_averages_tasks_per_seed():
     mjp = 1
     assert table.text(mjp, "ratio") == "0.50"
     assert table.text(mjp, "mAP") == "45.0 ± 0.0" and table.text(mjp, "mIoU") == "35.8 ± 0.0"
-    # Per seed (det + seg) / 2 = 7.0 and 7.2, then mean ± std over seeds.
-    assert table.text(mjp, "gflops") == "7.100 ± 0.141"
+    # Per seed (det + seg) / 2 = 7.0 and 7.2, then mean ± t half-width over seeds.
+    assert table.text(mjp, "gflops") == "7.100 ± 1.271"
     assert table.text(mjp, "latency") == "70.0 ± 0.0"
     assert table.text(mjp, "drop_tokens") == "45.0 ± 0.0"
     assert table.text(mjp, "runs") == "2/2"
@@ -363,7 +383,7 @@ def test_markdown_tables_have_headers_and_right_aligned_numbers(sel):
     md = render_markdown(build_report(sel, with_paper=True))
     assert "## Table I: 3D detection" in md and "## Table II: map segmentation" in md
     assert "| Model | Source | r | GFLOPs (MACs) | Latency (ms) | mAP | NDS |" in md
-    assert "| MJP (Anchor) | ours (small) | 0.00 | 10.00 ± 0.00 | 102.0 ± 2.8 | 61.0 ± 1.4 |" in md
+    assert "| MJP (Anchor) | ours (small) | 0.00 | 10.00 ± 0.00 | 102.0 ± 25.4 | 61.0 ± 12.7 |" in md
     assert "| Ours (Anchor) | paper (nuScenes val, reported) | 0.00 | 652.4 | 141.2 | 68.4 | 72.2 |" in md
     assert "| --- | --- | ---: | ---: |" in md
     assert "at 60%" in md  # the paper's ratio-ablation statements
@@ -414,7 +434,7 @@ def test_ratio_figure_plots_the_means(sel):
     assert list(lines["det: mAP"].get_ydata()) == pytest.approx([61.0, 55.0])
     assert list(lines["seg: mIoU"].get_xdata()) == [0.0, 30.0]
     assert list(lines["seg: mIoU"].get_ydata()) == pytest.approx([45.0, 44.0])
-    assert "bars: ± std" in ax.get_title()  # the anchor has two seeds
+    assert "bars: 95 % CI" in ax.get_title()  # the anchor has two seeds
     single = ratio_figure(select(frame_of(make_row("det"), make_row("det", ratio=0.5)), "s"))
     assert "std" not in single.axes[0].get_title()
     assert isinstance(ratio_figure(select(frame_of(make_row("det")), "s")), str)

@@ -88,3 +88,27 @@ def test_paper_spec_is_the_papers_grid():
     table3 = {k.method for k in keys if k.task == "det" and k.ratio == 0.5 and k.views == 1}
     assert table3 == set(METHODS)  # every registered method once at r = 0.5
     assert spec.preset == "paper"
+
+
+@pytest.mark.parametrize("command", [["sweep", "ratio"], ["sweep", "views"], ["compare-methods"], ["run", "sweeps/ci.toml"]])
+@pytest.mark.parametrize("seeds, message", [
+    ("0,0", "--seeds: has duplicates"), ("-1", "--seeds: '-1' is not a non-negative integer"),
+    ("1.5", "--seeds: '1.5' is not a non-negative integer"), ("a,1", "--seeds: 'a' is not"),
+    ("", "--seeds: expected comma-separated"),
+])
+def test_bad_seeds_exit_2_naming_the_option(tmp_path: Path, command: list[str], seeds: str, message: str) -> None:
+    from typer.testing import CliRunner
+
+    from mjpbench.cli import app
+
+    args = [*command, f"--seeds={seeds}", "--store", str(tmp_path / "s"), "--work", str(tmp_path / "w")]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2, result.output
+    assert message in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "s").exists()
+
+
+def test_with_seeds_replaces_the_seeds_of_every_grid() -> None:
+    spec = parse_spec({"name": "x", "seeds": [0], "grid": [{"ratios": [0.5]}, {"ratios": [0.3], "seeds": [4]}]}, "x.toml")
+    runs = spec.with_seeds((0, 1, 2)).runs()
+    assert sorted({(r.ratio, r.seed) for r in runs}) == [(0.3, 0), (0.3, 1), (0.3, 2), (0.5, 0), (0.5, 1), (0.5, 2)]

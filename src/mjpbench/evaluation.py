@@ -21,7 +21,8 @@ from mjpbench.data.classes import ATTRIBUTES, DETECTION_CLASSES
 from mjpbench.data.sample import Sample
 from mjpbench.metrics.detection.boxes import NO_ATTRIBUTE, DetectionBoxes
 from mjpbench.metrics.detection.evaluate import evaluate_detection
-from mjpbench.metrics.segmentation import SegmentationMeter
+from mjpbench.metrics.detection.evidence import DetectionEvidence, detection_evidence
+from mjpbench.metrics.segmentation import SegmentationEvidence, SegmentationMeter
 from mjpbench.model.batch import collate
 from mjpbench.model.heads.det_output import default_attribute
 from mjpbench.model.mjp_model import MJPModel, MJPOutput
@@ -37,6 +38,8 @@ class EvalReport:
     metrics: dict[str, Any]
     drop: dict[str, float] = field(default_factory=dict)
     samples: int = 0
+    # What the metrics were computed from, scene by scene (for bootstrap intervals).
+    evidence: DetectionEvidence | SegmentationEvidence | None = None
 
     @property
     def headline(self) -> float:
@@ -100,17 +103,18 @@ def evaluate_model(
                 on_progress(min(n, start + batch_size), n)
     finally:
         model.train(was_training)
+    tokens = tuple(s.token for s in samples)
     if seg_meter is not None:
         metrics = seg_meter.compute()
+        evidence: DetectionEvidence | SegmentationEvidence = seg_meter.evidence(tokens)
     else:
         gt = DetectionBoxes.from_sample_boxes(samples)
-        pred_boxes = DetectionBoxes.from_per_sample(
-            [s.token for s in samples], det_columns, to_ego=[s.lidar_to_ego for s in samples]
-        )
+        pred_boxes = DetectionBoxes.from_per_sample(tokens, det_columns, to_ego=[s.lidar_to_ego for s in samples])
         metrics = evaluate_detection(gt, pred_boxes).to_dict()
+        evidence = detection_evidence(gt, pred_boxes)
     drop = {k: v / max(n, 1) for k, v in drops.items()}
     drop["object_voxels_kept"] = objects_kept / objects_total if objects_total else 1.0
-    return EvalReport(task=model.task, metrics=metrics, drop=drop, samples=n)
+    return EvalReport(task=model.task, metrics=metrics, drop=drop, samples=n, evidence=evidence)
 
 
 def _object_voxels(model: MJPModel, clouds: Sequence[torch.Tensor], chunk: Sequence[Sample],

@@ -2,7 +2,9 @@
 
 Layout: `<store>/rows/<run_id>.json`, one file per row, each written atomically, so a killed
 sweep leaves complete rows or none, shards running on several machines never write the same
-file, and merging stores is copying files. `load_rows` returns them as a pandas DataFrame in a
+file, and merging stores is copying files. `<store>/bootstrap/<run_id>.npz` (kilobytes; see
+`mjpbench.metrics.evidence`) holds the run's metrics under the fixed scene-bootstrap replicates,
+written before its row, so a row never points at a missing file. `load_rows` returns them as a pandas DataFrame in a
 fixed order; reports are pure functions of that frame.
 
 Row fields (flat, so a row is one line of a table):
@@ -23,14 +25,18 @@ import shutil
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
 from mjpbench.errors import InputError
-from mjpbench.fileio import atomic_write_text, dumps
+from mjpbench.fileio import atomic_write_bytes, atomic_write_text, dumps
+
+if TYPE_CHECKING:
+    from mjpbench.metrics.evidence import Bootstrap
 
 ROWS_DIR = "rows"
+BOOTSTRAP_DIR = "bootstrap"
 KEY_COLUMNS: tuple[str, ...] = ("task", "preset", "method", "ratio", "views", "seed")
 FIRST_COLUMNS: tuple[str, ...] = ("run_id", "status", *KEY_COLUMNS, "selection", "knob")
 # The fields of the interleaved latency pass (`mjpbench.measure.interleaved`), which the report reads.
@@ -77,6 +83,31 @@ def check_writable(store: Path) -> Path:
 
 def row_path(store: Path, run_id: str) -> Path:
     return Path(store) / ROWS_DIR / f"{run_id}.json"
+
+
+def bootstrap_path(store: Path, run_id: str) -> Path:
+    return Path(store) / BOOTSTRAP_DIR / f"{run_id}.npz"
+
+
+def load_bootstraps(store: Path, run_ids: Iterable[str] | None = None) -> dict[str, Bootstrap]:
+    """The scene-bootstrap replicates the store holds, by run id (all, or those of `run_ids`)."""
+    from mjpbench.metrics.evidence import load_bootstrap
+
+    folder = Path(store) / BOOTSTRAP_DIR
+    wanted = None if run_ids is None else set(run_ids)
+    out: dict[str, Bootstrap] = {}
+    for path in sorted(folder.glob("*.npz")) if folder.is_dir() else ():
+        if wanted is None or path.stem in wanted:
+            out[path.stem] = load_bootstrap(path)
+    return out
+
+
+def write_run(store: Path, row: dict[str, Any], bootstrap_file: Path | None = None) -> Path:
+    """Store a finished run: its bootstrap file first (copied atomically, when it has one), then
+    its row, which is what marks the run done."""
+    if bootstrap_file is not None and Path(bootstrap_file).is_file():
+        atomic_write_bytes(bootstrap_path(store, str(row["run_id"])), Path(bootstrap_file).read_bytes())
+    return write_row(store, row)
 
 
 def write_row(store: Path, row: dict[str, Any]) -> Path:
@@ -141,7 +172,7 @@ def merge_stores(sources: Iterable[Path], target: Path) -> dict[str, int]:
             old = best.get(row["run_id"])
             if old is None or _rank(row) > _rank(old):
                 best[row["run_id"]] = row
-                write_row(target, row)
+                write_run(target, row, bootstrap_path(src, row["run_id"]))
                 copied += 1
     return {"rows": len(best), "copied": copied}
 

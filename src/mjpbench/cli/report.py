@@ -44,12 +44,14 @@ def report_cli(
     --latex, --markdown or --figures picks some."""
     from mjpbench.fileio import atomic_write_bytes
     from mjpbench.report import report_outputs
-    from mjpbench.store import load_rows
+    from mjpbench.store import load_bootstraps, load_rows
 
     if not (latex or markdown or figures):
         latex = markdown = figures = True
-    result = report_outputs(load_rows(store), str(store), preset=preset, sweep=sweep, with_paper=with_paper,
-                            markdown=markdown, latex=latex, figures=figures)
+    rows = load_rows(store)
+    ok_ids = [str(r) for r, s in zip(rows.get("run_id", []), rows.get("status", [])) if s == "ok"]
+    result = report_outputs(rows, str(store), preset=preset, sweep=sweep, with_paper=with_paper,
+                            markdown=markdown, latex=latex, figures=figures, bootstraps=load_bootstraps(store, ok_ids))
     _check_out(out)
     for name, data in result.files.items():
         try:

@@ -30,7 +30,7 @@ JobsOpt = typer.Option(1, "--jobs", "-j", help="Runs in parallel processes on th
 ShardOpt = typer.Option(None, "--shard", help="i/n: run every n-th point starting at i (one machine's share).")
 QuickOpt = typer.Option(False, "--quick", help="A few-minute version: tiny budgets, coarse grid.")
 PresetOpt = typer.Option("small", "--preset", "-p", help="Preset name (small, paper, tiny).")
-SeedOpt = typer.Option("0", "--seeds", help="Comma-separated seeds.")
+SeedOpt = typer.Option("0", "--seeds", help="Comma-separated seeds (0, 1, 2 are the project's benchmark seeds).")
 
 
 def _ints(text: str, option: str) -> tuple[int, ...]:
@@ -38,6 +38,20 @@ def _ints(text: str, option: str) -> tuple[int, ...]:
         return tuple(int(v) for v in text.split(",") if v.strip())
     except ValueError:
         raise InputError(f"{option}: expected comma-separated integers, got {text!r}") from None
+
+
+def _seeds(text: str) -> tuple[int, ...]:
+    """Distinct non-negative integer seeds; anything else is an error naming --seeds."""
+    parts = [v.strip() for v in text.split(",")]
+    if not text.strip() or any(not p for p in parts):
+        raise InputError(f"--seeds: expected comma-separated non-negative integers, got {text!r}")
+    for p in parts:
+        if not p.isdigit():
+            raise InputError(f"--seeds: {p!r} is not a non-negative integer")
+    seeds = tuple(int(p) for p in parts)
+    if len(set(seeds)) != len(seeds):
+        raise InputError(f"--seeds: has duplicates: {text!r}")
+    return seeds
 
 
 def _floats(text: str, option: str) -> tuple[float, ...]:
@@ -162,7 +176,7 @@ def sweep_ratio(
         raise InputError(f"--from ({start}) is above --to ({stop})")
     ratios = ratio_range(start, stop, 0.3 if quick and step < 0.3 else step, where="--step")
     spec = _spec("ratio", quick, preset=preset, tasks=_tasks(task), methods=(method,), ratios=ratios,
-                 views=(views,), seeds=_ints(seeds, "--seeds"))
+                 views=(views,), seeds=_seeds(seeds))
     execute(spec, store, work, jobs, shard, quick)
 
 
@@ -181,7 +195,7 @@ def sweep_views(
 ) -> None:
     """The number-of-views ablation (the paper's views figure)."""
     spec = _spec("views", quick, preset=preset, tasks=_tasks(task), methods=("mjp",), ratios=(ratio,),
-                 views=_ints(views, "--views"), seeds=_ints(seeds, "--seeds"))
+                 views=_ints(views, "--views"), seeds=_seeds(seeds))
     execute(spec, store, work, jobs, shard, quick)
 
 
@@ -216,7 +230,7 @@ def compare_methods(
             raise InputError("--jobs/--shard: a matched comparison runs in one process (use --no-match-gflops to split it)")
         names = ("mjp",) + tuple(n for n in names if n != "mjp")  # MJP's GFLOPs are the target
     spec = _spec("methods", quick, preset=preset, tasks=_tasks(task), methods=names, ratios=(ratio,),
-                 views=(1,), seeds=_ints(seeds, "--seeds"))
+                 views=(1,), seeds=_seeds(seeds))
     execute(spec, store, work, jobs, shard, quick, matched=match_gflops, knobs=knob_values)
 
 
@@ -227,11 +241,15 @@ def run_spec(
     work: Path = WorkOpt,
     jobs: int = JobsOpt,
     shard: str = ShardOpt,
+    seeds: str = typer.Option(None, "--seeds", help="Comma-separated seeds replacing the spec's, in every grid."),
 ) -> None:
     """Run any grid from a TOML spec (see `mjpbench.sweep.spec` for the format)."""
     from mjpbench.sweep.spec import load_spec
 
-    execute(load_spec(spec_path), store, work, jobs, shard)
+    spec = load_spec(spec_path)
+    if seeds is not None:
+        spec = spec.with_seeds(_seeds(seeds))
+    execute(spec, store, work, jobs, shard)
 
 
 @app.command("methods")

@@ -92,7 +92,11 @@ class MJPPruner:
         assert result.model is not None
         model = result.model.eval()
         mode = "off" if anchor_only else "hard"
-        return PrunedModel(model, ctx.ratio, mode, ctx.selection, info={"anchor": str(result.anchor)})
+        _, s2, s3, s4 = (0, 0, 0, 0) if anchor_only else ctx.preset.train.stage_iters
+        # Stage 2 trains the predictor alone, stage 3 everything, stage 4 all but the predictor.
+        info = {"anchor": str(result.anchor), "finetune_iters": s2 + s3 + s4, "backbone_iters": s3 + s4,
+                "predictor_iters": s2 + s3}
+        return PrunedModel(model, ctx.ratio, mode, ctx.selection, info=info)
 
 
 class MJPStandardizedPruner(MJPPruner):

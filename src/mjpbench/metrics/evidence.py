@@ -1,11 +1,11 @@
 """Evidence files: a run's per-scene evaluation evidence as one compressed `.npz`.
 
 A results row holds the metrics; its evidence file holds what they were computed from, scene by
-scene (`DetectionEvidence` for det, `SegmentationEvidence` for seg), and the run's metrics under
-the project's fixed bootstrap replicates (`mjpbench.metrics.bootstrap`), computed once when the
-file is written: a report then pairs runs replicate by replicate without recomputing mAP a
-thousand times per run. Runs on the same scenes share the replicates, so their differences are
-paired.
+scene (`DetectionEvidence` for det, `SegmentationEvidence` for seg; up to megabytes, kept with
+the run's checkpoints). Its `Bootstrap` file (kilobytes, kept in the results store) holds the
+run's metrics under the project's fixed bootstrap replicates (`mjpbench.metrics.bootstrap`),
+computed once: a report pairs runs replicate by replicate without recomputing mAP a thousand
+times per run. Runs on the same scenes share the replicates, so their differences are paired.
 """
 
 from __future__ import annotations
@@ -42,28 +42,43 @@ class Bootstrap:
             other.task, other.scenes, other.seed, len(next(iter(other.replicates.values()))))
 
 
-def save_evidence(path: str | Path, evidence: Evidence, replicates: int = REPLICATES, seed: int = SEED) -> None:
-    """Write `evidence` and its bootstrap replicates (none when fewer than two scenes, where no
-    bootstrap exists) to `path` atomically."""
-    arrays = {f"evidence/{k}": v for k, v in evidence.arrays().items()}
-    if len(evidence.scenes) >= 2:
-        for name, values in replicate_metrics(evidence, scene_weights(len(evidence.scenes), replicates, seed)).items():
-            arrays[f"bootstrap/{name}"] = values
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, format=np.int64(FORMAT), task=np.asarray(evidence.task), bootstrap_seed=np.int64(seed),
-                        **arrays)
-    atomic_write_bytes(path, buffer.getvalue())
+def save_evidence(path: str | Path, evidence: Evidence) -> None:
+    """Write `evidence` to `path` atomically."""
+    _write(path, evidence.task, {f"evidence/{k}": v for k, v in evidence.arrays().items()})
+
+
+def bootstrap_of(evidence: Evidence, replicates: int = REPLICATES, seed: int = SEED) -> Bootstrap:
+    """The run's metrics and their values under the fixed bootstrap replicates of its scenes."""
+    reps = replicate_metrics(evidence, scene_weights(len(evidence.scenes), replicates, seed))
+    return Bootstrap(evidence.task, tuple(evidence.scenes), seed, evidence.metrics(), reps)
+
+
+def save_bootstrap(path: str | Path, bootstrap: Bootstrap) -> None:
+    """Write a run's `Bootstrap` (scenes, metrics, replicates: kilobytes) to `path` atomically."""
+    arrays = {"scenes": np.asarray(bootstrap.scenes, dtype=str), "bootstrap_seed": np.int64(bootstrap.seed)}
+    arrays.update({f"metric/{k}": np.float64(v) for k, v in bootstrap.metrics.items()})
+    arrays.update({f"bootstrap/{k}": v for k, v in bootstrap.replicates.items()})
+    _write(path, bootstrap.task, arrays)
 
 
 def load_bootstrap(path: str | Path) -> Bootstrap:
-    """The metrics and stored replicates of an evidence file."""
+    """A run's `Bootstrap` as `save_bootstrap` wrote it."""
     path = Path(path)
     arrays = _read(path)
-    evidence = _evidence(path, arrays)
-    replicates = {k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("bootstrap/")}
-    if not replicates:
-        raise InputError(f"{path}: holds no bootstrap replicates (fewer than two scenes)")
-    return Bootstrap(evidence.task, evidence.scenes, int(arrays["bootstrap_seed"]), evidence.metrics(), replicates)
+    try:
+        return Bootstrap(
+            task=str(arrays["task"]), scenes=tuple(str(s) for s in arrays["scenes"]), seed=int(arrays["bootstrap_seed"]),
+            metrics={k.split("/", 1)[1]: float(v) for k, v in arrays.items() if k.startswith("metric/")},
+            replicates={k.split("/", 1)[1]: v for k, v in arrays.items() if k.startswith("bootstrap/")},
+        )
+    except KeyError as err:
+        raise InputError(f"{path}: bootstrap file lacks {err.args[0]!r}") from None
+
+
+def _write(path: str | Path, task: str, arrays: dict[str, np.ndarray]) -> None:
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, format=np.int64(FORMAT), task=np.asarray(task), **arrays)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def load_evidence(path: str | Path) -> Evidence:

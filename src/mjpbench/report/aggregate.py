@@ -1,19 +1,22 @@
-"""From store rows to the numbers a report shows: which rows count, and their mean ± std.
+"""From store rows to the numbers a report shows: which rows count, their mean and its 95 % CI.
 
 Only rows with status "ok" are ever averaged; failed rows are listed, never mixed in. Several
 rows of one (task, method, ratio, views) point are runs with different seeds: a cell is their
-mean and, when there are several, their sample standard deviation (ddof = 1).
+mean, their sample standard deviation (ddof = 1) and, when there are several, the 95 % interval
+of the mean (`mjpbench.report.intervals.seed_interval`).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
-from dataclasses import dataclass
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
 
 import pandas as pd
 
 from mjpbench.errors import InputError
+from mjpbench.metrics.evidence import Bootstrap
+from mjpbench.report.intervals import Delta, Spread, seed_interval
 
 # Store metrics that are fractions in [0, 1] and the paper prints in percent.
 PERCENT_METRICS: tuple[str, ...] = ("metric.mAP", "metric.NDS", "metric.mIoU")
@@ -24,27 +27,39 @@ DROP_COLUMNS: tuple[str, ...] = (
 
 @dataclass(frozen=True)
 class Stat:
-    """A cell: the mean over `n` runs and, when n > 1, the sample std; mean None = no value."""
+    """A cell: the mean over `n` runs and, when n > 1, the sample std and the 95 % interval of
+    the mean (`spread`); mean None = no value. A `delta` cell is a difference from the control."""
 
     mean: float | None
     std: float | None = None
     n: int = 0
+    spread: Spread | None = None
 
     def scaled(self, factor: float) -> Stat:
         """The same statistic in other units (e.g. fraction → percent)."""
         if self.mean is None:
             return self
-        return Stat(self.mean * factor, None if self.std is None else self.std * factor, self.n)
+        spread = self.spread
+        if spread is not None:
+            half = None if spread.half is None else spread.half * factor
+            spread = Spread(spread.low * factor, spread.high * factor, half, spread.basis)
+        return Stat(self.mean * factor, None if self.std is None else self.std * factor, self.n, spread)
+
+    @property
+    def significant(self) -> bool:
+        """Whether the interval excludes 0 (for differences)."""
+        return self.spread is not None and (self.spread.low > 0 or self.spread.high < 0)
 
 
 MISSING = Stat(None, None, 0)
 
 
 def stat(values: Iterable[object]) -> Stat:
-    """Mean and sample std of the finite numbers in `values` (None and NaN are skipped).
+    """Mean, sample std and 95 % interval of the finite numbers in `values` (None and NaN are
+    skipped).
 
-    >>> stat([1.0, 3.0])
-    Stat(mean=2.0, std=1.4142135623730951, n=2)
+    >>> stat([1.0, 3.0]).std, stat([1.0, 3.0]).spread.half   # t(0.975, 1) * sqrt(2) / sqrt(2)
+    (1.4142135623730951, 12.706204736174698)
     """
     numbers = [float(v) for v in values if _is_number(v)]
     if not numbers:
@@ -54,7 +69,14 @@ def stat(values: Iterable[object]) -> Stat:
     if n == 1:
         return Stat(mean, None, 1)
     var = math.fsum((v - mean) ** 2 for v in numbers) / (n - 1)
-    return Stat(mean, math.sqrt(var), n)
+    return Stat(mean, math.sqrt(var), n, seed_interval(numbers))
+
+
+def delta_stat(delta: Delta | None) -> Stat:
+    """A difference from the control as a cell (MISSING when there is none)."""
+    if delta is None:
+        return MISSING
+    return Stat(delta.estimate, None, delta.pairs, delta.spread)
 
 
 def _is_number(value: object) -> bool:
@@ -75,15 +97,18 @@ def column(frame: pd.DataFrame, name: str) -> list[object]:
 
 @dataclass(frozen=True)
 class Selection:
-    """The rows a report is built from: `ok` (status "ok") and `failed`, of one preset."""
+    """The rows a report is built from: `ok` (status "ok") and `failed`, of one preset, and the
+    runs' scene-bootstrap replicates by run id (those the store holds)."""
 
     preset: str
     ok: pd.DataFrame
     failed: pd.DataFrame
     source: str  # the store (or other origin) named in messages
+    bootstraps: Mapping[str, Bootstrap] = field(default_factory=dict)
 
 
-def select_rows(frame: pd.DataFrame, source: str, preset: str | None = None, sweep: str | None = None) -> Selection:
+def select_rows(frame: pd.DataFrame, source: str, preset: str | None = None, sweep: str | None = None,
+                bootstraps: Mapping[str, Bootstrap] | None = None) -> Selection:
     """Rows of one preset (and optionally one sweep), split into ok and failed.
 
     A report never mixes presets (they are different models): with `preset` None the rows must
@@ -108,7 +133,7 @@ def select_rows(frame: pd.DataFrame, source: str, preset: str | None = None, swe
     status = column(rows, "status")
     ok = rows[[s == "ok" for s in status]].reset_index(drop=True)
     failed = rows[[s != "ok" for s in status]].reset_index(drop=True)
-    return Selection(preset, ok, failed, source)
+    return Selection(preset, ok, failed, source, dict(bootstraps or {}))
 
 
 def ratio_key(value: object) -> float:

@@ -6,11 +6,13 @@ equal `Report`, and so byte-identical Markdown, LaTeX and figures.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
 
 import pandas as pd
 
 from mjpbench.fileio import dumps
+from mjpbench.metrics.evidence import Bootstrap
 
 from mjpbench.report import paper_reference as paper
 from mjpbench.report.aggregate import Selection, select_rows
@@ -51,21 +53,58 @@ def canonical(frame: pd.DataFrame) -> pd.DataFrame:
 
 
 def build_report(sel: Selection, with_paper: bool = False) -> Report:
-    """Tables I, II, III and the views table from the selected rows (omitted ones get a note)."""
+    """Tables I, II, III and the views table from the selected rows (omitted ones get a note).
+
+    Rows of different configurations (budgets, options: `config_hash`) or evaluated on different
+    held-out scenes (`eval_scenes`) are never averaged together: each such variant gets tables of
+    its own, titled with it, and a note says so."""
     options = BuildOptions(with_paper=with_paper)
     tables: list[Table] = []
     omitted: list[str] = []
-    for build in (detection_table, segmentation_table, methods_table, views_table):
-        result = build(sel, options)
-        if isinstance(result, str):
-            omitted.append(result)
-        else:
-            tables.append(result)
+    parts = variants(sel)
+    if len(parts) > 1:
+        omitted.append(f"The rows hold {len(parts)} variants (configuration / held-out scenes): "
+                       f"{', '.join(label for label, _ in parts)}; each has tables of its own, never averaged together.")
+    for label, part in parts:
+        for build in (detection_table, segmentation_table, methods_table, views_table):
+            result = build(part, options)
+            if isinstance(result, str):
+                omitted.append(result if len(parts) == 1 else f"[{label}] {result}")
+            elif len(parts) == 1:
+                tables.append(result)
+            else:
+                tables.append(replace(result, key=f"{result.key}-{_slug(label)}", title=f"{result.title} [{label}]"))
     return Report(sel.preset, tuple(tables), tuple(omitted), failed_table(sel), len(sel.ok), len(sel.failed),
                   with_paper, paper.RATIO_STATEMENTS if with_paper else ())
 
 
-def select(frame: pd.DataFrame, source: str, preset: str | None = None, sweep: str | None = None) -> Selection:
+def variants(sel: Selection) -> list[tuple[str, Selection]]:
+    """The successful rows split by (config_hash, eval_scenes), labelled, in label order."""
+    def value(rec: dict, name: str) -> str | None:
+        v = rec.get(name)
+        return None if v is None or v != v else str(v)
+
+    records = sel.ok.to_dict("records")
+    keys = [(value(r, "config_hash"), value(r, "eval_scenes")) for r in records]
+    distinct = sorted(set(keys), key=lambda k: (k[0] or "", k[1] or ""))
+    if len(distinct) <= 1:
+        return [("", sel)]
+    out = []
+    for key in distinct:
+        label = f"config {key[0] or 'unknown'}" + (f", scenes {key[1]}" if key[1] else "")
+        mask = [k == key for k in keys]
+        out.append((label, Selection(sel.preset, sel.ok[mask].reset_index(drop=True), sel.failed, sel.source,
+                                     sel.bootstraps)))
+    return out
+
+
+def _slug(label: str) -> str:
+    """A label as a file-name / LaTeX-label fragment."""
+    return "".join(c if c.isalnum() else "-" for c in label).strip("-")
+
+
+def select(frame: pd.DataFrame, source: str, preset: str | None = None, sweep: str | None = None,
+           bootstraps: Mapping[str, Bootstrap] | None = None) -> Selection:
     """`select_rows` on the rows in canonical order (so shuffled inputs give the same report)."""
-    sel = select_rows(canonical(frame), source, preset, sweep)
-    return Selection(sel.preset, canonical(sel.ok), canonical(sel.failed), sel.source)
+    sel = select_rows(canonical(frame), source, preset, sweep, bootstraps)
+    return Selection(sel.preset, canonical(sel.ok), canonical(sel.failed), sel.source, sel.bootstraps)

@@ -41,7 +41,7 @@ def _new_figure(width: float, height: float) -> Figure:
 
 
 def _series(frame: pd.DataFrame, x_col: str, y_col: str, scale: float = 1.0) -> tuple[list[float], list[Stat]]:
-    """Mean (± std) of `y_col` at each distinct `x_col` value, in x order."""
+    """Mean (and 95 % interval) of `y_col` at each distinct `x_col` value, in x order."""
     if x_col == "ratio":
         xs = sorted_ratios(frame)
     else:
@@ -52,17 +52,19 @@ def _series(frame: pd.DataFrame, x_col: str, y_col: str, scale: float = 1.0) -> 
     return [p[0] for p in points], [p[1] for p in points]
 
 
-ERRORBAR_NOTE = "points: mean over seeds; bars: ± std"
+ERRORBAR_NOTE = "points: mean over seeds; bars: 95 % CI"
 
 
 def _plot(ax: Axes, xs: list[float], ys: list[Stat], label: str, marker: str) -> bool:
-    """One line of means; error bars where a point has several runs. True if bars were drawn."""
+    """One line of means; 95 % interval bars where a point has several runs. True if bars were drawn."""
     means = [s.mean for s in ys]
-    errs = [s.std or 0.0 for s in ys]
+    below = [0.0 if s.spread is None else s.mean - s.spread.low for s in ys]
+    above = [0.0 if s.spread is None else s.spread.high - s.mean for s in ys]
     (line,) = ax.plot(xs, means, marker=marker, label=label)
-    if any(errs):
-        ax.errorbar(xs, means, yerr=errs, fmt="none", ecolor=line.get_color(), capsize=3)
-    return any(errs)
+    drawn = any(below) or any(above)
+    if drawn:
+        ax.errorbar(xs, means, yerr=[below, above], fmt="none", ecolor=line.get_color(), capsize=3)
+    return drawn
 
 
 def _empty(ax: Axes, text: str) -> None:

@@ -25,6 +25,9 @@ _SPECIAL = {
     # The few non-ASCII characters our own text uses; anything else (e.g. in an error message)
     # becomes "?" so pdflatex never stops on an unknown character.
     "±": r"$\pm$",
+    "Δ": r"$\Delta$",
+    "√": r"$\surd$",
+    "·": r"$\cdot$",
     "×": r"$\times$",
     "–": "--",
     "—": "---",

@@ -6,11 +6,14 @@ the returned files (atomically) into the output folder. Equal rows, in any order
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import pandas as pd
 
-from mjpbench.report.document import Report, build_report, select
+from mjpbench.metrics.evidence import Bootstrap
+
+from mjpbench.report.document import Report, _slug, build_report, select, variants
 from mjpbench.report.figures import FIGURES, png_bytes
 from mjpbench.report.latex import render_latex, render_main
 from mjpbench.report.markdown import render_markdown
@@ -37,11 +40,13 @@ def report_outputs(
     markdown: bool = True,
     latex: bool = True,
     figures: bool = True,
+    bootstraps: Mapping[str, Bootstrap] | None = None,
 ) -> ReportOutputs:
-    """The report's files. `source` names the rows' origin in error messages (the store path).
+    """The report's files. `source` names the rows' origin in error messages (the store path);
+    `bootstraps` are the runs' scene-bootstrap replicates by run id (`store.load_bootstraps`).
 
     Raises `InputError` when there are no rows (or none of the chosen preset / sweep)."""
-    sel = select(frame, source, preset, sweep)
+    sel = select(frame, source, preset, sweep, bootstraps)
     report = build_report(sel, with_paper)
     files: dict[str, bytes] = {}
     notes = list(report.omitted)
@@ -51,10 +56,15 @@ def report_outputs(
         files[LATEX_FILE] = render_latex(report).encode()
         files[LATEX_MAIN_FILE] = render_main(LATEX_FILE.removesuffix(".tex")).encode()
     if figures:
-        for name, make in FIGURES.items():
-            fig = make(sel)
-            if isinstance(fig, str):
-                notes.append(fig)
-            else:
-                files[name] = png_bytes(fig)
+        parts = variants(sel)
+        for label, part in parts:
+            for name, make in FIGURES.items():
+                fig = make(part)
+                if len(parts) > 1:  # one figure per variant, never averaged together
+                    name = name.replace(".png", f"-{_slug(label)}.png")
+                    fig = fig if not isinstance(fig, str) else f"[{label}] {fig}"
+                if isinstance(fig, str):
+                    notes.append(fig)
+                else:
+                    files[name] = png_bytes(fig)
     return ReportOutputs(report, files, tuple(notes))

@@ -32,9 +32,11 @@ from mjpbench.report.aggregate import (
     mixed_configs,
     primary_views,
     sorted_ratios,
+    delta_stat,
     stat,
     subset,
 )
+from mjpbench.report.intervals import paired_seed_delta, scene_delta
 from mjpbench.report.latency_source import LatencySource, latency_source
 from mjpbench.report.table import Cell, Column, Table
 
@@ -76,7 +78,17 @@ DROP_COLUMNS_OUT: tuple[Column, ...] = (
     Column("drop_tokens", "Drop tok. (%)", r"Drop tok.\ (\%)", "pct"),
     Column("object_kept", "Obj. vox. kept (%)", r"Obj.\ vox.\ kept (\%)", "pct"),
 )
-STATS_NOTE = "Cells: mean over runs (seeds); ± sample standard deviation when a cell has more than one run."
+STATS_NOTE = ("Cells: mean over runs (seeds); with 2-9 seeds ± the half-width of the mean's 95 % t-interval "
+              "(t(0.975, n - 1) · s / √n), from 10 seeds [low, high] a 95 % percentile bootstrap over seeds.")
+CONTROL_METHOD = "anchor_ft"
+ITERS_COLUMN = Column("iters", "Iters (all/backbone)", "Iters (all/backbone)")
+ITERS_NOTE = ("Iters: training iterations the weights saw, the shared anchor's included, in all / with the "
+              "backbones updated (MJP's stage 2 trains only its predictor).")
+DELTA_NOTE = ("Δ: the difference from the same-budget control (Anchor + finetune, nothing pruned), in points. "
+              "Over two or more seeds: the mean of the per-seed differences (paired by seed) with its 95 % "
+              "interval as for cells; with one seed: [low, high] from the paired scene bootstrap over the held-out "
+              "scenes (1000 replicates, one fixed RNG seed, the same resamplings for every run), which shows the "
+              "evaluation set's noise but not training's. * marks an interval that excludes 0.")
 GFLOPS_NOTE = ("GFLOPs (MACs): one multiply-accumulate counted as one FLOP (the fvcore/mmcv convention), "
                "averaged over the measured evaluation samples.")
 DROP_NOTE = ("Drop: the realized fraction of non-empty LiDAR voxels, LiDAR points and camera tokens removed; "
@@ -289,6 +301,65 @@ def _task_mean(frame: pd.DataFrame, name: str, scale: float = 1.0) -> Stat:
     return stat(sum(v) / len(v) for v in per_seed.values()).scaled(scale)
 
 
+def _per_seed(frame: pd.DataFrame, name: str) -> dict[int, float]:
+    """Seed -> the mean of `name` over that seed's rows."""
+    out = {}
+    for seed in int_values(frame, "seed"):
+        value = stat(column(subset(frame, seed=seed), name))
+        if value.mean is not None:
+            out[seed] = value.mean
+    return out
+
+
+def _delta(sel: Selection, runs: pd.DataFrame, control: pd.DataFrame, name: str) -> Stat:
+    """`name` of `runs` minus the control's, in points: paired by seed over two or more common
+    seeds, else by the two runs' scene-bootstrap replicates (see DELTA_NOTE)."""
+    mine, theirs = _per_seed(runs, name), _per_seed(control, name)
+    delta = paired_seed_delta(mine, theirs)
+    common = sorted(set(mine) & set(theirs))
+    if delta is None and len(common) == 1:
+        a, b = subset(runs, seed=common[0]), subset(control, seed=common[0])
+        boot_a = sel.bootstraps.get(str(a["run_id"].iloc[0])) if len(a) == 1 else None
+        boot_b = sel.bootstraps.get(str(b["run_id"].iloc[0])) if len(b) == 1 else None
+        metric = name.removeprefix("metric.")
+        if boot_a is not None and boot_b is not None and boot_a.pairs_with(boot_b) and metric in boot_a.replicates:
+            delta = scene_delta(boot_a.metrics[metric], boot_b.metrics[metric], boot_a.replicates[metric],
+                                boot_b.replicates[metric])
+    return delta_stat(None if delta is None else delta.scaled(100.0))
+
+
+def _budgets(frame: pd.DataFrame) -> set[tuple[int, int]]:
+    """The distinct (total, backbone) training iterations of the rows that record them."""
+    pairs = zip(column(frame, "budget.total_iters"), column(frame, "budget.backbone_iters"))
+    return {(int(t), int(b)) for t, b in pairs if _is_count(t) and _is_count(b)}
+
+
+def _is_count(value: object) -> bool:
+    return stat([value]).mean is not None
+
+
+def _iters_text(frame: pd.DataFrame) -> str:
+    budgets = _budgets(frame)
+    if not budgets:
+        return "–"
+    if len(budgets) > 1:
+        return "varies"
+    total, backbone = next(iter(budgets))
+    return f"{total}/{backbone}"
+
+
+def _budget_note(label: str, runs: pd.DataFrame, control: pd.DataFrame) -> list[str]:
+    """A note when a method's backbones saw another number of iterations than the control's."""
+    mine, theirs = _budgets(runs), _budgets(control)
+    if len(mine) != 1 or len(theirs) != 1 or mine == theirs:
+        return []
+    (total, backbone), (c_total, c_backbone) = next(iter(mine)), next(iter(theirs))
+    if backbone == c_backbone:
+        return []
+    return [f"{label}: its backbones trained {backbone} iterations ({total} in all), the control's {c_backbone} "
+            f"({c_total}); the Δ columns compare unequal backbone budgets."]
+
+
 def _method_order(methods: set[str]) -> list[str]:
     known = [m for m in METHOD_ORDER if m in methods]
     return known + sorted(methods - set(known))
@@ -311,14 +382,21 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
     ratio = _pick_ratio(counts) if counts else None
     rows = subset(pool, ratio=ratio) if ratio is not None else pool.iloc[0:0]
     lat = latency_source(rows)
+    control = subset(rows, method=CONTROL_METHOD)
+    with_delta = not control.empty
     columns = [Column("method", "Method", "Method")]
     if options.with_paper:
         columns.append(SOURCE_COLUMN)
-    columns += [Column("ratio", "r", "$r$", "ratio"), Column("mAP", "mAP", "mAP", "pct"),
-                Column("mIoU", "mIoU", "mIoU", "pct"), GFLOPS_COLUMN, *lat.columns, *DROP_COLUMNS_OUT,
-                Column("runs", "Runs (det/seg)", "Runs (det/seg)")]
+    columns += [Column("ratio", "r", "$r$", "ratio"), Column("mAP", "mAP", "mAP", "pct")]
+    if with_delta:
+        columns.append(Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta"))
+    columns.append(Column("mIoU", "mIoU", "mIoU", "pct"))
+    if with_delta:
+        columns.append(Column("d_mIoU", "Δ mIoU", r"$\Delta$ mIoU", "delta"))
+    columns += [GFLOPS_COLUMN, *lat.columns, *DROP_COLUMNS_OUT, ITERS_COLUMN, Column("runs", "Runs (det/seg)", "Runs (det/seg)")]
     body: list[tuple[Cell, ...]] = []
     notes: list[str] = []
+    budget_notes: list[str] = []
     single_task: list[tuple[str, str]] = []
     for method in _method_order({str(m) for m in column(rows, "method")}):
         group = subset(rows, method=method)
@@ -326,22 +404,30 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
         cells: list[Cell] = [METHOD_LABELS.get(method, method)]
         if options.with_paper:
             cells.append(_source(sel))
-        cells += [Stat(float(ratio), None, 1) if ratio is not None else MISSING,
-                  _metric(det, "metric.mAP", 100.0), _metric(seg, "metric.mIoU", 100.0),
-                  _task_mean(group, "gflops"), *_latency_cells(lat, group, _task_mean),
-                  *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS), f"{len(det)}/{len(seg)}"]
+        cells += [Stat(float(ratio), None, 1) if ratio is not None else MISSING, _metric(det, "metric.mAP", 100.0)]
+        is_control = method == CONTROL_METHOD
+        if with_delta:
+            cells.append("(control)" if is_control else _delta(sel, det, subset(control, task="det"), "metric.mAP"))
+        cells.append(_metric(seg, "metric.mIoU", 100.0))
+        if with_delta:
+            cells.append("(control)" if is_control else _delta(sel, seg, subset(control, task="seg"), "metric.mIoU"))
+        cells += [_task_mean(group, "gflops"), *_latency_cells(lat, group, _task_mean),
+                  *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS), _iters_text(group), f"{len(det)}/{len(seg)}"]
         body.append(tuple(cells))
         if det.empty or seg.empty:
             single_task.append((METHOD_LABELS.get(method, method), "det" if seg.empty else "seg"))
+        if with_delta and not is_control:
+            budget_notes += _budget_note(METHOD_LABELS.get(method, method), group, control)
         notes += _mix_notes(f"{method} r={ratio:.2f}" if ratio is not None else method, group)
-    notes = _single_task_notes(single_task) + list(lat.notes) + notes
+    notes = _single_task_notes(single_task) + list(lat.notes) + budget_notes + notes
     where = "the 'methods' sweep" if from_sweep else "the ratio at which the most methods ran"
     ratio_text = f"r = {ratio:.2f}" if ratio is not None else "no ratio"
     caption = (f"Methods at {ratio_text} (preset {sel.preset}, predictor views {views}; rows from {where}). "
                "mAP (%) from det rows, mIoU (%) from seg rows. GFLOPs, latency and drops average the two tasks "
                "as the paper reports the average performance across them: for each seed the mean of its det and "
                "seg runs, then the mean over seeds. "
-               f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}")
+               f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}"
+               + f" {ITERS_NOTE}" + (f" {DELTA_NOTE}" if with_delta else ""))
     if not counts:
         caption = ("No 'methods' sweep rows and no ratio with two or more methods here; "
                    "only the paper's reported rows.")

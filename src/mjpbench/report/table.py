@@ -18,7 +18,9 @@ from mjpbench.report.aggregate import Stat
 #   err   - nuScenes true-positive errors, 3 decimals as the paper prints them
 #   ms    - milliseconds, 1 decimal
 #   sig   - GFLOPs: at least 4 significant digits and at least 1 decimal (652.4, 0.1745)
-KINDS: tuple[str, ...] = ("text", "ratio", "pct", "err", "ms", "sig")
+#   delta - a difference in percentage points, signed, with its interval and "*" when the
+#           interval excludes 0
+KINDS: tuple[str, ...] = ("text", "ratio", "pct", "err", "ms", "sig", "delta")
 
 Cell = str | Stat
 
@@ -74,6 +76,8 @@ class Table:
 def format_number(value: float, kind: str) -> str:
     if kind == "ratio":
         return f"{value:.2f}"
+    if kind == "delta":
+        return f"{value:+.1f}"
     if kind in ("pct", "ms"):
         return f"{value:.1f}"
     if kind == "err":
@@ -91,16 +95,25 @@ def sig_decimals(value: float) -> int:
 
 
 def format_cell(cell: Cell, kind: str, pm: str = "±", missing: str = "–") -> str:
-    """A cell as text: a `Stat` as "mean" or "mean ± std" (std with the mean's decimals)."""
+    """A cell as text: a `Stat` as "mean", "mean ± half-width" of a symmetric 95 % interval, or
+    "mean [low, high]" (bounds with the mean's decimals); a delta gets "*" when significant."""
     if isinstance(cell, str):
         return cell
     if cell.mean is None:
         return missing
     text = format_number(cell.mean, kind)
-    if cell.std is not None:
-        if kind == "sig":
-            std = f"{cell.std:.{sig_decimals(cell.mean)}f}"
+    spread = cell.spread
+    if spread is not None:
+        if spread.half is not None and kind != "delta":
+            text = f"{text} {pm} {_bound(spread.half, cell.mean, kind)}"
         else:
-            std = format_number(cell.std, kind)
-        text = f"{text} {pm} {std}"
+            text = f"{text} [{_bound(spread.low, cell.mean, kind)}, {_bound(spread.high, cell.mean, kind)}]"
+        if kind == "delta" and cell.significant:
+            text += " *"
     return text
+
+
+def _bound(value: float, mean: float, kind: str) -> str:
+    if kind == "sig":
+        return f"{value:.{sig_decimals(mean)}f}"
+    return format_number(value, kind)

@@ -25,7 +25,15 @@ from mjpbench import store as result_store
 from mjpbench.methods.knob_search import TOLERANCE, KnobMatch, match_knob
 from mjpbench.methods.registry import RunContext, get_method
 from mjpbench.store import RunKey
-from mjpbench.sweep.runner import SweepEvent, SweepSummary, datasets, execute_run, failed_row, run_sweep
+from mjpbench.sweep.runner import (
+    SweepEvent,
+    SweepSummary,
+    bootstrap_file,
+    datasets,
+    execute_run,
+    failed_row,
+    run_sweep,
+)
 from mjpbench.sweep.spec import SweepSpec
 
 MATCHED_SUFFIX = "matched"
@@ -97,7 +105,7 @@ def _mjp_then(
             row = make_row()
         except Exception as err:  # noqa: BLE001 - a failed run is a row, and the comparison goes on
             row = failed_row(key, spec, err)
-        result_store.write_row(store, row)
+        result_store.write_run(store, row, bootstrap_file(work, key.run_id))
         on_event(SweepEvent(summary.record(row), key.run_id, i, summary.total, row))
     return summary
 

@@ -27,6 +27,7 @@ from typing import Any
 import torch
 
 from mjpbench import store as result_store
+from mjpbench.config_hash import config_hash
 from mjpbench.errors import InputError
 from mjpbench.runtime import tune_allocator
 from mjpbench.store import RunKey
@@ -146,6 +147,7 @@ def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callab
     pruned = get_method(key.method).build(ctx)
     report = evaluate_model(pruned.model, val_set, ratio=pruned.ratio, mode=pruned.mode,
                             selection=pruned.selection, device=device)
+    _save_evidence(ctx.run_dir, report.evidence)
     measured = [val_set[i] for i in range(min(spec.measure.samples, len(val_set)))]
     m = measure_model(preset, key.task, pruned.ratio if pruned.mode != "off" else 0.0, views=key.views,
                       threshold=pruned.selection == "threshold", repeats=spec.measure.repeats,
@@ -164,6 +166,7 @@ def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callab
         "flops_counter": m.flops.counter, "flops_unsupported_ops": ",".join(sorted(m.flops.unsupported_ops)),
         "device": device_name(device), "torch": torch.__version__, "git_sha": git_sha(),
         "config_hash": key.variant, "eval_samples": report.samples,
+        "eval_scenes": config_hash(list(report.evidence.scenes), length=12),
     }
     for module, macs in m.flops.by_module.items():
         row[f"gflops.{module}"] = macs / 1e9
@@ -172,6 +175,7 @@ def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callab
     for name, value in pruned.info.items():
         if isinstance(value, (int, float, str, bool)) or value is None:
             row[f"info.{name}"] = value
+    row.update(budget_columns(preset.train.stage_iters[0], pruned.info))
     if isinstance(pruned.info.get("theoretical_zero_gmacs"), float):
         row["gflops_nonzero_theoretical"] = m.flops.gflops - pruned.info["theoretical_zero_gmacs"]
     if m.latency is not None:
@@ -183,6 +187,36 @@ def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callab
     row["seconds"] = round(time.perf_counter() - started, 1)
     row["finished_at"] = _now()
     return row
+
+
+def budget_columns(anchor_iters: int, info: dict[str, Any]) -> dict[str, Any]:
+    """How many training iterations the run's weights saw, and which parts trained in them.
+
+    Every method starts from the shared stage-1 anchor (`anchor_iters`, all but the predictor),
+    then finetunes: `finetune_iters` (+ `sparsity_iters` for sparsity-trained baselines) after it,
+    of which `backbone_iters` updated the backbones (all of them unless the method says
+    otherwise, as MJP does: its stage 2 trains the predictor alone) and `predictor_iters` the
+    predictor."""
+    after = int(info.get("finetune_iters", 0) or 0) + int(info.get("sparsity_iters", 0) or 0)
+    backbone = int(info.get("backbone_iters", after))
+    return {"budget.anchor_iters": anchor_iters, "budget.finetune_iters": after,
+            "budget.total_iters": anchor_iters + after, "budget.backbone_iters": anchor_iters + backbone,
+            "budget.predictor_iters": int(info.get("predictor_iters", 0) or 0)}
+
+
+def bootstrap_file(work: Path, run_id: str) -> Path:
+    """Where a run leaves its scene-bootstrap replicates for the store (`store.write_run`)."""
+    return work / "runs" / run_id / "bootstrap.npz"
+
+
+def _save_evidence(run_dir: Path, evidence: Any) -> None:
+    """The run's per-scene evidence, and its bootstrap replicates when it has two scenes or more."""
+    from mjpbench.metrics.evidence import bootstrap_of, save_bootstrap, save_evidence
+
+    save_evidence(run_dir / "evidence.npz", evidence)
+    (run_dir / "bootstrap.npz").unlink(missing_ok=True)
+    if len(evidence.scenes) >= 2:
+        save_bootstrap(run_dir / "bootstrap.npz", bootstrap_of(evidence))
 
 
 def _metric_columns(metrics: dict[str, Any]) -> dict[str, Any]:
@@ -238,7 +272,7 @@ def _run_and_store(spec: SweepSpec, key: RunKey, store: Path, work: Path, thread
         row = execute_run(spec, key, work, on_train_event)
     except Exception as err:  # noqa: BLE001 - a failed run is a row, and the sweep goes on
         row = failed_row(key, spec, err)
-    result_store.write_row(store, row)
+    result_store.write_run(store, row, bootstrap_file(work, key.run_id))
     return row
 
 
@@ -275,7 +309,7 @@ def run_sweep(
                 row = execute_run(spec, k, work, on_train_event)
             except Exception as err:  # noqa: BLE001 - recorded as a failed row
                 row = failed_row(k, spec, err)
-            result_store.write_row(store, row)
+            result_store.write_run(store, row, bootstrap_file(work, k.run_id))
             record(row, index_of[k.run_id])
         return summary
 

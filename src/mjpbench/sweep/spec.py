@@ -115,6 +115,10 @@ class SweepSpec:
         return config_hash({"preset": self.preset_obj(), "selection": self.selection, "measure": self.measure,
                             "data": (self.train_data, self.val_data)}, length=8)
 
+    def with_seeds(self, seeds: tuple[int, ...]) -> SweepSpec:
+        """The same sweep over other seeds (in every sub-grid)."""
+        return replace(self, seeds=seeds, grids=tuple(replace(g, seeds=seeds) for g in self.grids))
+
     def all_grids(self) -> tuple[Grid, ...]:
         return self.grids or (Grid(self.tasks, self.methods, self.ratios, self.views, self.seeds),)
 

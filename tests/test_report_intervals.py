@@ -1,0 +1,140 @@
+"""Intervals in the report: a 3-seed store's cells and Table III's Δ-vs-control, checked against
+hand-computed t-intervals; one-seed Δ from the stored scene-bootstrap replicates; the report CLI
+reads them from the store."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_report import frame_of, make_row
+
+from mjpbench.metrics.evidence import Bootstrap, save_bootstrap
+from mjpbench.report import methods_table, select
+from mjpbench.report.intervals import T_975, paired_seed_delta, seed_interval
+from mjpbench.store import bootstrap_path, load_bootstraps, write_row
+
+T2 = 4.302652729749464  # t(0.975, 2): three seeds
+
+# seed -> det mAP of each method; the control (anchor_ft) and two methods.
+MAP = {"anchor_ft": (0.30, 0.32, 0.31), "mjp": (0.33, 0.36, 0.34), "random": (0.29, 0.33, 0.28)}
+
+
+def three_seed_rows() -> list[dict]:
+    rows = []
+    for method, values in MAP.items():
+        for seed, value in enumerate(values):
+            rows.append(make_row("det", method, 0.5, seed=seed, sweep="methods", metric__mAP=value))
+    return rows
+
+
+def test_t_quantiles_are_the_975_points_of_students_t() -> None:
+    # The t density integrated (trapezoid, float64) over [-t, t] is 0.95 for each tabulated df.
+    for df, t in T_975.items():
+        x = np.linspace(-t, t, 400_001)
+        log_c = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
+        pdf = np.exp(log_c - (df + 1) / 2 * np.log1p(x * x / df))
+        assert np.trapezoid(pdf, x) == pytest.approx(0.95, abs=1e-9), df
+
+
+def test_seed_interval_is_t_below_ten_seeds_and_a_fixed_bootstrap_from_ten() -> None:
+    assert seed_interval([1.0]) is None
+    spread = seed_interval([0.30, 0.32, 0.31])
+    assert spread.basis == "t" and spread.half == pytest.approx(T2 * 0.01 / math.sqrt(3))
+    ten = [float(v) for v in range(10)]
+    boot = seed_interval(ten)
+    assert boot.basis == "bootstrap" and boot.half is None and boot.low < 4.5 < boot.high
+    assert seed_interval(ten) == boot  # fixed RNG: the same interval every time
+
+
+def test_paired_seed_delta_by_hand() -> None:
+    delta = paired_seed_delta({0: 0.33, 1: 0.36, 2: 0.34}, {0: 0.30, 1: 0.32, 2: 0.31, 7: 0.9})
+    # differences 0.03, 0.04, 0.03 (seed 7 has no partner): mean 1/30, s = 0.005774
+    diffs = [0.03, 0.04, 0.03]
+    s = np.std(diffs, ddof=1)
+    assert delta.pairs == 3 and delta.estimate == pytest.approx(np.mean(diffs))
+    assert delta.spread.half == pytest.approx(T2 * s / math.sqrt(3))
+    assert delta.significant
+    assert paired_seed_delta({0: 1.0}, {0: 0.5}) is None  # one pair: no seed interval
+
+
+def test_three_seed_store_cells_and_deltas_by_hand() -> None:
+    table = methods_table(select(frame_of(*three_seed_rows()), "store"))
+    labels = [table.text(i, "method") for i in range(len(table.rows))]
+    mjp, random_, control = labels.index("MJP"), labels.index("Random drop"), labels.index(
+        "Anchor + finetune (control, nothing pruned)")
+    # mjp mAP over seeds: 33, 36, 34 -> mean 34.33, s = 1.528, half = 4.3027 * 1.528 / sqrt(3) = 3.79
+    assert table.text(mjp, "mAP") == "34.3 ± 3.8"
+    # Δ per seed 3, 4, 3 points: mean 3.33, s = 0.577, half = 1.43 -> [1.9, 4.8], excludes 0
+    assert table.text(mjp, "d_mAP") == "+3.3 [+1.9, +4.8] *"
+    # random: Δ -1, +1, -3: mean -1, s = 2, half = 4.97 -> [-6.0, +4.0], not significant
+    assert table.text(random_, "d_mAP") == "-1.0 [-6.0, +4.0]"
+    assert table.text(control, "d_mAP") == "(control)"
+    assert table.text(mjp, "d_mIoU") == "–"  # no seg rows
+    assert "Δ: the difference from the same-budget control" in table.caption
+
+
+def test_no_control_rows_means_no_delta_columns() -> None:
+    rows = [r for r in three_seed_rows() if r["method"] != "anchor_ft"]
+    table = methods_table(select(frame_of(*rows), "store"))
+    assert "d_mAP" not in [c.key for c in table.columns]
+
+
+def _bootstrap(metric: float, replicates: list[float], scenes: tuple[str, ...] = ("a", "b", "c")) -> Bootstrap:
+    return Bootstrap("det", scenes, 0, {"mAP": metric, "NDS": 0.0},
+                     {"mAP": np.asarray(replicates), "NDS": np.zeros(len(replicates))})
+
+
+def one_seed_rows() -> list[dict]:
+    return [make_row("det", m, 0.5, sweep="methods", metric__mAP=v) for m, v in (("anchor_ft", 0.30), ("mjp", 0.34))]
+
+
+def test_one_seed_delta_comes_from_the_paired_scene_bootstrap() -> None:
+    rows = one_seed_rows()
+    # replicate differences mjp - control: 0.02 + 0.0004 k for k = 0..100 -> percentiles 2.5 / 97.5
+    control = [0.30 + 0.001 * k for k in range(101)]
+    mjp = [c + 0.02 + 0.0004 * k for k, c in enumerate(control)]
+    boots = {rows[0]["run_id"]: _bootstrap(0.30, control), rows[1]["run_id"]: _bootstrap(0.34, mjp)}
+    table = methods_table(select(frame_of(*rows), "store", bootstraps=boots))
+    mjp_row = [table.text(i, "method") for i in range(len(table.rows))].index("MJP")
+    diff = np.asarray(mjp) - np.asarray(control)
+    low, high = np.percentile(diff, [2.5, 97.5]) * 100
+    assert table.text(mjp_row, "d_mAP") == f"+4.0 [{low:+.1f}, {high:+.1f}] *"
+    # Replicates of other scenes do not pair: no interval rather than a wrong one.
+    boots[rows[0]["run_id"]] = _bootstrap(0.30, control, scenes=("x", "y", "z"))
+    table = methods_table(select(frame_of(*rows), "store", bootstraps=boots))
+    assert table.text(mjp_row, "d_mAP") == "–"
+
+
+def test_report_cli_reads_bootstrap_files_from_the_store(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from mjpbench.cli import app
+
+    rows = one_seed_rows()
+    store = tmp_path / "store"
+    control = [0.30 + 0.001 * k for k in range(101)]
+    for row, reps in zip(rows, (control, [c + 0.04 for c in control])):
+        write_row(store, row)
+        save_bootstrap(bootstrap_path(store, row["run_id"]), _bootstrap(row["metric.mAP"], reps))
+    assert set(load_bootstraps(store)) == {r["run_id"] for r in rows}
+    out = tmp_path / "report"
+    result = CliRunner().invoke(app, ["report", "--store", str(store), "--out", str(out), "--markdown"])
+    assert result.exit_code == 0, result.output
+    assert "+4.0 [+4.0, +4.0] *" in (out / "tables.md").read_text()
+
+
+def test_table_iii_shows_each_methods_training_budget_and_flags_unequal_backbones() -> None:
+    rows = three_seed_rows()
+    for r in rows:
+        backbone = 600 + (300 if r["method"] == "mjp" else 450)
+        r.update({"budget.total_iters": 1050, "budget.backbone_iters": backbone})
+    table = methods_table(select(frame_of(*rows), "store"))
+    labels = [table.text(i, "method") for i in range(len(table.rows))]
+    assert table.text(labels.index("MJP"), "iters") == "1050/900"
+    assert table.text(labels.index("Random drop"), "iters") == "1050/1050"
+    notes = [n for n in table.notes if "backbones trained" in n]
+    assert notes == ["MJP: its backbones trained 900 iterations (1050 in all), the control's 1050 (1050); "
+                     "the Δ columns compare unequal backbone budgets."]
