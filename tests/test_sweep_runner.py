@@ -288,3 +288,28 @@ def test_scene_cache_is_warmed_across_workers_with_the_samples_training_reads(tm
     warmed = SceneDataset.synthetic(preset, 1, "val", 2, cache_dir=cache)[1]
     fresh = SceneDataset.synthetic(preset, 1, "val", 2)[1]
     assert (warmed.points == fresh.points).all()
+
+
+def test_rows_record_budgets_and_scenes_and_the_store_holds_their_bootstrap(tmp_path):
+    from mjpbench.metrics.bootstrap import REPLICATES
+    from mjpbench.store import bootstrap_path, load_bootstraps
+    from mjpbench.sweep.runner import budget_columns
+
+    budget = dict(TINY_BUDGET, val_samples=2)
+    spec = parse_spec({"name": "t", "preset": "tiny", "methods": ["untrained"], "ratios": [0.0],
+                       "budget": budget, "measure": {"samples": 1, "repeats": 1}}, "t.toml")
+    run_sweep(spec, tmp_path / "store", tmp_path / "work")
+    row = load_rows(tmp_path / "store").iloc[0]
+    assert (row["budget.anchor_iters"], row["budget.total_iters"], row["budget.backbone_iters"]) == (1, 1, 1)
+    assert isinstance(row["eval_scenes"], str) and len(row["eval_scenes"]) == 12
+    assert bootstrap_path(tmp_path / "store", row["run_id"]).is_file()
+    boot = load_bootstraps(tmp_path / "store")[row["run_id"]]
+    assert len(boot.scenes) == 2 and len(boot.replicates["mAP"]) == REPLICATES
+    assert boot.metrics["mAP"] == row["metric.mAP"]
+    # MJP's stages 2-4 (150 each): the predictor trains in 2-3, the backbones in 3-4.
+    mjp_info = {"finetune_iters": 450, "backbone_iters": 300, "predictor_iters": 300}
+    assert budget_columns(600, mjp_info) == {"budget.anchor_iters": 600, "budget.finetune_iters": 450,
+                                             "budget.total_iters": 1050, "budget.backbone_iters": 900,
+                                             "budget.predictor_iters": 300}
+    slimming = budget_columns(600, {"finetune_iters": 300, "sparsity_iters": 150})
+    assert (slimming["budget.total_iters"], slimming["budget.backbone_iters"]) == (1050, 1050)
