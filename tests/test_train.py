@@ -180,12 +180,13 @@ class _Killed(Exception):
     """Stands for the process being killed mid-stage."""
 
 
-@pytest.mark.parametrize("killed_in", [1, 3])
-def test_a_stage_killed_midway_resumes_to_the_weights_of_an_uninterrupted_run(tmp_path, data, killed_in):
+@pytest.mark.parametrize("killed_in, aids", [(1, False), (3, False), (1, True)])
+def test_a_stage_killed_midway_resumes_to_the_weights_of_an_uninterrupted_run(tmp_path, data, killed_in, aids):
     # The killed stage long enough to be killed inside it: 12 steps, the kill on the step-10 log event,
-    # a partial checkpoint after every step (interval 0), so the run resumes from step 9.
+    # a partial checkpoint after every step (interval 0), so the run resumes from step 9. With the
+    # training aids on, the resumed stage must also draw the same CBGS epochs and transforms.
     iters = tuple(12 if stage == killed_in else 1 for stage in (1, 2, 3, 4))
-    preset = replace(PRESET, train=replace(PRESET.train, stage_iters=iters))
+    preset = replace(PRESET, train=replace(PRESET.train, stage_iters=iters, augment=aids, class_balanced=aids))
     spec = TrainSpec(preset, ratio=0.5)
     train, val = data
     full = train_mjp(spec, tmp_path / "full", tmp_path / "anchors-full", train, val, checkpoint_every_s=0.0)

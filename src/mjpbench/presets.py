@@ -82,6 +82,10 @@ class TrainConfig:
     weight_decay: float = 1e-2
     train_samples: int = 2000
     val_samples: int = 200
+    # The field's training aids (`mjpbench.data.augment`): global flip / rotation / scaling with
+    # labels and camera geometry kept consistent, and class-balanced sampling (det).
+    augment: bool = False
+    class_balanced: bool = False
 
 
 @dataclass(frozen=True)

@@ -108,6 +108,9 @@ class MapRaster:
     x_min: float
     y_min: float
     resolution: float
+    # (4, 4) from the sample's LiDAR frame to the raster's, when they differ (a training-time
+    # augmentation moved the sample; see `mjpbench.data.augment`). None: the same frame.
+    lidar_to_map: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.layers.ndim != 3 or self.layers.shape[0] != len(MAP_LAYERS):

@@ -21,6 +21,7 @@ from mjpbench.methods.registry import RunContext
 from mjpbench.model.batch import Batch, collate
 from mjpbench.model.mjp_model import MJPModel, MJPOutput
 from mjpbench.presets import Preset
+from mjpbench.train.data_stream import TrainingStream
 from mjpbench.train.schedule import lr_at, make_optimizer, set_lr
 from mjpbench.train.trainer import GRAD_CLIP, StageEvent, TrainSpec, train_mjp
 
@@ -88,12 +89,13 @@ def finetune(
     torch.manual_seed(ctx.seed * 10 + 1000 + seed_offset)
     order: list[int] = []
     running: dict[str, float] = {}
+    stream = TrainingStream(ctx.train_data, cfg, ctx.task)
     on_event(StageEvent("start", stage_label, 0, iters))
     for step in range(iters):
         if len(order) < cfg.batch_size:
-            order.extend(rng.permutation(len(ctx.train_data)).tolist())
+            order.extend(stream.epoch(rng))
         chosen, order = order[: cfg.batch_size], order[cfg.batch_size :]
-        batch: Batch = collate([ctx.train_data[i] for i in chosen], ctx.preset).to(ctx.device)
+        batch: Batch = collate(stream.samples(chosen, rng), ctx.preset).to(ctx.device)
         lr = lr_at(step, iters, cfg.lr_start, cfg.lr_peak, cfg.warmup_fraction)
         set_lr(optimizer, lr)
         out = model(batch, ratio=ratio, mode=mode)  # type: ignore[arg-type]

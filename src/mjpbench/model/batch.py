@@ -104,15 +104,24 @@ def rasterize_map(raster: MapRaster, seg_range: float, seg_resolution: float) ->
     """(len(MAP_LAYERS), S, S) float 0/1: the raster sampled at the seg grid's cell centres.
 
     Nearest sampling at cell centres matches rasterising the map polygons on the output grid
-    (BEVFusion rasterises at the output resolution); cells outside the raster are 0.
+    (BEVFusion rasterises at the output resolution); cells outside the raster are 0. A raster
+    with `lidar_to_map` (an augmented sample) is read at each centre's position in its frame.
     """
     size = seg_grid_shape(seg_range, seg_resolution)
     centres = -seg_range + (np.arange(size) + 0.5) * seg_resolution
-    cols = np.floor((centres - raster.x_min) / raster.resolution).astype(np.int64)
-    rows = np.floor((centres - raster.y_min) / raster.resolution).astype(np.int64)
     h, w = raster.layers.shape[1:]
-    inside = ((rows >= 0) & (rows < h))[:, None] & ((cols >= 0) & (cols < w))[None, :]
-    sampled = raster.layers[:, rows.clip(0, h - 1)[:, None], cols.clip(0, w - 1)[None, :]]
+    if raster.lidar_to_map is None:
+        cols = np.floor((centres - raster.x_min) / raster.resolution).astype(np.int64)[None, :]
+        rows = np.floor((centres - raster.y_min) / raster.resolution).astype(np.int64)[:, None]
+    else:
+        m = raster.lidar_to_map
+        x, y = np.meshgrid(centres, centres)  # [i, j]: y = centres[i], x = centres[j]
+        mx = m[0, 0] * x + m[0, 1] * y + m[0, 3]
+        my = m[1, 0] * x + m[1, 1] * y + m[1, 3]
+        cols = np.floor((mx - raster.x_min) / raster.resolution).astype(np.int64)
+        rows = np.floor((my - raster.y_min) / raster.resolution).astype(np.int64)
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    sampled = raster.layers[:, rows.clip(0, h - 1), cols.clip(0, w - 1)]
     out = (sampled & inside[None]).astype(np.float32)
     return torch.from_numpy(out)
 

@@ -41,6 +41,7 @@ from mjpbench.presets import Preset
 from mjpbench.train import checkpoints
 from mjpbench.train.distributed import DistInfo, all_reduce_mean, barrier, broadcast_buffers, shard_indices
 from mjpbench.train.losses import LossWeights, consistency_loss, penalty_loss, sparsity_loss
+from mjpbench.train.data_stream import TrainingStream
 from mjpbench.train.schedule import lr_at, make_optimizer, set_lr
 
 SOFT_SCORES: tuple[str, ...] = ("raw", "standardized")
@@ -252,11 +253,12 @@ def _run_stage(
     on_event(StageEvent("start", stage, first, iters))
     t0 = time.perf_counter()
     last_save = t0
+    stream = TrainingStream(data, cfg, spec.task)
     for step in range(first, iters):
         if len(order) < cfg.batch_size:
-            order.extend(rng.permutation(len(data)).tolist())
+            order.extend(stream.epoch(rng))
         global_batch, order = order[: cfg.batch_size], order[cfg.batch_size :]
-        samples = [data[i] for i in shard_indices(global_batch, dist)]
+        samples = stream.samples(global_batch, rng, positions=shard_indices(list(range(len(global_batch))), dist))
         batch = collate(samples, spec.preset).to(device)
         lr = lr_at(step, iters, cfg.lr_start, cfg.lr_peak, cfg.warmup_fraction)
         set_lr(optimizer, lr)
