@@ -23,6 +23,6 @@ def test_help_lists_scenes_group():
 
 
 def test_unknown_preset_is_an_input_error_naming_choices():
-    with pytest.raises(InputError, match="unknown preset 'huge'.*small, paper, tiny"):
+    with pytest.raises(InputError, match="unknown preset 'huge'.*small, small-v1, paper, tiny"):
         get_preset("huge")
     assert get_preset("small").name == "small"

@@ -1,7 +1,8 @@
 """Presets: the `paper` scale of the seed paper and a `small` scale for CPU laptops.
 
-Both describe the same architecture; `small` shrinks resolutions, widths and budgets so the
-four-stage training of one ratio point fits in about 20 minutes on 2 CPU cores. Every field is
+Both describe the same architecture; `small` shrinks resolutions, widths and budgets so that it
+trains on 2 CPU cores (its stage-1 anchor in about an hour) with compute shaped like the
+paper's. `small-v1` is the earlier small preset, kept while committed results refer to it. Every field is
 frozen; `get_preset` validates the name. Sections are owned by the part they configure:
 `SensorConfig` (data/synthetic world), `ModelConfig` (model), `TrainConfig` (training).
 """
@@ -103,8 +104,11 @@ PAPER = Preset(
     train=TrainConfig(),
 )
 
-SMALL = Preset(
-    name="small",
+# The small preset until 2026-12-15 (the rows in results/store were made with it, under the name
+# "small"): compute shaped unlike the paper's (sparse encoder 38 %, dense side 56 %, DeiT 6 % of
+# 3.09 GMACs), so r = 0.5 saved 17 % of it; anchors budget-bound at 600 iterations.
+SMALL_V1 = Preset(
+    name="small-v1",
     sensors=SensorConfig(render_scale=0.16, input_size=(256, 96)),
     model=replace(
         ModelConfig(),
@@ -135,13 +139,34 @@ SMALL = Preset(
     train=TrainConfig(batch_size=2, stage_iters=(600, 150, 150, 150), train_samples=400, val_samples=50),
 )
 
+# The paper's shape at CPU scale (benchmarks/preset_shape.py, results/speed/preset_shape.txt): a
+# DeiT-Tiny-wide camera backbone (192 x 8 layers) is the largest module, as DeiT is at paper
+# scale, and a lean dense side (fused 32, SECOND (32, 64), FPN 64); r = 0.5 then saves 37-40 % of
+# the GMACs at a training step about 1.1x SMALL_V1's. The training aids are on, the held-out set
+# has 200 scenes, and the stage-1 budget is long enough to approach its plateau (issue 13).
+SMALL = Preset(
+    name="small",
+    sensors=SMALL_V1.sensors,
+    model=replace(
+        SMALL_V1.model,
+        deit_dim=192,
+        deit_depth=8,
+        deit_heads=3,
+        fused_channels=32,
+        second_channels=(32, 64),
+        fpn_channels=64,
+    ),
+    train=TrainConfig(batch_size=2, stage_iters=(3000, 750, 750, 750), train_samples=1000, val_samples=200,
+                      augment=True, class_balanced=True),
+)
+
 # For tests and CI smoke runs only: the same architecture at toy size, minutes-free. Never a
 # benchmark preset; numbers from it say nothing about the method.
 TINY = Preset(
     name="tiny",
     sensors=SensorConfig(render_scale=0.08, input_size=(128, 48)),
     model=replace(
-        SMALL.model,
+        SMALL_V1.model,
         voxel_size=(0.4, 0.4, 0.4),
         max_points_per_voxel=5,
         predictor_grid=(32, 32, 4),
@@ -166,7 +191,7 @@ TINY = Preset(
     train=TrainConfig(batch_size=2, stage_iters=(4, 2, 2, 2), train_samples=4, val_samples=2),
 )
 
-PRESETS: dict[str, Preset] = {p.name: p for p in (SMALL, PAPER, TINY)}
+PRESETS: dict[str, Preset] = {p.name: p for p in (SMALL, SMALL_V1, PAPER, TINY)}
 
 
 def get_preset(name: str) -> Preset:

@@ -21,7 +21,7 @@ def _console() -> Console:
 
 @app.command("measure")
 def measure_cli(
-    preset: str = typer.Option("small", "--preset", "-p", help="Preset name (small, paper)."),
+    preset: str = typer.Option("small", "--preset", "-p", help="Preset name (small, small-v1, paper)."),
     task: str = typer.Option("det", "--task", "-t", help="det (CenterPoint) or seg (map segmentation)."),
     ratio: float = typer.Option(0.0, "--ratio", "-r", help="Input drop ratio r in [0, 1); 0 = the unpruned anchor."),
     samples: int = typer.Option(4, "--samples", "-n", help="Samples to average over."),

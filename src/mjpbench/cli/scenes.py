@@ -42,7 +42,7 @@ def make(
     out: Path = typer.Argument(..., help="Folder to create: a nuScenes v1.0 dataroot (must not exist unless --overwrite)."),
     count: int = typer.Option(..., "--count", "-n", help="Number of samples to generate."),
     seed: int = typer.Option(0, "--seed", "-s", help="World seed; sample i is generate_sample(preset, seed, i)."),
-    preset: str = typer.Option("small", "--preset", "-p", help="Preset name (small, paper)."),
+    preset: str = typer.Option("small", "--preset", "-p", help="Preset name (small, small-v1, paper)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace OUT once the new dataroot is complete."),
 ) -> None:
     """Generate synthetic samples and write them as a nuScenes v1.0 dataroot."""

@@ -37,7 +37,7 @@ def _format(metric: str, value: float) -> str:
 def realism(
     count: int = typer.Option(20, "--count", "-n", help="Synthetic samples to average over."),
     seed: int = typer.Option(0, "--seed", "-s", help="Synthetic set seed (samples 0..count-1)."),
-    preset: str = typer.Option("small", "--preset", "-p", help="Preset name (small, paper)."),
+    preset: str = typer.Option("small", "--preset", "-p", help="Preset name (small, small-v1, paper)."),
     real: Path | None = typer.Option(
         None, "--real", help="Real nuScenes dataroot (default: ../shared/nuscenes-sample beside the repository, if present)."
     ),

@@ -29,7 +29,7 @@ WorkOpt = typer.Option(DEFAULT_WORK, "--work", help="Folder for checkpoints, anc
 JobsOpt = typer.Option(1, "--jobs", "-j", help="Runs in parallel processes on this machine.")
 ShardOpt = typer.Option(None, "--shard", help="i/n: run every n-th point starting at i (one machine's share).")
 QuickOpt = typer.Option(False, "--quick", help="A few-minute version: tiny budgets, coarse grid.")
-PresetOpt = typer.Option("small", "--preset", "-p", help="Preset name (small, paper, tiny).")
+PresetOpt = typer.Option("small", "--preset", "-p", help="Preset name (small, small-v1, paper, tiny).")
 SeedOpt = typer.Option("0", "--seeds", help="Comma-separated seeds (0, 1, 2 are the project's benchmark seeds).")
 
 

@@ -65,7 +65,7 @@ def warm(datasets, console: Console, show: bool, since: float | None = None) -> 
 @app.command("train")
 def train(
     task: str = typer.Option("det", "--task", help="det or seg."),
-    preset: str = typer.Option("small", "--preset", "-p", help="Preset name (small, paper, tiny)."),
+    preset: str = typer.Option("small", "--preset", "-p", help="Preset name (small, small-v1, paper, tiny)."),
     ratio: float = typer.Option(0.5, "--ratio", "-r", help="Input drop ratio r in [0, 1)."),
     views: int = typer.Option(1, "--views", help="Camera views the predictor sees (1..6)."),
     out: Path = typer.Option(..., "--out", "-o", help="Run folder for the stage 2-4 checkpoints and run.json."),

@@ -3,7 +3,7 @@ the `sweep` commands. Validation names the file and field at fault.
 
 ```toml
 name = "ratio"            # required
-preset = "small"          # small | paper | tiny
+preset = "small"          # small | small-v1 | paper | tiny
 tasks = ["det"]           # det, seg
 methods = ["mjp"]
 views = [1]
