@@ -138,3 +138,19 @@ def test_table_iii_shows_each_methods_training_budget_and_flags_unequal_backbone
     notes = [n for n in table.notes if "backbones trained" in n]
     assert notes == ["MJP: its backbones trained 900 iterations (1050 in all), the control's 1050 (1050); "
                      "the Δ columns compare unequal backbone budgets."]
+
+
+def test_the_anchor_curve_table_says_whether_the_last_quarter_gained_under_a_point() -> None:
+    from mjpbench.report.learning_curves import curve_figure, curve_table
+
+    rising = [{"step": s, "mAP": v, "NDS": 0.2} for s, v in ((750, 0.20), (1500, 0.30), (2250, 0.36), (3000, 0.40))]
+    flat = [{"step": s, "mAP": v} for s, v in ((750, 0.30), (1500, 0.38), (2250, 0.405), (3000, 0.41))]
+    rows = [make_row("det", seed=0, anchor_curve=rising), make_row("det", seed=1, anchor_curve=flat),
+            make_row("seg", seed=0, anchor_curve=[{"step": 10, "mIoU": 0.1}])]
+    table = curve_table(select(frame_of(*rows), "store"))
+    assert [table.text(i, "seed") for i in range(3)] == ["0", "1", "0"]
+    assert table.text(0, "p3") == "40.0 @ 3000" and table.text(0, "gain") == "+4.0" and table.text(0, "plateau") == "no"
+    assert table.text(1, "gain") == "+0.5" and table.text(1, "plateau") == "yes"
+    assert table.text(2, "gain") == "–" and table.text(2, "plateau") == "–"  # one point: no last quarter
+    assert not isinstance(curve_figure(select(frame_of(*rows), "store")), str)
+    assert isinstance(curve_table(select(frame_of(make_row("det")), "store")), str)

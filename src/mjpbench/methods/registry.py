@@ -72,6 +72,12 @@ class KnobPruner(Pruner, Protocol):
     def apply_knob(self, model: MJPModel, knob: float, ctx: RunContext) -> PrunedModel: ...
 
 
+def anchor_curve(curve: list[dict[str, Any]]) -> list[dict[str, float]]:
+    """The stage-1 learning curve as a row stores it: step and headline metrics per point."""
+    return [{"step": int(c["step"]), **{k: float(c["metrics"][k]) for k in ("mAP", "NDS", "mIoU") if k in c["metrics"]}}
+            for c in curve]
+
+
 class MJPPruner:
     """The paper's method: learned joint input pruning, four-stage training (`train_mjp`)."""
 
@@ -95,7 +101,7 @@ class MJPPruner:
         _, s2, s3, s4 = (0, 0, 0, 0) if anchor_only else ctx.preset.train.stage_iters
         # Stage 2 trains the predictor alone, stage 3 everything, stage 4 all but the predictor.
         info = {"anchor": str(result.anchor), "finetune_iters": s2 + s3 + s4, "backbone_iters": s3 + s4,
-                "predictor_iters": s2 + s3}
+                "predictor_iters": s2 + s3, "learning_curve": anchor_curve(result.learning_curve)}
         return PrunedModel(model, ctx.ratio, mode, ctx.selection, info=info)
 
 

@@ -24,6 +24,7 @@ from mjpbench.report.paper_tables import (
     segmentation_table,
     views_table,
 )
+from mjpbench.report.learning_curves import curve_table
 from mjpbench.report.table import Table
 
 
@@ -66,7 +67,7 @@ def build_report(sel: Selection, with_paper: bool = False) -> Report:
         omitted.append(f"The rows hold {len(parts)} variants (configuration / held-out scenes): "
                        f"{', '.join(label for label, _ in parts)}; each has tables of its own, never averaged together.")
     for label, part in parts:
-        for build in (detection_table, segmentation_table, methods_table, views_table):
+        for build in (detection_table, segmentation_table, methods_table, views_table, curve_table):
             result = build(part, options)
             if isinstance(result, str):
                 omitted.append(result if len(parts) == 1 else f"[{label}] {result}")

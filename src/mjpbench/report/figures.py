@@ -17,6 +17,7 @@ from matplotlib.figure import Figure
 import pandas as pd
 
 from mjpbench.report.aggregate import Selection, Stat, column, int_values, primary_views, sorted_ratios, stat, subset
+from mjpbench.report.learning_curves import curve_figure
 from mjpbench.report.paper_tables import MAIN_METHOD, METHOD_LABELS, _method_order, views_rows
 
 DPI = 100
@@ -170,4 +171,5 @@ def pareto_figure(sel: Selection) -> Figure | str:
     return fig
 
 
-FIGURES = {"ratio.png": ratio_figure, "views.png": views_figure, "pareto.png": pareto_figure}
+FIGURES = {"ratio.png": ratio_figure, "views.png": views_figure, "pareto.png": pareto_figure,
+           "learning_curves.png": curve_figure}
