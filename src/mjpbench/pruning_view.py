@@ -17,6 +17,7 @@ from mjpbench.data.classes import CAMERAS
 from mjpbench.data.sample import Sample
 from mjpbench.errors import InputError
 from mjpbench.model.batch import collate
+from mjpbench.model.design import MJPDesign
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.presets import get_preset
 
@@ -49,7 +50,8 @@ def load_checkpoint_model(path: Path) -> MJPModel:
     spec = blob.get("spec") if isinstance(blob, dict) else None
     if not spec or "preset" not in spec:
         raise InputError(f"{path}: not a stage 2-4 checkpoint (a stage-1 anchor has no trained predictor)")
-    model = MJPModel(get_preset(spec["preset"]["name"]), spec["task"], spec["views"])
+    model = MJPModel(get_preset(spec["preset"]["name"]), spec["task"], spec["views"],
+                     design=MJPDesign.from_dict(spec.get("design")))
     model.load_state_dict(blob["model"])
     return model.eval()
 

@@ -34,6 +34,8 @@ def measure_cli(
     threshold: bool = typer.Option(False, "--threshold", help="Keep units by the paper's 0.5 threshold instead of top-k to r."),
     seed: int = typer.Option(0, "--seed", help="Weight init and synthetic set seed."),
     device: str = typer.Option("cpu", "--device", help="torch device (cpu, cuda)."),
+    method: str = typer.Option("mjp", "--method", help="MJP method whose model to build: mjp (the paper's predictor) "
+                               "or an MJP design variant (mjp_lidar, mjp_heatmap, ...)."),
     checkpoint: Path | None = typer.Option(
         None, "--checkpoint", help="Measure a trained run (folder or stage2-4 .pt); its preset, task and views are used."
     ),
@@ -44,6 +46,9 @@ def measure_cli(
 
     if repeats < 0:
         raise InputError(f"--repeats: must be >= 0, got {repeats}")
+    from mjpbench.methods.registry import mjp_variant
+
+    design = mjp_variant(method).design
     model = None
     if checkpoint is not None:
         from mjpbench.pruning_view import load_checkpoint_model
@@ -53,10 +58,10 @@ def measure_cli(
         preset, task, views = model.preset.name, model.task, model.views
     result = measure_model(
         preset, task, ratio, samples, data, counter, max(repeats, 1), warmup, views, threshold, seed, repeats > 0, device,
-        model=model,
+        model=model, design=design,
     )
     if as_json:
-        typer.echo(json.dumps(result.to_dict()))
+        typer.echo(json.dumps({**result.to_dict(), "method": method}))
         return
     console = _console()
     console.print(

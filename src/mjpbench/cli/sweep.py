@@ -201,7 +201,8 @@ def sweep_views(
 
 @app.command("compare-methods")
 def compare_methods(
-    methods: str = typer.Option(None, "--methods", help="Comma-separated methods (default: every registered one)."),
+    methods: str = typer.Option(None, "--methods", help="Comma-separated methods (default: every registered one "
+                                "but the MJP design ablations, which sweeps/mjp_design.toml runs)."),
     ratio: float = typer.Option(0.5, "--ratio", help="The comparison ratio."),
     task: str = typer.Option("both", "--task", help="det, seg or both."),
     preset: str = PresetOpt,
@@ -219,7 +220,8 @@ def compare_methods(
     """Table III: every method at the comparison ratio, at MJP's compute unless --no-match-gflops."""
     from mjpbench.methods import METHODS
 
-    names = tuple(m.strip() for m in methods.split(",")) if methods else tuple(METHODS)
+    names = (tuple(m.strip() for m in methods.split(",")) if methods
+             else tuple(n for n, m in METHODS.items() if not getattr(m, "ablation", False)))
     knob_values = _floats(knobs, "--knobs") if knobs else ()
     for value in knob_values:
         if not 0.0 <= value < 1.0:

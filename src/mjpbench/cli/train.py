@@ -73,6 +73,8 @@ def train(
     selection: str = typer.Option("topk", "--selection", help="topk (exact ratio) or threshold (0.5, as the paper)."),
     soft_scores: str = typer.Option("raw", "--soft-scores",
                                     help="raw or standardized: cell logits in the soft top-k relaxation (stages 2-3)."),
+    method: str = typer.Option("mjp", "--method", help="MJP method: mjp (the paper), mjp_std or an MJP design variant "
+                               "(mjp_lidar, mjp_heatmap, ...; `mjpbench methods`)."),
     anchors: Path = typer.Option(DEFAULT_ANCHORS, "--anchors", help="Content-addressed store of stage-1 anchors."),
     cache: Path = typer.Option(DEFAULT_CACHE, "--cache", help="Cache of rendered synthetic samples."),
     data: Path = typer.Option(None, "--data", help="Train on a nuScenes-format dataroot instead of synthetic scenes."),
@@ -86,6 +88,7 @@ def train(
 
     import torch
 
+    from mjpbench.methods.registry import mjp_variant
     from mjpbench.presets import get_preset
     from mjpbench.train.distributed import device_for, init_distributed
     from mjpbench.train.trainer import TrainSpec, train_mjp
@@ -96,8 +99,9 @@ def train(
         chosen = replace(chosen, train=replace(chosen.train, stage_iters=stage_iters))
     if not 1 <= stop_after <= 4:
         raise InputError(f"--stop-after: must be 1..4, got {stop_after}")
+    variant = mjp_variant(method)
     spec = TrainSpec(preset=chosen, task=task, ratio=ratio, views=views, seed=seed, selection=selection,
-                     soft_scores=soft_scores)
+                     soft_scores=soft_scores if soft_scores != "raw" else variant.soft_scores, design=variant.design)
     started = time.monotonic()
     dist = init_distributed()
     device = device_for(dist)

@@ -26,6 +26,7 @@ from mjpbench.errors import InputError
 from mjpbench.measure.flops import FlopReport, count_macs, count_parameters, mean_report
 from mjpbench.measure.latency import LatencyReport, measure_latency
 from mjpbench.model.batch import Batch, collate
+from mjpbench.model.design import MJPDesign
 from mjpbench.model.keep import check_ratio
 from mjpbench.model.mjp_model import DropFractions, MJPModel, check_task
 from mjpbench.model.predictor import check_views
@@ -127,9 +128,11 @@ def measure_model(
     device: str = "cpu",
     model: MJPModel | None = None,
     loaded: Sequence[Sample] | None = None,
+    design: MJPDesign | None = None,
 ) -> MeasureResult:
     """Measure one configuration (see the module docstring). `model` / `loaded` reuse a built
-    model and loaded samples (benchmarks measuring several ratios)."""
+    model and loaded samples (benchmarks measuring several ratios); `design` builds an MJP design
+    variant's model (its predictor) when no `model` is given."""
     preset_obj = get_preset(preset) if isinstance(preset, str) else preset
     task = check_task(task)
     ratio = check_ratio(ratio)
@@ -145,7 +148,7 @@ def measure_model(
     dev = _check_device(device)
     if model is None:
         torch.manual_seed(seed)
-        model = MJPModel(preset_obj, task, views)
+        model = MJPModel(preset_obj, task, views, design=design)
     model = model.to(dev).eval()
     sample_list = list(loaded) if loaded is not None else load_samples(preset_obj, samples, data, seed)
     batches = [collate([s], preset_obj, with_targets=False).to(dev) for s in sample_list]

@@ -11,6 +11,7 @@ import torch
 
 from mjpbench.data.sample import Sample
 from mjpbench.errors import InputError
+from mjpbench.model.design import MJPDesign
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.presets import Preset
 from mjpbench.train.distributed import DistInfo
@@ -85,12 +86,14 @@ class MJPPruner:
     summary = "learned multi-modal joint input pruning (the paper): predictor + index multiplier, 4 stages"
     kind = "input"
     soft_scores = "raw"
+    design = MJPDesign()  # the paper's; `MJPVariant` registers the others
+    ablation = False  # True: a design ablation, left out of compare-methods' default set
 
     def build(self, ctx: RunContext) -> PrunedModel:
         from mjpbench.train.trainer import TrainSpec, train_mjp
 
         spec = TrainSpec(ctx.preset, ctx.task, ctx.ratio, ctx.views, ctx.seed, ctx.selection,
-                         soft_scores=self.soft_scores)
+                         soft_scores=self.soft_scores, design=self.design)
         # r = 0 (top-k) prunes nothing: the run is the shared stage-1 anchor itself.
         anchor_only = ctx.ratio == 0.0 and ctx.selection == "topk"
         result = train_mjp(spec, ctx.run_dir, ctx.anchors, ctx.train_data, ctx.val_data, on_event=ctx.on_event,
@@ -114,6 +117,43 @@ class MJPStandardizedPruner(MJPPruner):
     soft_scores = "standardized"
 
 
+class MJPVariant(MJPPruner):
+    """MJP with other design options (`MJPDesign`): the same four stages, anchor and inference
+    path, another predictor input, predictor supervision or cell scope."""
+
+    ablation = True
+
+    def __init__(self, name: str, summary: str, design: MJPDesign) -> None:
+        self.name, self.summary, self.design = name, summary, design
+
+
+# One ingredient of content-aware input pruning each (Ada3D, Focal Sparse Conv; DESIGN.md §7),
+# then Ada3D's recipe, which combines them. `sweeps/mjp_design.toml` runs them side by side.
+MJP_VARIANTS: tuple[MJPVariant, ...] = (
+    MJPVariant("mjp_lidar", "MJP whose predictor reads a LiDAR BEV density map (3 small convs) instead of the camera",
+               MJPDesign(predictor_input="lidar")),
+    MJPVariant("mjp_fusedin", "MJP whose predictor reads the camera and the LiDAR BEV density map",
+               MJPDesign(predictor_input="camera+lidar")),
+    MJPVariant("mjp_consfg", "MJP with L_cons weighted by a ground-truth foreground map (training only)",
+               MJPDesign(supervision="cons_fg")),
+    MJPVariant("mjp_camheat", "MJP (camera predictor) trained to a foreground heatmap (det: boxes, seg: map; training only)",
+               MJPDesign(supervision="heatmap")),
+    MJPVariant("mjp_occupied", "MJP whose top-k ranks occupied (non-empty LiDAR) cells only",
+               MJPDesign(cells="occupied")),
+    MJPVariant("mjp_heatmap", "Ada3D's recipe in MJP: LiDAR BEV predictor, Gaussian heatmap target, top-k among occupied cells",
+               MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied")),
+)
+
+
+def mjp_variant(name: str) -> MJPPruner:
+    """The MJP method (the paper's, `mjp_std` or a design variant) registered as `name`."""
+    method = METHODS.get(name)
+    if not isinstance(method, MJPPruner):
+        names = [n for n, m in METHODS.items() if isinstance(m, MJPPruner)]
+        raise InputError(f"method: unknown MJP method {name!r} (choose from {', '.join(names)})")
+    return method
+
+
 # The baselines import this module's types, so they are imported after them.
 from mjpbench.methods.depgraph import DepGraphPruner  # noqa: E402
 from mjpbench.methods.filter_l1 import FilterL1Pruner  # noqa: E402
@@ -128,6 +168,7 @@ METHODS: dict[str, Pruner] = {
     for p in (MJPPruner(), MJPStandardizedPruner(), SlimmingPruner(), FilterL1Pruner(), DepGraphPruner(), SPViTPruner(),
               MagnitudePruner(), RandomPruner(), RandomCellsPruner(), GeometricPruner(), OraclePruner(), FinetunedAnchor())
 }
+METHODS.update({v.name: v for v in MJP_VARIANTS})
 
 
 def get_method(name: str) -> Pruner:

@@ -2,7 +2,9 @@
 
 Top-level submodules (fixed names; FLOPs and latency are reported per module under them):
 
-    predictor         PruningIndexPredictor: 1..6 camera views -> (B, Z, H, W) cell logits
+    predictor         PruningIndexPredictor: 1..6 camera views -> (B, Z, H, W) cell logits (the
+                      paper; `MJPDesign.predictor_input` "lidar" / "camera+lidar" read the LiDAR
+                      BEV instead or as well, see `model.lidar_predictor`)
     index_multiplier  IndexMultiplier: cell logits -> per-voxel and per-token logits
     camera_backbone   DeiT on the six images, dropped tokens never enter it (hard path)
     view_transform    LSS lift-splat of the kept tokens -> camera BEV (B, C_cam, H, W)
@@ -41,10 +43,12 @@ from mjpbench.model.batch import Batch
 from mjpbench.model.bev import BEVEncoder, ConvFuser
 from mjpbench.model.camera.deit import DeiT
 from mjpbench.model.camera.lss import LSSTransform
+from mjpbench.model.design import MJPDesign
 from mjpbench.model.heads.centerpoint import CenterPointHead, GridSpec
 from mjpbench.model.heads.segmentation import SegmentationHead
 from mjpbench.model.index_multiplier import IndexMultiplier
 from mjpbench.model.keep import check_ratio, logistic_noise, select_keep, straight_through_keep
+from mjpbench.model.lidar_predictor import FusedInputPredictor, LidarBEVPredictor, cell_occupancy, mask_empty_cells
 from mjpbench.model.lidar.sparse_encoder import SparseEncoder
 from mjpbench.model.lidar.vfe import MeanVFE
 from mjpbench.model.lidar.voxelize import Voxels, voxelize
@@ -128,19 +132,32 @@ def check_mode(mode: object) -> str:
 
 
 class MJPModel(nn.Module):
-    """The full model for `preset` and `task` with a predictor over `views` cameras."""
+    """The full model for `preset` and `task` with a predictor over `views` cameras; `design`
+    picks the MJP design options (`MJPDesign`; None: the paper's)."""
 
-    def __init__(self, preset: Preset, task: Task = "det", views: int = 1) -> None:
+    def __init__(self, preset: Preset, task: Task = "det", views: int = 1, design: MJPDesign | None = None) -> None:
         super().__init__()
         self.task = check_task(task)
         self.views = check_views(views)
+        if design is not None and not isinstance(design, MJPDesign):
+            raise InputError(f"design: expected an MJPDesign, got {design!r}")
+        self.design = design or MJPDesign()
         cfg = preset.model
         self.preset = preset
         self.cfg = cfg
         input_size = preset.sensors.input_size
-        self.predictor = PruningIndexPredictor(
+        # The camera predictor is always built first, so every later module draws the same
+        # initial weights whatever the design: a stage-1 anchor (which never trains the
+        # predictor) is then the same whichever MJP variant happened to create it.
+        camera = PruningIndexPredictor(
             views, cfg.predictor_blocks, cfg.predictor_widths, cfg.predictor_grid, cfg.point_range, input_size
         )
+        self.predictor: nn.Module = camera
+        if self.design.uses_lidar:
+            with torch.random.fork_rng(devices=[]):
+                lidar = LidarBEVPredictor(cfg.predictor_grid, cfg.point_range, self.design.lidar_channels,
+                                          extra_channels=cfg.predictor_grid[2] if self.design.uses_camera else 0)
+            self.predictor = FusedInputPredictor(camera, lidar) if self.design.uses_camera else lidar
         self.index_multiplier = IndexMultiplier(cfg.point_range, cfg.voxel_size, cfg.predictor_grid)
         self.camera_backbone = DeiT(input_size, cfg.patch_size, cfg.deit_dim, cfg.deit_depth, cfg.deit_heads)
         self.view_transform = LSSTransform(
@@ -202,6 +219,14 @@ class MJPModel(nn.Module):
         unit_noise = self.training and self.noise_at == "unit"
         return straight_through_keep(scores, ratio, mode=selection, groups=groups, gumbel=unit_noise)  # type: ignore[arg-type]
 
+    def cell_scores(self, batch: Batch) -> Tensor:
+        """The predictor's (B, Z, H, W) cell logits for `batch` (inputs only, never its targets)."""
+        if self.design.predictor_input == "camera":
+            return self.predictor(batch.images, batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
+        if self.design.predictor_input == "lidar":
+            return self.predictor(batch.points)
+        return self.predictor(batch.images, batch.intrinsics, batch.img_aug, batch.camera_to_lidar, batch.points)
+
     # ------------------------------------------------------------------------------ forward
     def forward(
         self,
@@ -232,7 +257,7 @@ class MJPModel(nn.Module):
             if keep is None and self.keep_policy is not None:
                 keep = self.keep_policy(batch, voxels, ratio)
             if keep is None:
-                cell_scores = self.predictor(images, batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
+                cell_scores = self.cell_scores(batch)
                 unit_input = cell_scores
                 if mode == "soft" and selection == "topk" and self.standardize_soft_scores:
                     flat = cell_scores.flatten(1)
@@ -240,6 +265,9 @@ class MJPModel(nn.Module):
                     unit_input = (cell_scores - mean.view(-1, 1, 1, 1)) / std.view(-1, 1, 1, 1)
                 if mode == "soft" and self.training and self.noise_at == "cell":
                     unit_input = unit_input + logistic_noise(unit_input)
+                if self.design.cells == "occupied":
+                    cells = self.index_multiplier.voxel_cells(voxels.coords)
+                    unit_input = mask_empty_cells(unit_input, cell_occupancy(cells, bsz, self.cfg.predictor_grid))
                 voxel_scores, token_scores = self.index_multiplier(unit_input, voxels.coords, frustum_points=geometry.points)
                 used = KeepMasks(
                     voxels=self._select(voxel_scores, ratio, mode, selection, voxels.coords[:, 0]),

@@ -42,7 +42,7 @@ from mjpbench.report.table import Cell, Column, Table
 
 MAIN_METHOD = "mjp"
 # Table III's order: the paper's four baselines, MJP, then the input-pruning baselines it lacks.
-METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "random", "random_cells", "geometric", "oracle", "anchor_ft")
+METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "mjp_lidar", "mjp_fusedin", "mjp_consfg", "mjp_camheat", "mjp_occupied", "mjp_heatmap", "random", "random_cells", "geometric", "oracle", "anchor_ft")
 METHOD_LABELS: dict[str, str] = {
     "weight": "Weight",
     "filter": "Filter",
@@ -52,6 +52,13 @@ METHOD_LABELS: dict[str, str] = {
     "magnitude": "Magnitude (dense MACs)",
     "mjp": "MJP",
     "mjp_std": "MJP (standardised logits)",
+    # The MJP design ablation (sweeps/mjp_design.toml): one ingredient each, then Ada3D's recipe.
+    "mjp_lidar": "MJP, LiDAR BEV predictor",
+    "mjp_fusedin": "MJP, camera + LiDAR BEV predictor",
+    "mjp_consfg": "MJP, foreground-weighted L_cons",
+    "mjp_camheat": "MJP, heatmap target",
+    "mjp_occupied": "MJP, top-k among occupied cells",
+    "mjp_heatmap": "MJP, LiDAR BEV + heatmap + occupied cells (Ada3D)",
     "random": "Random drop",
     "random_cells": "Random cells",
     "geometric": "Geometric ROI",

@@ -47,3 +47,17 @@ def sparsity_loss(keep: KeepMasks | None, ratio: float) -> Tensor:
 
 def penalty_loss(task_pruned: Tensor, task_original: Tensor, lam: float) -> Tensor:
     return lam * torch.relu(task_pruned - task_original.detach())
+
+
+def weighted_consistency_loss(bev_pruned: Tensor, bev_original: Tensor, weight: Tensor) -> Tensor:
+    """L_cons with a per-location weight (B, H, W) (`MJPDesign.supervision` "cons_fg"):
+    sum(w·Δ²) / sum(w) over locations and channels, so a constant weight gives L_cons itself."""
+    w = weight.unsqueeze(1).to(bev_pruned.dtype)
+    squared = (bev_pruned - bev_original.detach()) ** 2
+    return (w * squared).mean() / w.mean().clamp(min=1e-12)
+
+
+def heatmap_loss(cell_scores: Tensor, target: Tensor) -> Tensor:
+    """Ada3D's predictor target (`MJPDesign.supervision` "heatmap"): MSE between sigmoid(cell
+    logits) (B, Z, H, W) and a foreground heatmap (B, H, W), the same target for every slab."""
+    return torch.mean((torch.sigmoid(cell_scores) - target.unsqueeze(1).to(cell_scores.dtype)) ** 2)

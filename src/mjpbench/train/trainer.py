@@ -7,6 +7,11 @@
 4. the ratio fixed and the raw input pruned hard (the inference path), predictor frozen, the rest
    finetuned with L_task + γ·L_penalty.
 
+`TrainSpec.design` (`mjpbench.model.design.MJPDesign`) swaps ingredients of stages 2-4: the
+predictor's input (camera, LiDAR BEV density, both), its supervision (L_cons, foreground-weighted
+L_cons, a Gaussian heatmap target from the boxes) and the cells top-k ranks (all, occupied);
+stage 1 trains no predictor, so every design shares the anchor.
+
 Soft keep weights (stages 2–3) act where the hard skip acts at inference (voxels, tokens), with a
 straight-through/Gumbel estimator, so what is trained is what runs. The Gumbel (logistic)
 exploration noise perturbs the predictor's *cell* logits (`MJPModel.noise_at`), so a training
@@ -34,13 +39,16 @@ from mjpbench.data.sample import Sample
 from mjpbench.errors import InputError
 from mjpbench.evaluation import EvalReport, evaluate_model
 from mjpbench.model.batch import collate
+from mjpbench.model.design import MJPDesign
 from mjpbench.model.keep import check_ratio
 from mjpbench.model.mjp_model import MJPModel, check_task
 from mjpbench.model.predictor import check_views
 from mjpbench.presets import Preset
 from mjpbench.train import checkpoints
 from mjpbench.train.distributed import DistInfo, all_reduce_mean, barrier, broadcast_buffers, shard_indices
-from mjpbench.train.losses import LossWeights, consistency_loss, penalty_loss, sparsity_loss
+from mjpbench.train.foreground import foreground_map
+from mjpbench.train.losses import (LossWeights, consistency_loss, heatmap_loss, penalty_loss, sparsity_loss,
+                                   weighted_consistency_loss)
 from mjpbench.train.data_stream import TrainingStream
 from mjpbench.train.schedule import lr_at, make_optimizer, set_lr
 
@@ -66,6 +74,9 @@ class TrainSpec:
     # "standardized": the soft top-k path standardises each sample's cell logits before the
     # noise and the relaxation (`MJPModel.standardize_soft_scores`); "raw" uses them as they are.
     soft_scores: str = "raw"
+    # The MJP design options (predictor input, its supervision, which cells the selection ranks);
+    # the default is the paper's. Stages 2-4 depend on it, the shared stage-1 anchor does not.
+    design: MJPDesign = field(default_factory=MJPDesign)
 
     def __post_init__(self) -> None:
         check_task(self.task)
@@ -75,12 +86,16 @@ class TrainSpec:
             raise InputError(f"selection: must be 'topk' or 'threshold', got {self.selection!r}")
         if self.soft_scores not in SOFT_SCORES:
             raise InputError(f"soft_scores: must be one of {', '.join(SOFT_SCORES)}, got {self.soft_scores!r}")
+        if not isinstance(self.design, MJPDesign):
+            raise InputError(f"design: expected an MJPDesign, got {self.design!r}")
 
     def to_dict(self) -> dict[str, Any]:
         d = canonical(self)
         if self.soft_scores == "raw":
             # Runs made before this field existed keep their key (and so their checkpoints).
             d.pop("soft_scores")
+        if self.design.is_paper:
+            d.pop("design")  # likewise: the paper's design keeps the keys of runs made before it
         return d
 
     @property
@@ -129,7 +144,7 @@ def _report_dict(report: EvalReport) -> dict[str, Any]:
 def build_model(spec: TrainSpec) -> MJPModel:
     """A freshly initialised model; the same seed gives the same weights."""
     torch.manual_seed(spec.seed)
-    model = MJPModel(spec.preset, spec.task, spec.views)
+    model = MJPModel(spec.preset, spec.task, spec.views, design=spec.design)
     model.standardize_soft_scores = spec.soft_scores == "standardized"
     return model
 
@@ -180,21 +195,42 @@ def _stage_losses(
         task_original = core.loss(original, batch)["loss"] if stage in (3, 4) else None
     if stage == 2:
         pruned = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection)
-        cons = consistency_loss(pruned.bev, original.bev)
+        terms = _predictor_terms(core, spec, pruned, original, batch)
         sparse = sparsity_loss(pruned.keep, spec.ratio)
-        return {"total": cons + w.beta * sparse, "cons": cons, "sparse": sparse}
+        # The predictor's own term: L_cons (the paper), its foreground-weighted form, or the heatmap.
+        lead = terms["heat"] if "heat" in terms else terms["cons"]
+        return {"total": lead + w.beta * sparse, **terms, "sparse": sparse}
     if stage == 3:
         pruned = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection)
         task = core.loss(pruned, batch)["loss"]
-        cons = consistency_loss(pruned.bev, original.bev)
+        terms = _predictor_terms(core, spec, pruned, original, batch)
         sparse = sparsity_loss(pruned.keep, spec.ratio)
         pen = penalty_loss(task, task_original, w.lam)
-        total = task + w.alpha * cons + w.beta * sparse + w.gamma * pen
-        return {"total": total, "task": task, "cons": cons, "sparse": sparse, "penalty": pen}
+        total = task + w.alpha * terms["cons"] + w.beta * sparse + w.gamma * pen
+        if "heat" in terms:
+            total = total + terms["heat"]
+        return {"total": total, "task": task, **terms, "sparse": sparse, "penalty": pen}
     pruned = model(batch, ratio=spec.ratio, mode="hard", selection=spec.selection)
     task = core.loss(pruned, batch)["loss"]
     pen = penalty_loss(task, task_original, w.lam)
     return {"total": task + w.gamma * pen, "task": task, "penalty": pen}
+
+
+def _predictor_terms(core: MJPModel, spec: TrainSpec, pruned, original, batch) -> dict[str, torch.Tensor]:
+    """Stages 2-3, by `spec.design.supervision`: "cons" -> L_cons (the paper); "cons_fg" -> L_cons
+    weighted by 1 + fg_weight x the foreground map (as "cons"); "heatmap" -> L_cons and the
+    predictor's heatmap MSE ("heat", which replaces L_cons as stage 2's objective and is added to
+    stage 3's). The foreground comes from the batch's ground truth: supervision only."""
+    design = spec.design
+    if design.supervision == "cons":
+        return {"cons": consistency_loss(pruned.bev, original.bev)}
+    if design.supervision == "cons_fg":
+        height, width = pruned.bev.shape[-2:]
+        fg = foreground_map(batch, spec.task, core.cfg, (width, height), design.radius_scale)
+        return {"cons": weighted_consistency_loss(pruned.bev, original.bev, 1.0 + design.fg_weight * fg)}
+    height, width = pruned.cell_scores.shape[-2:]
+    target = foreground_map(batch, spec.task, core.cfg, (width, height), design.radius_scale)
+    return {"cons": consistency_loss(pruned.bev, original.bev), "heat": heatmap_loss(pruned.cell_scores, target)}
 
 
 def _run_stage(

@@ -1,0 +1,126 @@
+"""`MJPDesign`: the design options of the MJP method, one ingredient the field uses per field.
+
+The paper's MJP is one point of this space (`MJPDesign()`, every field at its default):
+
+* `predictor_input`: what the pruning index predictor reads.
+  - "camera": the paper's ResNet trunk over 1..6 camera views (`views`), projected onto the cells.
+  - "lidar": a LiDAR BEV density map (points per predictor cell, every height slab a channel)
+    through three small convolutions, as Ada3D's predictor reads cheap LiDAR BEV features. It is
+    all-round where a front camera sees ~70 degrees of the BEV, and costs almost nothing.
+  - "camera+lidar": both; the camera predictor's cell logits enter the LiDAR convolutions as
+    extra channels, so the LiDAR map decides where the camera evidence is used.
+* `supervision`: what trains the predictor in stages 2-3.
+  - "cons": the paper's L_cons (MSE between the pruned and the unpruned BEV features).
+  - "cons_fg": L_cons weighted per BEV location by 1 + `fg_weight` x a foreground map (det: a
+    Gaussian heatmap of the ground-truth boxes; seg: the union of the map layers), so errors on
+    objects count more than errors on empty road.
+  - "heatmap": Ada3D's direct target: MSE between sigmoid(cell logits) and a CenterPoint Gaussian
+    heatmap of the ground-truth boxes with the radius enlarged by `radius_scale` (seg: the map
+    foreground), in place of L_cons as the predictor's term (stage 3 keeps the paper's L and adds
+    it).
+* `cells`: which cells the keep selection ranks.
+  - "all": every cell (the paper).
+  - "occupied": Ada3D's top-k among non-empty cells only: cells holding no LiDAR voxel rank
+    below every occupied one (`mask_empty_cells`), so a camera token is kept for the occupied
+    cells its frustum crosses, never for empty space; voxels are always in occupied cells.
+
+Ground truth may supervise, never feed the inference path: an option that would read boxes or
+the map at inference is refused here, at construction.
+
+The other selection options already exist elsewhere and stay there: the paper's 0.5 threshold is
+`TrainSpec.selection`, standardised logits `TrainSpec.soft_scores` (method `mjp_std`).
+
+Example:
+    >>> MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied").uses_lidar
+    True
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any
+
+from mjpbench.errors import InputError
+
+PREDICTOR_INPUTS: tuple[str, ...] = ("camera", "lidar", "camera+lidar")
+SUPERVISIONS: tuple[str, ...] = ("cons", "cons_fg", "heatmap")
+CELL_SCOPES: tuple[str, ...] = ("all", "occupied")
+# Predictor inputs that only ground truth provides: refused, with the reason, rather than
+# listed as unknown (they may supervise the predictor; they cannot feed it).
+GROUND_TRUTH_INPUTS: tuple[str, ...] = ("boxes", "gt", "ground_truth", "heatmap", "map", "oracle")
+
+
+def _choice(name: str, value: object, valid: tuple[str, ...]) -> str:
+    if value not in valid:
+        raise InputError(f"{name}: must be one of {', '.join(valid)}, got {value!r}")
+    return str(value)
+
+
+def _positive(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        raise InputError(f"{name}: must be a positive number, got {value!r}")
+    return float(value)
+
+
+@dataclass(frozen=True)
+class MJPDesign:
+    """One MJP design (see the module docstring); the default is the paper's formulation."""
+
+    predictor_input: str = "camera"
+    supervision: str = "cons"
+    cells: str = "all"
+    # Gaussian radius multiplier of the foreground heatmap (Ada3D enlarges CenterPoint's radius).
+    radius_scale: float = 2.0
+    # cons_fg: per-location weight 1 + fg_weight * foreground.
+    fg_weight: float = 10.0
+    # Hidden channels of the LiDAR BEV convolutions.
+    lidar_channels: int = 16
+
+    def __post_init__(self) -> None:
+        if self.predictor_input in GROUND_TRUTH_INPUTS:
+            raise InputError(
+                f"predictor_input: {self.predictor_input!r} would need ground truth at inference; boxes and the map "
+                f"may only supervise (supervision cons_fg or heatmap); choose from {', '.join(PREDICTOR_INPUTS)}"
+            )
+        _choice("predictor_input", self.predictor_input, PREDICTOR_INPUTS)
+        _choice("supervision", self.supervision, SUPERVISIONS)
+        _choice("cells", self.cells, CELL_SCOPES)
+        _positive("radius_scale", self.radius_scale)
+        _positive("fg_weight", self.fg_weight)
+        if isinstance(self.lidar_channels, bool) or not isinstance(self.lidar_channels, int) or self.lidar_channels < 1:
+            raise InputError(f"lidar_channels: must be a positive integer, got {self.lidar_channels!r}")
+
+    @property
+    def is_paper(self) -> bool:
+        """True for the paper's formulation (every field at its default)."""
+        return self == MJPDesign()
+
+    @property
+    def uses_camera(self) -> bool:
+        return self.predictor_input in ("camera", "camera+lidar")
+
+    @property
+    def uses_lidar(self) -> bool:
+        return self.predictor_input in ("lidar", "camera+lidar")
+
+    @property
+    def needs_foreground(self) -> bool:
+        """Whether training needs the foreground map (ground truth, supervision only)."""
+        return self.supervision in ("cons_fg", "heatmap")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @staticmethod
+    def from_dict(d: dict[str, Any] | None) -> MJPDesign:
+        """The design a run's spec dict stores (None or absent: the paper's)."""
+        if d is None:
+            return MJPDesign()
+        if not isinstance(d, dict):
+            raise InputError(f"design: expected a table of options, got {d!r}")
+        known = {f.name for f in fields(MJPDesign)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise InputError(f"design: unknown option {unknown[0]!r} (choose from {', '.join(sorted(known))})")
+        return MJPDesign(**d)

@@ -1,0 +1,277 @@
+"""MJP design variants (issue 14): the LiDAR BEV predictor's input, occupied-cells-only top-k, the
+Gaussian foreground target, their MACs, end-to-end training on the shared anchor, and the
+errors for bad options. Tiny preset throughout."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from _model_fixtures import TINY, synthetic_sample
+from mjpbench.cli import app
+from mjpbench.data.dataset import SceneDataset
+from mjpbench.errors import InputError
+from mjpbench.measure.flops import count_macs
+from mjpbench.measure.run import _forward_fn, _tensors_of
+from mjpbench.methods import METHODS
+from mjpbench.methods.registry import MJP_VARIANTS, MJPPruner, mjp_variant
+from mjpbench.model.batch import collate
+from mjpbench.model.design import CELL_SCOPES, PREDICTOR_INPUTS, SUPERVISIONS, MJPDesign
+from mjpbench.model.lidar_predictor import LidarBEVPredictor, cell_occupancy, lidar_density, occupied_topk
+from mjpbench.model.mjp_model import MJPModel
+from mjpbench.pruning_view import load_checkpoint_model
+from mjpbench.train.foreground import box_heatmap, map_foreground
+from mjpbench.train.losses import consistency_loss, heatmap_loss, weighted_consistency_loss
+from mjpbench.train.trainer import TrainSpec, build_model, train_mjp
+
+PRESET = replace(TINY, train=replace(TINY.train, stage_iters=(1, 1, 1, 1), batch_size=2, train_samples=2, val_samples=1))
+VARIANT_NAMES = tuple(v.name for v in MJP_VARIANTS)
+runner = CliRunner()
+
+
+# ---------------------------------------------------------------------------- LiDAR density map
+def test_density_map_counts_hand_placed_points_per_cell():
+    # tiny: (-51.2, -51.2, -8)..(51.2, 51.2, 8) in 32 x 32 x 4 cells of 3.2 x 3.2 x 4 m.
+    points = torch.tensor([
+        [0.1, 0.1, 0.5, 1.0, 0.0],  # column 16, row 16, slab 2
+        [3.1, 3.1, 3.9, 1.0, 0.0],  # same cell
+        [-51.2, -51.2, -8.0, 1.0, 0.0],  # the first cell (lower edges are inside)
+        [51.1, -0.1, 7.9, 1.0, 0.0],  # column 31, row 15, slab 3
+        [51.2, 0.0, 0.0, 1.0, 0.0],  # x at the upper edge: outside
+        [0.0, 0.0, 8.5, 1.0, 0.0],  # above the range: outside
+    ])
+    density = lidar_density([points, points[:1]], TINY.model.point_range, TINY.model.predictor_grid)
+    assert density.shape == (2, 4, 32, 32)
+    expected = torch.zeros(2, 4, 32, 32)
+    expected[0, 2, 16, 16] = 2
+    expected[0, 0, 0, 0] = 1
+    expected[0, 3, 15, 31] = 1
+    expected[1, 2, 16, 16] = 1
+    assert torch.equal(density, expected)
+
+
+def test_lidar_predictor_reads_log_density_and_gives_one_logit_per_cell():
+    predictor = LidarBEVPredictor(TINY.model.predictor_grid, TINY.model.point_range, 8).eval()
+    points = synthetic_sample(0).points
+    out = predictor([torch.as_tensor(points)])
+    assert out.shape == (1, 4, 32, 32) and torch.isfinite(out).all()
+    # The predictor's first conv sees the slabs' log(1 + count) and three coordinate channels.
+    assert predictor.convs[0].in_channels == 4 + 3
+
+
+# ---------------------------------------------------------------------------- occupied-only top-k
+def test_occupied_topk_never_keeps_an_empty_cell_and_keeps_exactly_the_count():
+    gen = torch.Generator().manual_seed(0)
+    scores = torch.randn(2, 4, 8, 8, generator=gen)
+    occupied = torch.rand(2, 4, 8, 8, generator=gen) < 0.3
+    # Empty cells get the highest scores: a plain top-k would keep them first.
+    scores = torch.where(occupied, scores, scores + 100.0)
+    for ratio in (0.0, 0.3, 0.5, 0.9):
+        keep = occupied_topk(scores, occupied, ratio)
+        assert not (keep & ~occupied).any()
+        for b in range(2):
+            n = int(occupied[b].sum())
+            assert int(keep[b].sum()) == math.floor((1 - ratio) * n + 0.5)
+            # and they are the best-scoring occupied cells
+            kept, dropped = scores[b][keep[b]], scores[b][occupied[b] & ~keep[b]]
+            if len(kept) and len(dropped):
+                assert kept.min() >= dropped.max()
+
+
+def test_occupied_design_ranks_tokens_by_occupied_cells_and_keeps_exact_ratios():
+    torch.manual_seed(0)
+    model = MJPModel(TINY, "det", design=MJPDesign(cells="occupied")).eval()
+    batch = collate([synthetic_sample(0)], TINY, with_targets=False)
+    with torch.no_grad():
+        out = model(batch, 0.5, mode="hard")
+    assert out.drop.voxels == pytest.approx(0.5, abs=1e-3) and out.drop.tokens == pytest.approx(0.5, abs=1e-3)
+    voxels = model.voxelize(batch)
+    occupied = cell_occupancy(model.index_multiplier.voxel_cells(voxels.coords), 1, TINY.model.predictor_grid)
+    geometry = model.view_transform.geometry(batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
+    cells = model.index_multiplier.frustum_cells(geometry.points)  # (1, 6, T, D)
+    sees = ((cells >= 0) & occupied.reshape(-1)[cells.clamp(min=0)]).any(dim=-1)  # token crosses an occupied cell
+    kept = out.keep.tokens
+    assert int(sees.sum()) >= int(kept.sum())  # enough such tokens for the claim below
+    assert not (kept & ~sees).any()
+
+
+# ---------------------------------------------------------------------------- foreground target
+def test_heatmap_target_equals_hand_computed_gaussian_for_one_box():
+    # 0.5 m cells over +-8 m; box 2 m wide, 4 m long: CenterPoint's radius 2.4 cells -> 2, here
+    # enlarged x2 -> int(4.8) = 4, sigma = (2 * 4 + 1) / 6 = 1.5.
+    box = torch.tensor([[0.3, 0.3, 0.0, 2.0, 4.0, 1.5, 0.0, 0.0, 0.0]])
+    heat = box_heatmap([box], (-8.0, -8.0, -1.0, 8.0, 8.0, 1.0), (32, 32), radius_scale=2.0)[0]
+    g = lambda dx, dy: math.exp(-(dx * dx + dy * dy) / (2 * 1.5**2))  # noqa: E731
+    assert heat[16, 16].item() == 1.0  # the centre cell (floor(8.3 / 0.5) = 16)
+    assert heat[16, 17].item() == pytest.approx(g(1, 0), rel=1e-6)
+    assert heat[18, 19].item() == pytest.approx(g(3, 2), rel=1e-6)  # row = y offset 2, column = x offset 3
+    assert heat[16, 20].item() == pytest.approx(g(4, 0), rel=1e-6)
+    assert heat[16, 21].item() == 0.0 and heat[11, 16].item() == 0.0  # beyond radius 4
+    assert int((heat > 0).sum()) == 81
+    # CenterPoint's own radius (no enlargement): 2
+    plain = box_heatmap([box], (-8.0, -8.0, -1.0, 8.0, 8.0, 1.0), (32, 32), radius_scale=1.0)[0]
+    assert int((plain > 0).sum()) == 25 and plain[16, 19].item() == 0.0
+
+
+def test_map_foreground_samples_the_raster_at_cell_centres():
+    raster = torch.zeros(1, 6, 4, 4)  # seg grid +-4 m at 2 m
+    raster[0, 1, 1, 3] = 1.0  # y in [-2, 0), x in [2, 4)
+    raster[0, 0, 0, 0] = 1.0  # y, x in [-4, -2): no cell centre of the coarse grid falls there
+    fg = map_foreground(raster, 4.0, 2.0, (-8.0, -8.0, -1.0, 8.0, 8.0, 1.0), (4, 4))  # 4 m cells over +-8
+    expected = torch.zeros(1, 4, 4)
+    expected[0, 1, 2] = 1.0  # the cell centred at (2, -2)
+    assert torch.equal(fg, expected)
+
+
+def test_supervision_losses_on_hand_built_values():
+    a, b = torch.zeros(1, 2, 2, 2), torch.ones(1, 2, 2, 2)
+    assert weighted_consistency_loss(a, b, torch.full((1, 2, 2), 3.0)).item() == pytest.approx(consistency_loss(a, b).item())
+    weight = torch.tensor([[[1.0, 0.0], [0.0, 0.0]]])
+    b[0, :, 0, 0] = 3.0  # only the weighted location counts: error 9
+    assert weighted_consistency_loss(a, b, weight).item() == pytest.approx(9.0)
+    scores = torch.zeros(1, 2, 1, 2)  # sigmoid 0.5 everywhere
+    assert heatmap_loss(scores, torch.tensor([[[1.0, 0.0]]])).item() == pytest.approx(0.25)
+
+
+# ---------------------------------------------------------------------------- MACs
+def test_lidar_predictor_macs_are_its_convs():
+    torch.manual_seed(0)
+    model = MJPModel(TINY, "det", design=MJPDesign(predictor_input="lidar", lidar_channels=16)).eval()
+    batch = collate([synthetic_sample(0)], TINY, with_targets=False)
+    with torch.no_grad():
+        report = count_macs(model, _forward_fn(0.5, "hard", "topk"), _tensors_of(batch))
+    cells = 32 * 32
+    convs = cells * (9 * 7 * 16 + 9 * 16 * 16 + 16 * 4)
+    batch_norms = 2 * 16 * cells  # elements through the two BatchNorms, 2 MACs each (fvcore's estimate)
+    assert report.unsupported_ops == {}
+    # The density map is a bincount and log1p: no MACs, so the predictor's count is its convs'.
+    assert report.by_module["predictor"] == convs + 2 * batch_norms
+    camera = count_macs(MJPModel(TINY, "det").eval(), _forward_fn(0.5, "hard", "topk"), _tensors_of(batch))
+    fused = count_macs(MJPModel(TINY, "det", design=MJPDesign(predictor_input="camera+lidar")).eval(),
+                       _forward_fn(0.5, "hard", "topk"), _tensors_of(batch))
+    assert fused.by_module["predictor"] > camera.by_module["predictor"] > report.by_module["predictor"] > 0
+
+
+# ---------------------------------------------------------------------------- training, registry
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    cache = tmp_path_factory.mktemp("cache")
+    train = SceneDataset.synthetic(PRESET, 0, "train", 2, cache_dir=cache)
+    val = SceneDataset.synthetic(PRESET, 0, "val", 1, cache_dir=cache)
+    return [train[i] for i in range(2)], [val[0]]
+
+
+@pytest.fixture(scope="module")
+def anchors(tmp_path_factory, data):
+    root = tmp_path_factory.mktemp("anchors")
+    result = train_mjp(TrainSpec(PRESET, "det", 0.5), root / "mjp", root, *data, stop_after=1)
+    return root, result.anchor
+
+
+@pytest.mark.parametrize("name", VARIANT_NAMES)
+def test_each_variant_trains_every_stage_on_the_shared_anchor(tmp_path, data, anchors, name):
+    root, anchor = anchors
+    design = mjp_variant(name).design
+    spec = TrainSpec(PRESET, "det", 0.5, design=design)
+    result = train_mjp(spec, tmp_path / name, root, *data)
+    assert result.anchor == anchor and result.stages_skipped == [1] and result.stages_run == [2, 3, 4]
+    drop = result.final_eval["drop"]
+    assert drop["voxels"] == pytest.approx(0.5, abs=0.01) and drop["tokens"] == pytest.approx(0.5, abs=0.01)
+    assert result.model.design == design
+    # The run's checkpoint names its design, and rebuilds the same model.
+    blob = torch.load(tmp_path / name / "stage4.pt", weights_only=False)
+    assert blob["spec"]["design"] == design.to_dict() and blob["spec_key"] == spec.key
+    assert load_checkpoint_model(tmp_path / name).design == design
+
+
+def test_heatmap_variant_trains_for_segmentation_on_the_map_foreground(tmp_path, data):
+    spec = TrainSpec(PRESET, "seg", 0.3, design=mjp_variant("mjp_heatmap").design)
+    result = train_mjp(spec, tmp_path / "run", tmp_path / "anchors", *data)
+    assert result.stages_run == [1, 2, 3, 4] and "mIoU" in result.final_eval["metrics"]
+
+
+def test_design_enters_the_run_key_but_not_the_anchor():
+    paper = TrainSpec(TINY)
+    assert "design" not in paper.to_dict()  # the paper's runs keep their keys and checkpoints
+    keys = {paper.key}
+    for variant in MJP_VARIANTS:
+        spec = TrainSpec(TINY, design=variant.design)
+        assert spec.to_dict()["design"] == variant.design.to_dict()
+        keys.add(spec.key)
+        # Same initial weights outside the predictor as the paper's model: whichever run creates
+        # the shared anchor, it starts from the same point.
+        a, b = build_model(paper).state_dict(), build_model(spec).state_dict()
+        rest = [k for k in a if not k.startswith("predictor.")]
+        assert rest == [k for k in b if not k.startswith("predictor.")]
+        assert all(torch.equal(a[k], b[k]) for k in rest)
+    assert len(keys) == len(MJP_VARIANTS) + 1
+
+
+def test_variants_are_registered_mjp_methods_and_mjp_stays_the_paper():
+    assert METHODS["mjp"].design.is_paper and METHODS["mjp_std"].design.is_paper
+    for name in ("mjp_lidar", "mjp_fusedin", "mjp_heatmap"):
+        assert name in METHODS and isinstance(METHODS[name], MJPPruner)
+    assert METHODS["mjp_lidar"].design.predictor_input == "lidar"
+    assert METHODS["mjp_fusedin"].design.predictor_input == "camera+lidar"
+    heat = METHODS["mjp_heatmap"].design
+    assert (heat.predictor_input, heat.supervision, heat.cells) == ("lidar", "heatmap", "occupied")
+    assert all(v.name.startswith("mjp_") for v in MJP_VARIANTS)
+
+
+# ---------------------------------------------------------------------------- bad input
+@pytest.mark.parametrize(
+    "kwargs, valid",
+    [
+        ({"predictor_input": "radar"}, PREDICTOR_INPUTS),
+        ({"supervision": "focal"}, SUPERVISIONS),
+        ({"cells": "dense"}, CELL_SCOPES),
+    ],
+)
+def test_bad_option_names_raise_input_error_naming_the_valid_ones(kwargs, valid):
+    field = next(iter(kwargs))
+    with pytest.raises(InputError) as err:
+        MJPDesign(**kwargs)
+    message = str(err.value)
+    assert message.startswith(f"{field}: must be one of") and all(v in message for v in valid) and "\n" not in message
+
+
+@pytest.mark.parametrize("source", ["boxes", "heatmap", "map"])
+def test_a_predictor_that_would_read_ground_truth_at_inference_is_refused(source):
+    with pytest.raises(InputError, match="would need ground truth at inference"):
+        MJPDesign(predictor_input=source)
+
+
+def test_other_bad_values_and_unknown_stored_options():
+    with pytest.raises(InputError, match="radius_scale"):
+        MJPDesign(radius_scale=0)
+    with pytest.raises(InputError, match="lidar_channels"):
+        MJPDesign(lidar_channels=0)
+    with pytest.raises(InputError, match="unknown option 'colour'"):
+        MJPDesign.from_dict({"colour": "red"})
+    with pytest.raises(InputError, match="design"):
+        TrainSpec(TINY, design="lidar")
+    with pytest.raises(InputError, match="unknown MJP method 'random'"):
+        mjp_variant("random")
+
+
+def test_cli_rejects_an_unknown_variant_with_exit_2(tmp_path):
+    result = runner.invoke(app, ["train", "--preset", "tiny", "--method", "mjp_radar", "--out", str(tmp_path / "r")])
+    assert result.exit_code == 2, result.output
+    assert "unknown MJP method 'mjp_radar'" in result.output and "mjp_heatmap" in result.output
+    assert "Traceback" not in result.output
+    measured = runner.invoke(app, ["measure", "--preset", "tiny", "--method", "mjp_radar", "--repeats", "0"])
+    assert measured.exit_code == 2 and "unknown MJP method" in measured.output
+
+
+def test_the_design_sweep_spec_loads():
+    from mjpbench.sweep.spec import load_spec
+
+    spec = load_spec(Path(__file__).resolve().parents[1] / "sweeps" / "mjp_design.toml")
+    runs = spec.runs()
+    assert {k.method for k in runs} >= {"mjp", "anchor_ft", "random_cells", *VARIANT_NAMES}
+    assert {k.seed for k in runs} == {0, 1, 2} and {k.ratio for k in runs} == {0.5} and {k.task for k in runs} == {"det"}
