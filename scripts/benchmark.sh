@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# The benchmark on the `small` preset (issue 15), as resumable lanes: each command skips the rows
+# its store already holds and each training stage resumes from its partial checkpoint, so a lane
+# killed at any point is rerun, never restarted. Rows go to results/store-small; checkpoints, the
+# shared anchors and the scene cache to runs/. One torch thread per process; two lanes at a time
+# on a 2-core machine. Run `anchors` first (every other lane starts from those anchors).
+#
+#   scripts/benchmark.sh anchors   # det anchors of seeds 0, 1, 2 and the seg anchor of seed 0 (stage 1 only)
+#   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2
+#   scripts/benchmark.sh seg       # Table II: seg r = 0 ... 0.6, seed 0
+#   scripts/benchmark.sh views     # views 1, 2, 4, 6 at r = 0.5, seed 0
+#   scripts/benchmark.sh methods   # Table III at matched GFLOPs, det, seeds 0-2
+#   scripts/benchmark.sh design    # the MJP design ablation (sweeps/mjp_design.toml), seeds 0-2
+#   scripts/benchmark.sh finish    # one interleaved latency pass, then the report
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export OMP_NUM_THREADS=1
+mjp=.venv/bin/mjpbench
+store=results/store-small
+case "${1:-}" in
+  anchors)
+    for seed in 0 1 2; do
+      $mjp train --preset small --task det --ratio 0 --stop-after 1 --seed "$seed" --out "runs/anchor-det-s$seed"
+    done
+    $mjp train --preset small --task seg --ratio 0 --stop-after 1 --seed 0 --out runs/anchor-seg-s0
+    ;;
+  ratio)   $mjp sweep ratio --task det --from 0 --to 0.6 --seeds 0,1,2 --store "$store" ;;
+  seg)     $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --store "$store" ;;
+  views)   $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --store "$store" ;;
+  methods) $mjp compare-methods --task det --seeds 0,1,2 --store "$store" ;;
+  design)  $mjp run sweeps/mjp_design.toml --store "$store" ;;
+  finish)
+    $mjp latency --store "$store" --work runs
+    $mjp report --store "$store" --out results/report-small
+    ;;
+  *)
+    echo "usage: $0 anchors|ratio|seg|views|methods|design|finish" >&2
+    exit 2
+    ;;
+esac
