@@ -139,19 +139,19 @@ SMALL_V1 = Preset(
     train=TrainConfig(batch_size=2, stage_iters=(600, 150, 150, 150), train_samples=400, val_samples=50),
 )
 
-# The paper's shape at CPU scale (benchmarks/preset_shape.py, results/speed/preset_shape.txt): a
-# DeiT-Tiny-wide camera backbone (192 x 8 layers) is the largest module, as DeiT is at paper
-# scale, and a lean dense side (fused 32, SECOND (32, 64), FPN 64); r = 0.5 then saves 37-40 % of
-# the GMACs at a training step about 1.1x SMALL_V1's. The training aids are on, the held-out set
+# The paper's shape at CPU scale (benchmarks/preset_shape.py, results/speed/preset_shape.txt,
+# candidate d256x4+lite with the det head kept at 16): a wide DeiT (256 x 4 layers) is the largest
+# module, as DeiT is at paper scale, and the dense side is lean (fused 32, SECOND (32, 64), FPN 64);
+# r = 0.5 then saves 36-37 % of the GMACs at a training step no slower than SMALL_V1's. The training aids are on, the held-out set
 # has 200 scenes, and the stage-1 budget is long enough to approach its plateau (issue 13).
 SMALL = Preset(
     name="small",
     sensors=SMALL_V1.sensors,
     model=replace(
         SMALL_V1.model,
-        deit_dim=192,
-        deit_depth=8,
-        deit_heads=3,
+        deit_dim=256,
+        deit_depth=4,
+        deit_heads=4,
         fused_channels=32,
         second_channels=(32, 64),
         fpn_channels=64,
