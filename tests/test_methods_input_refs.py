@@ -1,4 +1,5 @@
-"""Input-pruning references (random, geometric, oracle) on the tiny preset: exact realized ratios
+"""Input-pruning references (random, random cells, geometric, LiDAR density, feature magnitude,
+oracle) on the tiny preset: exact realized ratios
 per sample and modality, hand-built geometry, the oracle's ground-truth-first guarantee, and the
 `keep_policy` hook (r = 0 is the anchor bit for bit)."""
 
@@ -33,6 +34,8 @@ def _policies(model, samples):
         "random": refs.RandomKeep(model, seed=0),
         "random_cells": refs.RandomCellsKeep(model, seed=0),
         "geometric": refs.GeometricKeep(model),
+        "lidar_density": refs.DensityKeep(model),
+        "feature_magnitude": refs.MagnitudeKeep(model),
         "oracle": refs.OracleKeep(model, refs.build_truth(samples, model.cfg.point_range)),
     }
 
@@ -183,3 +186,134 @@ def test_every_reference_at_r0_is_the_anchor_and_gflops_fall_as_r_rises(setup):
             assert low > high, name
     finally:
         model.keep_policy = None
+
+
+# Hand-built clouds for the two content rules: tiny cells are 3.2 x 3.2 x 4 m (x, y from -51.2,
+# z from -8), voxels 0.4 m. Four cells, all in slab k = 1 (z in [-4, 0)), row i and column j:
+# A (16, 16) holds voxels A1 and A2, B (16, 17) one, C (17, 16) one, D (16, 18) two.
+# Every point sits near its voxel's centre, -51.2 + 0.4 (k + 0.5), far from any face.
+VOXEL_AT = {"A1": (0.2, 0.2, -1.8), "A2": (1.0, 0.2, -1.8), "B": (4.2, 0.2, -1.8), "C": (0.2, 4.2, -1.8),
+            "D1": (7.0, 0.2, -1.8), "D2": (8.2, 0.2, -1.8)}
+
+
+def _cloud(points_per_voxel: dict[str, int], intensity: dict[str, float]) -> torch.Tensor:
+    rows = []
+    for name, n in points_per_voxel.items():
+        x, y, z = VOXEL_AT[name]
+        for k in range(n):  # spread inside the voxel, never across its faces
+            rows.append([x + 0.01 * k, y + 0.01 * k, z, intensity.get(name, 0.0), 0.0])
+    return torch.tensor(rows, dtype=torch.float32)
+
+
+def _voxel_names(voxels) -> list[str]:
+    names = {}
+    for name, (x, y, z) in VOXEL_AT.items():
+        names[(int((z + 8.0) // 0.4), int((y + 51.2) // 0.4), int((x + 51.2) // 0.4))] = name
+    return [names[tuple(c[1:].tolist())] for c in voxels.coords]
+
+
+def _kept_voxels(batch, voxels, keep) -> set[str]:
+    return {n for n, k in zip(_voxel_names(voxels), keep.voxels) if k}
+
+
+def _hand_batch(setup, cloud):
+    from dataclasses import replace
+
+    model, samples, _, _ = setup
+    batch = replace(collate(samples[:1], TINY, with_targets=False), points=[cloud])
+    return model, batch, model.voxelize(batch)
+
+
+def test_cell_ranks_order_by_value_with_ties_to_the_lower_cell_index():
+    values = torch.tensor([[[[3.0, 1.0], [3.0, 7.0]]]])  # (B, Z, H, W) = (1, 1, 2, 2)
+    assert refs.cell_ranks(values).flatten().tolist() == [3.0, 1.0, 2.0, 4.0]
+
+
+def test_lidar_density_keeps_the_densest_cells_whole(setup):
+    """Points per cell: A 4 + 2 = 6, B 3, C 3, D 1 + 1 = 2. r = 0.5 of six voxels keeps three: A's
+    two and B, which ties with C and wins by the lower cell index (i W + j: 16 * 32 + 17 < 17 * 32 + 16)."""
+    cloud = _cloud({"A1": 4, "A2": 2, "B": 3, "C": 3, "D1": 1, "D2": 1}, {})
+    model, batch, voxels = _hand_batch(setup, cloud)
+    density = refs.lidar_density(batch.points, model.cfg.point_range, model.cfg.predictor_grid)
+    assert density.shape == (1, 4, 32, 32) and density.sum() == 14
+    assert [density[0, 1, 16, 16].item(), density[0, 1, 16, 17].item(), density[0, 1, 17, 16].item(),
+            density[0, 1, 16, 18].item()] == [6.0, 3.0, 3.0, 2.0]
+    policy = refs.DensityKeep(model)
+    assert _kept_voxels(batch, voxels, policy(batch, voxels, 0.5)) == {"A1", "A2", "B"}
+    assert _kept_voxels(batch, voxels, policy(batch, voxels, 1 / 6)) == {"A1", "A2", "B", "C", "D1"}
+    # More points in one voxel of D (5) make D the densest cell: D's two voxels and A1 at r = 0.5
+    # (A before B; A1 before A2 within the cell by voxel order).
+    denser = _cloud({"A1": 4, "A2": 2, "B": 3, "C": 3, "D1": 5, "D2": 2}, {})
+    model, batch, voxels = _hand_batch(setup, denser)
+    assert _kept_voxels(batch, voxels, refs.DensityKeep(model)(batch, voxels, 0.5)) == {"D1", "D2", "A1"}
+
+
+def test_density_tokens_rank_by_the_densest_cell_along_their_frustum(setup):
+    cloud = _cloud({"A1": 4, "A2": 2, "B": 3, "C": 3, "D1": 1, "D2": 1}, {})
+    model, batch, voxels = _hand_batch(setup, cloud)
+    density = refs.lidar_density(batch.points, model.cfg.point_range, model.cfg.predictor_grid).flatten()
+    geometry = model.view_transform.geometry(batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
+    cells = model.index_multiplier.frustum_cells(geometry.points)[0]  # (N, T, D)
+    # Per token, by hand: (the largest density its frustum reaches, then the lowest cell index with it).
+    key = []
+    for cam in cells.tolist():
+        for tok in cam:
+            inside = [c for c in tok if c >= 0]
+            best = max((density[c].item() for c in inside), default=-1.0)
+            key.append((best, -min((c for c in inside if density[c].item() == best), default=10**9)))
+    order = sorted(range(len(key)), key=lambda t: (-key[t][0], -key[t][1], t))
+    for ratio in (0.3, 0.5, 0.9):
+        keep = refs.DensityKeep(model)(batch, voxels, ratio).tokens[0].reshape(-1)
+        n = keep_count(keep.numel(), ratio)
+        expected = torch.zeros_like(keep)
+        expected[order[:n]] = True
+        assert torch.equal(keep, expected), ratio
+
+
+def test_feature_magnitude_scores_a_cell_by_its_strongest_voxel(setup):
+    """One point per voxel, so the VFE feature is the point (x, y, z, intensity, ring) and its
+    magnitude is mean |f|: A1 (0.2 + 0.2 + 1.8 + 100) / 5 = 20.44, A2 0.6, B 11.24, C 7.24, D1 5.8,
+    D2 6.04. Cells by their best voxel: A 20.44, B 11.24, C 7.24, D 6.04. r = 0.5 keeps A's two voxels
+    (A2, the weakest voxel, rides with A1) and B; keeping four adds C, not the stronger D2."""
+    cloud = _cloud(dict.fromkeys(VOXEL_AT, 1), {"A1": 100.0, "B": 50.0, "C": 30.0, "D1": 20.0, "D2": 20.0})
+    model, batch, voxels = _hand_batch(setup, cloud)
+    assert sorted(_voxel_names(voxels)) == sorted(VOXEL_AT)
+    magnitude = dict(zip(_voxel_names(voxels), refs.voxel_magnitude(model, voxels).tolist()))
+    assert magnitude == pytest.approx({"A1": 20.44, "A2": 0.6, "B": 11.24, "C": 7.24, "D1": 5.8, "D2": 6.04}, abs=1e-4)
+    cell = refs.cell_magnitude(model, voxels)
+    assert cell[0, 1, 16, 16].item() == pytest.approx(20.44, abs=1e-4) and cell[0, 0].max().item() == -1.0
+    policy = refs.MagnitudeKeep(model)
+    assert _kept_voxels(batch, voxels, policy(batch, voxels, 0.5)) == {"A1", "A2", "B"}
+    assert _kept_voxels(batch, voxels, policy(batch, voxels, 1 / 3)) == {"A1", "A2", "B", "C"}
+
+
+def test_density_and_magnitude_build_end_to_end_through_a_spec(tmp_path):
+    """Both run as methods from a TOML spec: anchor, finetuned on their own masks (hard path, the
+    stage 2-4 budget), evaluated and measured, one row each with exact drops and the object figures."""
+    from mjpbench.store import load_rows
+    from mjpbench.sweep.runner import run_sweep
+    from mjpbench.sweep.spec import load_spec
+
+    torch.set_num_threads(1)
+    spec_path = tmp_path / "refs.toml"
+    spec_path.write_text('''name = "refs"
+preset = "tiny"
+methods = ["lidar_density", "feature_magnitude"]
+ratios = [0.5]
+[budget]
+iters = [1, 1, 1, 1]
+train_samples = 2
+val_samples = 1
+[measure]
+samples = 1
+repeats = 1
+''')
+    summary = run_sweep(load_spec(spec_path), tmp_path / "store", tmp_path / "work")
+    assert summary.failed == 0, [r.get("error") for r in summary.rows]
+    rows = load_rows(tmp_path / "store").set_index("method")
+    for name in ("lidar_density", "feature_magnitude"):
+        row = rows.loc[name]
+        assert row["ratio_realized_voxels"] == pytest.approx(0.5, abs=1e-3), name
+        assert row["ratio_realized_tokens"] == pytest.approx(0.5), name
+        assert row["info.finetune_iters"] == 3, name
+        assert 0.0 <= row["object_voxels_kept"] <= 1.0 and 0.0 <= row["object_tokens_kept"] <= 1.0, name

@@ -122,7 +122,10 @@ def test_methods_command_lists_every_registered_method():
     result = runner.invoke(app, ["methods"], env={"COLUMNS": "200"})
     assert result.exit_code == 0
     for name in ("mjp", "mjp_std", "weight", "filter", "structural", "learned", "magnitude", "random", "random_cells",
-                 "geometric", "oracle", "anchor_ft"):
+                 "geometric", "lidar_density", "feature_magnitude", "oracle", "anchor_ft"):
         assert f" {name} " in result.output
+    from mjpbench.methods import METHODS
+
     kinds = re.findall(r"│ (model|input|control) +│", result.output)
-    assert (kinds.count("model"), kinds.count("input"), kinds.count("control")) == (5, 6, 1)
+    registered = [m.kind for m in METHODS.values()]
+    assert sorted(kinds) == sorted(registered) and registered.count("model") == 5 and registered.count("control") == 1

@@ -227,6 +227,21 @@ def test_methods_table_averages_tasks_per_seed():
     assert "average" in table.caption and "'methods' sweep" in table.caption
 
 
+def test_methods_table_places_the_content_rules_and_shows_object_tokens_kept():
+    rows = [make_row("det", "mjp", 0.5, sweep="methods", object_voxels_kept=0.4, object_tokens_kept=0.35),
+            make_row("det", "feature_magnitude", 0.5, sweep="methods", object_voxels_kept=0.3, object_tokens_kept=0.6),
+            make_row("det", "lidar_density", 0.5, sweep="methods", object_tokens_kept=0.75),
+            make_row("det", "oracle", 0.5, sweep="methods")]
+    table = methods_table(select(frame_of(*rows), "store"))
+    assert isinstance(table, Table)
+    assert [table.text(i, "method") for i in range(4)] == ["MJP", "LiDAR density", "Feature magnitude (SPS-Conv)",
+                                                           "Oracle (GT)"]
+    keys = [c.key for c in table.columns]
+    assert keys.index("object_tokens_kept") == keys.index("object_kept") + 1
+    assert [table.text(i, "object_tokens_kept") for i in range(4)] == ["35.0", "75.0", "60.0", "–"]
+    assert table.text(2, "object_kept") == "30.0" and table.text(1, "object_kept") == "–"
+
+
 def test_methods_table_without_methods_sweep_uses_ratio_with_most_methods():
     rows = [make_row("det", "mjp", 0.3), make_row("det", "random", 0.3, metric__mAP=0.2),
             make_row("det", "mjp", 0.5), make_row("det", "mjp", 0.0)]

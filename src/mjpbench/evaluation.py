@@ -1,7 +1,9 @@
 """Evaluate a model on a dataset: the task metric (through `mjpbench.metrics`, the one
 implementation used everywhere), the realized input drop per modality, and the share of object
 voxels kept (`object_voxels_kept`: non-empty voxels whose centre lies in a ground-truth box for
-det, on a map element for seg; 1.0 when no input is pruned; random pruning keeps 1 - r of them).
+det, on a map element for seg; 1.0 when no input is pruned; random pruning keeps 1 - r of them)
+and of object tokens (`object_tokens_kept`: camera tokens whose frustum meets a ground-truth box
+for det or show a map element for seg, `mjpbench.object_tokens`; 1.0 likewise).
 
 Detection predictions are decoded in the LiDAR frame, mapped to each sample's ego frame and
 scored with `evaluate_detection` against the samples' own boxes (nuScenes detection_cvpr_2019);
@@ -23,10 +25,11 @@ from mjpbench.metrics.detection.boxes import NO_ATTRIBUTE, DetectionBoxes
 from mjpbench.metrics.detection.evaluate import evaluate_detection
 from mjpbench.metrics.detection.evidence import DetectionEvidence, detection_evidence
 from mjpbench.metrics.segmentation import SegmentationEvidence, SegmentationMeter
-from mjpbench.model.batch import collate
+from mjpbench.model.batch import Batch, collate
 from mjpbench.model.heads.det_output import default_attribute
 from mjpbench.model.mjp_model import MJPModel, MJPOutput
-from mjpbench.object_voxels import build_truth, object_voxel_mask
+from mjpbench.object_tokens import object_token_mask
+from mjpbench.object_voxels import Truth, build_truth, cloud_key, object_voxel_mask
 
 
 @dataclass
@@ -83,7 +86,7 @@ def evaluate_model(
     seg_meter = SegmentationMeter() if model.task == "seg" else None
     det_columns: list[dict[str, np.ndarray]] = []
     drops = {"voxels": 0.0, "points": 0.0, "tokens": 0.0}
-    objects_total = objects_kept = 0
+    objects_total = objects_kept = tokens_total = tokens_kept = 0
     n = len(samples)
     try:
         for start in range(0, n, batch_size):
@@ -92,8 +95,11 @@ def evaluate_model(
             out = model(batch, ratio=ratio, mode=mode, selection=selection)
             for key in drops:
                 drops[key] += getattr(out.drop, key) * len(chunk)
-            total, kept = _object_voxels(model, batch.points, chunk, out)
+            truth = build_truth(chunk, model.cfg.point_range)
+            total, kept = _object_voxels(model, batch.points, truth, out)
             objects_total, objects_kept = objects_total + total, objects_kept + kept
+            total, kept = _object_tokens(model, batch, [truth[cloud_key(p)] for p in batch.points], out)
+            tokens_total, tokens_kept = tokens_total + total, tokens_kept + kept
             pred = model.predict(out)
             if seg_meter is not None:
                 seg_meter.update(pred, batch.bev_map > 0.5)
@@ -114,17 +120,29 @@ def evaluate_model(
         evidence = detection_evidence(gt, pred_boxes)
     drop = {k: v / max(n, 1) for k, v in drops.items()}
     drop["object_voxels_kept"] = objects_kept / objects_total if objects_total else 1.0
+    drop["object_tokens_kept"] = tokens_kept / tokens_total if tokens_total else 1.0
     return EvalReport(task=model.task, metrics=metrics, drop=drop, samples=n, evidence=evidence)
 
 
-def _object_voxels(model: MJPModel, clouds: Sequence[torch.Tensor], chunk: Sequence[Sample],
+def _object_voxels(model: MJPModel, clouds: Sequence[torch.Tensor], truth: dict[str, Truth],
                    out: MJPOutput) -> tuple[int, int]:
     """(object voxels in the batch, how many of them the keep mask kept)."""
     voxel_keep = None if out.keep is None else out.keep.voxels
     cfg = model.cfg
-    truth = build_truth(chunk, cfg.point_range)
     vital = object_voxel_mask(out.voxels, clouds, truth, model.task, cfg.point_range, cfg.voxel_size)
     total = int(vital.sum())
     if voxel_keep is None:
         return total, total
     return total, int((vital & (voxel_keep > 0.5)).sum())
+
+
+def _object_tokens(model: MJPModel, batch: Batch, truths: Sequence[Truth], out: MJPOutput) -> tuple[int, int]:
+    """(object tokens in the batch, how many of them the keep mask kept)."""
+    token_keep = None if out.keep is None else out.keep.tokens
+    backbone = model.camera_backbone
+    vital = object_token_mask(model.task, truths, batch.intrinsics, batch.img_aug, batch.camera_to_lidar,
+                              backbone.token_grid, backbone.patch_size, batch.lidar_to_ego)
+    total = int(vital.sum())
+    if token_keep is None:
+        return total, total
+    return total, int((vital & (token_keep.cpu() > 0.5)).sum())

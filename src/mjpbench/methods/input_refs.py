@@ -1,4 +1,5 @@
-"""Input-pruning references the paper does not have: random, a geometric ROI rule, and an oracle.
+"""Input-pruning references the paper does not have: random, a geometric ROI rule, two
+content-aware zero-cost rules (LiDAR density, feature magnitude) and an oracle.
 
 Each is a `KeepPolicy` installed on the anchor (`MJPModel.keep_policy`): it scores every input
 unit (non-empty voxel, camera patch token) and keeps the best `round_half_up((1 - r) n)` of each
@@ -12,6 +13,11 @@ with the task loss, for MJP's stage 2–4 budget (`finetune.finetune_budget`).
 * geometric: near-and-low first for voxels (BEV distance, penalised outside a height band around
   the road), and for tokens low image rows first (sky rows are dropped first; in a forward camera
   a lower row looks at nearer ground), the horizontal distance from the image centre breaking ties.
+* lidar_density: the predictor cells holding the most LiDAR points first (`DensityKeep`).
+* feature_magnitude: SPS-Conv's magnitude importance of the cheap VFE features, the largest over
+  a cell's voxels, cells first by it (`MagnitudeKeep`; why this feature in its docstring).
+  These two and random_cells score predictor *cells* and map them to voxels and tokens by MJP's
+  own index multiplier (`cell_masks`), so they prune with MJP's region granularity.
 * oracle: ground truth decides. Voxels whose centre lies in a GT box dilated by `margin` metres
   (det) or on a map element (seg) come first, then the rest by distance; tokens whose patch
   overlaps a GT box's projection (det) or shows a map-element voxel (seg) come first, then rows as
@@ -34,7 +40,9 @@ from mjpbench.methods.registry import PrunedModel, RunContext
 from mjpbench.model.batch import Batch
 from mjpbench.model.keep import select_keep
 from mjpbench.model.lidar.voxelize import Voxels
+from mjpbench.model.lidar_predictor import lidar_density
 from mjpbench.model.mjp_model import KeepMasks, MJPModel
+from mjpbench.object_tokens import box_corners, project
 from mjpbench.object_voxels import Truth, build_truth, cloud_key, object_points
 from mjpbench.object_voxels import voxel_centres as _centres
 
@@ -98,6 +106,27 @@ def _sample_generator(seed: int, points: Tensor) -> torch.Generator:
     return torch.Generator().manual_seed(hash((seed, digest)) & 0x7FFF_FFFF_FFFF)
 
 
+def cell_masks(model: MJPModel, batch: Batch, voxels: Voxels, cells: Tensor, ratio: float) -> KeepMasks:
+    """Keep masks from per-cell scores (B, Z, H, W) on the predictor grid, mapped to the units by
+    MJP's own index multiplier (a voxel takes its cell's score, a token the best cell along its
+    frustum), then top-k per sample and modality: the path of every cell-based reference."""
+    geometry = model.view_transform.geometry(batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
+    vox, tok = model.index_multiplier(cells, voxels.coords, frustum_points=geometry.points)
+    return _masks(vox, tok, voxels, ratio)
+
+
+def cell_ranks(values: Tensor) -> Tensor:
+    """(B, Z, H, W) per-cell values -> float64 scores of the same shape that order each sample's
+    cells by value, ties by the lower flat cell index (k H W + i W + j): the best cell scores
+    Z H W, the last 1. Distinct scores make a cell's voxels rank together, so top-k splits at
+    most the one cell at the boundary, and the order never depends on voxel numbering."""
+    flat = values.flatten(1)
+    n = flat.shape[1]
+    order = torch.sort(flat, dim=1, descending=True, stable=True).indices
+    place = torch.arange(n, 0, -1, dtype=torch.float64, device=values.device).expand_as(order)
+    return torch.empty(flat.shape, dtype=torch.float64, device=values.device).scatter_(1, order, place).view_as(values)
+
+
 @dataclass
 class RandomCellsKeep:
     """Uniform random scores per predictor *cell*, mapped to voxels and tokens by MJP's own index
@@ -110,9 +139,75 @@ class RandomCellsKeep:
         width, height, slabs = self.model.cfg.predictor_grid
         cells = torch.stack([torch.rand(slabs, height, width, generator=_sample_generator(self.seed, pts))
                              for pts in batch.points]).to(batch.images.device)
-        geometry = self.model.view_transform.geometry(batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
-        vox, tok = self.model.index_multiplier(cells, voxels.coords, frustum_points=geometry.points)
-        return _masks(vox, tok, voxels, ratio)
+        return cell_masks(self.model, batch, voxels, cells, ratio)
+
+
+def _grid_cells(model: MJPModel) -> tuple[int, tuple[int, int, int]]:
+    width, height, slabs = model.cfg.predictor_grid
+    return slabs * height * width, (slabs, height, width)
+
+
+def voxel_magnitude(model: MJPModel, voxels: Voxels) -> Tensor:
+    """(V,) float64: SPS-Conv's magnitude importance of each voxel's cheap feature, the mean
+    absolute value over channels of the VFE output (the mean point: x, y, z, intensity, ring)."""
+    features = model.voxel_encoder(voxels).features
+    return features.to(torch.float64).abs().mean(1)
+
+
+def cell_magnitude(model: MJPModel, voxels: Voxels) -> Tensor:
+    """(B, Z, H, W) float64: the largest `voxel_magnitude` among each cell's voxels, -1 for a cell
+    without voxels (below every magnitude, which is >= 0)."""
+    n_cells, shape = _grid_cells(model)
+    cells = model.index_multiplier.voxel_cells(voxels.coords)
+    out = torch.full((voxels.batch_size * n_cells,), -1.0, dtype=torch.float64, device=voxels.coords.device)
+    out.scatter_reduce_(0, cells, voxel_magnitude(model, voxels), reduce="amax", include_self=True)
+    return out.view(voxels.batch_size, *shape)
+
+
+@dataclass
+class DensityKeep:
+    """The densest predictor cells first: per cell the sample's LiDAR point count (raw points, not
+    the up to `max_points_per_voxel` a voxel stores: `lidar_predictor.lidar_density`, the map the
+    LiDAR-BEV MJP variants read), ranked by `cell_ranks` (ties: lower cell index) and mapped to
+    voxels and tokens like random_cells (`cell_masks`). No learning and no ground truth: the prior
+    that returns gather on surfaces near the sensor and on objects (Ada3D's density guide, alone).
+    A token ranks by the densest cell its frustum reaches, so tokens that see near ground go first."""
+
+    model: MJPModel
+
+    def __call__(self, batch: Batch, voxels: Voxels, ratio: float) -> KeepMasks:
+        cfg = self.model.cfg
+        cells = cell_ranks(lidar_density(batch.points, cfg.point_range, cfg.predictor_grid)).to(batch.images.device)
+        return cell_masks(self.model, batch, voxels, cells, ratio)
+
+
+@dataclass
+class MagnitudeKeep:
+    """SPS-Conv's importance without a predictor, moved to the input: a cell scores the largest
+    feature magnitude among its voxels (`cell_magnitude`), ranked and mapped to voxels and tokens
+    like random_cells (`cell_masks`).
+
+    Why this feature and this statistic: SPS-Conv (CVMI-Lab/SPS-Conv, `attn_pred`) ranks the
+    voxels entering a sparse conv by the mean absolute value of their features over channels and
+    lets the low ones skip the layer. Here pruning happens before the LiDAR backbone, and the only
+    feature every voxel has there without running any learned layer is the VFE output (MeanVFE:
+    the mean point), so that is what is scored: zero MACs, nothing trained, nothing extra to
+    measure. Running the anchor's first sparse conv on every voxel to score it would be closer to
+    SPS-Conv, which scores learned features inside the backbone, but it is neither free nor input
+    pruning. The statistic is SPS-Conv's
+    own (mean |f|, not an L2 norm: the order differs little and it is the reference's rule);
+    scoring calls the anchor's `voxel_encoder`, so its time (no MACs) shows under that module. The
+    max over a cell's voxels says a cell matters if any voxel in it does (the index multiplier's
+    OR over a token's cells). Read with care: on raw inputs the magnitude is dominated by the
+    coordinates and the intensity, so this rule favours far and bright returns; that is what the
+    transfer gives, untuned.
+    """
+
+    model: MJPModel
+
+    def __call__(self, batch: Batch, voxels: Voxels, ratio: float) -> KeepMasks:
+        cells = cell_ranks(cell_magnitude(self.model, voxels)).to(batch.images.device)
+        return cell_masks(self.model, batch, voxels, cells, ratio)
 
 
 @dataclass
@@ -128,29 +223,6 @@ class GeometricKeep:
         bsz, n_cam = batch.images.shape[:2]
         tok = _row_scores(bsz, n_cam, self.model.camera_backbone.token_grid, batch.images.device)
         return _masks(vox, tok, voxels, ratio)
-
-
-def box_corners(boxes: Tensor, margin: float) -> Tensor:
-    """(M, 8, 3) corners of the boxes grown by `margin`."""
-    signs = torch.tensor([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=boxes.dtype)
-    half = torch.stack([boxes[:, 4] / 2 + margin, boxes[:, 3] / 2 + margin, boxes[:, 5] / 2 + margin], 1)
-    local = signs[None] * half[:, None]
-    cos, sin = torch.cos(boxes[:, 6])[:, None], torch.sin(boxes[:, 6])[:, None]
-    x = local[..., 0] * cos - local[..., 1] * sin
-    y = local[..., 0] * sin + local[..., 1] * cos
-    return torch.stack([x, y, local[..., 2]], -1) + boxes[:, None, :3]
-
-
-def project(points: Tensor, intrinsics: Tensor, img_aug: Tensor, camera_to_lidar: Tensor) -> tuple[Tensor, Tensor]:
-    """LiDAR-frame points (..., 3) -> input-image pixels (..., 2) and camera depth (...)."""
-    lidar_to_cam = torch.linalg.inv(camera_to_lidar.to(torch.float64))
-    p = points.to(torch.float64)
-    cam = p @ lidar_to_cam[:3, :3].T + lidar_to_cam[:3, 3]
-    depth = cam[..., 2]
-    uv1 = cam @ intrinsics.to(torch.float64).T
-    uv1 = uv1 / uv1[..., 2:3].clamp(min=1e-6)
-    pix = uv1 @ img_aug.to(torch.float64).T
-    return pix[..., :2], depth
 
 
 @dataclass
@@ -278,6 +350,22 @@ class GeometricPruner(_InputReference):
 
     def policy(self, model: MJPModel, ctx: RunContext) -> GeometricKeep:
         return GeometricKeep(model)
+
+
+class LidarDensityPruner(_InputReference):
+    name = "lidar_density"
+    summary = "reference: keep the predictor cells with the most LiDAR points (voxels and tokens by cell), finetuned"
+
+    def policy(self, model: MJPModel, ctx: RunContext) -> DensityKeep:
+        return DensityKeep(model)
+
+
+class FeatureMagnitudePruner(_InputReference):
+    name = "feature_magnitude"
+    summary = "reference (SPS-Conv): keep the cells whose voxels have the largest VFE feature magnitude, finetuned"
+
+    def policy(self, model: MJPModel, ctx: RunContext) -> MagnitudeKeep:
+        return MagnitudeKeep(model)
 
 
 class OraclePruner(_InputReference):

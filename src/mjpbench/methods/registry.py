@@ -158,7 +158,9 @@ def mjp_variant(name: str) -> MJPPruner:
 from mjpbench.methods.depgraph import DepGraphPruner  # noqa: E402
 from mjpbench.methods.filter_l1 import FilterL1Pruner  # noqa: E402
 from mjpbench.methods.finetune import FinetunedAnchor  # noqa: E402
-from mjpbench.methods.input_refs import GeometricPruner, OraclePruner, RandomCellsPruner, RandomPruner  # noqa: E402
+from mjpbench.methods.input_refs import (  # noqa: E402
+    FeatureMagnitudePruner, GeometricPruner, LidarDensityPruner, OraclePruner, RandomCellsPruner, RandomPruner,
+)
 from mjpbench.methods.magnitude import MagnitudePruner  # noqa: E402
 from mjpbench.methods.slimming import SlimmingPruner  # noqa: E402
 from mjpbench.methods.spvit import SPViTPruner  # noqa: E402
@@ -166,7 +168,8 @@ from mjpbench.methods.spvit import SPViTPruner  # noqa: E402
 METHODS: dict[str, Pruner] = {
     p.name: p
     for p in (MJPPruner(), MJPStandardizedPruner(), SlimmingPruner(), FilterL1Pruner(), DepGraphPruner(), SPViTPruner(),
-              MagnitudePruner(), RandomPruner(), RandomCellsPruner(), GeometricPruner(), OraclePruner(), FinetunedAnchor())
+              MagnitudePruner(), RandomPruner(), RandomCellsPruner(), GeometricPruner(), LidarDensityPruner(),
+              FeatureMagnitudePruner(), OraclePruner(), FinetunedAnchor())
 }
 METHODS.update({v.name: v for v in MJP_VARIANTS})
 

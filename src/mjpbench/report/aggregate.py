@@ -22,6 +22,7 @@ from mjpbench.report.intervals import Delta, Spread, seed_interval
 PERCENT_METRICS: tuple[str, ...] = ("metric.mAP", "metric.NDS", "metric.mIoU")
 DROP_COLUMNS: tuple[str, ...] = (
     "ratio_realized_voxels", "ratio_realized_points", "ratio_realized_tokens", "object_voxels_kept",
+    "object_tokens_kept",
 )
 
 

@@ -42,7 +42,7 @@ from mjpbench.report.table import Cell, Column, Table
 
 MAIN_METHOD = "mjp"
 # Table III's order: the paper's four baselines, MJP, then the input-pruning baselines it lacks.
-METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "mjp_lidar", "mjp_fusedin", "mjp_consfg", "mjp_camheat", "mjp_occupied", "mjp_heatmap", "random", "random_cells", "geometric", "oracle", "anchor_ft")
+METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "mjp_lidar", "mjp_fusedin", "mjp_consfg", "mjp_camheat", "mjp_occupied", "mjp_heatmap", "random", "random_cells", "geometric", "lidar_density", "feature_magnitude", "oracle", "anchor_ft")
 METHOD_LABELS: dict[str, str] = {
     "weight": "Weight",
     "filter": "Filter",
@@ -62,6 +62,8 @@ METHOD_LABELS: dict[str, str] = {
     "random": "Random drop",
     "random_cells": "Random cells",
     "geometric": "Geometric ROI",
+    "lidar_density": "LiDAR density",
+    "feature_magnitude": "Feature magnitude (SPS-Conv)",
     "oracle": "Oracle (GT)",
     "anchor_ft": "Anchor + finetune (control, nothing pruned)",
 }
@@ -84,6 +86,7 @@ DROP_COLUMNS_OUT: tuple[Column, ...] = (
     Column("drop_points", "Drop pts (%)", r"Drop pts (\%)", "pct"),
     Column("drop_tokens", "Drop tok. (%)", r"Drop tok.\ (\%)", "pct"),
     Column("object_kept", "Obj. vox. kept (%)", r"Obj.\ vox.\ kept (\%)", "pct"),
+    Column("object_tokens_kept", "Obj. tok. kept (%)", r"Obj.\ tok.\ kept (\%)", "pct"),
 )
 STATS_NOTE = ("Cells: mean over runs (seeds); with 2-9 seeds ± the half-width of the mean's 95 % t-interval "
               "(t(0.975, n - 1) · s / √n), from 10 seeds [low, high] a 95 % percentile bootstrap over seeds.")
@@ -100,7 +103,8 @@ GFLOPS_NOTE = ("GFLOPs (MACs): one multiply-accumulate counted as one FLOP (the 
                "averaged over the measured evaluation samples.")
 DROP_NOTE = ("Drop: the realized fraction of non-empty LiDAR voxels, LiDAR points and camera tokens removed; "
              "r is the target ratio. Obj. vox. kept: the share of object voxels (centre in a GT box for det, "
-             "on a map element for seg) that survive pruning; pruning blind to content keeps 1 - r of them.")
+             "on a map element for seg) that survive pruning; Obj. tok. kept: the same for camera tokens (frustum "
+             "meets a GT box for det, shows a map element for seg); pruning blind to content keeps 1 - r of them.")
 
 
 @dataclass(frozen=True)

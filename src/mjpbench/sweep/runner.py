@@ -162,6 +162,7 @@ def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callab
         "views": key.views, "seed": key.seed, "selection": spec.selection, "knob": pruned.knob,
         "ratio_realized_voxels": report.drop["voxels"], "ratio_realized_points": report.drop["points"],
         "ratio_realized_tokens": report.drop["tokens"], "object_voxels_kept": report.drop["object_voxels_kept"],
+        "object_tokens_kept": report.drop["object_tokens_kept"],
         "gflops": m.flops.gflops, "params": m.params.get("total"),
         "flops_counter": m.flops.counter, "flops_unsupported_ops": ",".join(sorted(m.flops.unsupported_ops)),
         "device": device_name(device), "torch": torch.__version__, "git_sha": git_sha(),
