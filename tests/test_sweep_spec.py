@@ -86,7 +86,8 @@ def test_paper_spec_is_the_papers_grid():
     from mjpbench.methods import METHODS
 
     table3 = {k.method for k in keys if k.task == "det" and k.ratio == 0.5 and k.views == 1}
-    assert table3 == set(METHODS)  # every registered method once at r = 0.5
+    # every registered method once at r = 0.5, but the design ablations (sweeps/mjp_design.toml)
+    assert table3 == {n for n, m in METHODS.items() if not getattr(m, "ablation", False)}
     assert spec.preset == "paper"
 
 
