@@ -16,3 +16,12 @@ def synthetic_sample(index: int = 0) -> Sample:
     from mjpbench.synth import generate_sample
 
     return generate_sample(TINY, seed=0, index=index)
+
+
+def training_samples(cache, preset, n_train: int = 2, n_val: int = 1):
+    """(train, val) lists of synthetic samples of `preset` rendered into `cache` (seed 0)."""
+    from mjpbench.data.dataset import SceneDataset
+
+    train = SceneDataset.synthetic(preset, 0, "train", n_train, cache_dir=cache)
+    val = SceneDataset.synthetic(preset, 0, "val", n_val, cache_dir=cache)
+    return [train[i] for i in range(n_train)], [val[i] for i in range(n_val)]

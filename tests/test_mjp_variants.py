@@ -12,9 +12,8 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from _model_fixtures import TINY, synthetic_sample
+from _model_fixtures import TINY, synthetic_sample, training_samples
 from mjpbench.cli import app
-from mjpbench.data.dataset import SceneDataset
 from mjpbench.errors import InputError
 from mjpbench.measure.flops import count_macs
 from mjpbench.measure.run import _forward_fn, _tensors_of
@@ -160,10 +159,7 @@ def test_lidar_predictor_macs_are_its_convs():
 # ---------------------------------------------------------------------------- training, registry
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("cache")
-    train = SceneDataset.synthetic(PRESET, 0, "train", 2, cache_dir=cache)
-    val = SceneDataset.synthetic(PRESET, 0, "val", 1, cache_dir=cache)
-    return [train[i] for i in range(2)], [val[0]]
+    return training_samples(tmp_path_factory.mktemp("cache"), PRESET)
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,8 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from _model_fixtures import training_samples
 from mjpbench.cli import app
-from mjpbench.data.dataset import SceneDataset
 from mjpbench.errors import InputError
 from mjpbench.presets import TINY
 from mjpbench.train.losses import penalty_loss, sparsity_loss
@@ -27,10 +27,7 @@ runner = CliRunner()
 
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
-    cache = tmp_path_factory.mktemp("cache")
-    train = SceneDataset.synthetic(PRESET, 0, "train", 2, cache_dir=cache)
-    val = SceneDataset.synthetic(PRESET, 0, "val", 1, cache_dir=cache)
-    return [train[i] for i in range(2)], [val[0]]
+    return training_samples(tmp_path_factory.mktemp("cache"), PRESET)
 
 
 def _states_equal(a, b):

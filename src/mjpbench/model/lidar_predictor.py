@@ -28,7 +28,9 @@ import torch
 from torch import Tensor, nn
 
 from mjpbench.model.index_multiplier import NO_CELL_LOGIT, point_cell_index
+from mjpbench.model.heads.segmentation import conv_classifier
 from mjpbench.model.keep import select_keep
+from mjpbench.model.predictor import cell_centres
 
 # Added to the score of a cell without LiDAR voxels under cells="occupied": far below any logit
 # the predictor produces (so every occupied cell outranks every empty one) and far above
@@ -98,11 +100,9 @@ def _coordinate_channels(
     """(1, 3, H, W): cell-centre x and y over half the range's extent, and range over its max."""
     x_min, y_min, _, x_max, y_max, _ = point_range
     width, height, _ = grid
-    xs = x_min + (torch.arange(width, dtype=torch.float64) + 0.5) * (x_max - x_min) / width
-    ys = y_min + (torch.arange(height, dtype=torch.float64) + 0.5) * (y_max - y_min) / height
-    yy, xx = torch.meshgrid(ys, xs, indexing="ij")
-    x = xx / max(abs(x_min), abs(x_max))
-    y = yy / max(abs(y_min), abs(y_max))
+    centres = cell_centres(point_range, (width, height, 1)).reshape(height, width, 3)
+    x = centres[..., 0] / max(abs(x_min), abs(x_max))
+    y = centres[..., 1] / max(abs(y_min), abs(y_max))
     r = torch.sqrt(x * x + y * y) / (2**0.5)
     return torch.stack([x, y, r])[None].to(torch.float32)
 
@@ -126,15 +126,7 @@ class LidarBEVPredictor(nn.Module):
         self.extra_channels = int(extra_channels)
         slabs = self.grid[2]
         in_channels = slabs + 3 + self.extra_channels
-        self.convs = nn.Sequential(
-            nn.Conv2d(in_channels, hidden_channels, 3, padding=1, bias=False),
-            nn.BatchNorm2d(hidden_channels),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(hidden_channels, hidden_channels, 3, padding=1, bias=False),
-            nn.BatchNorm2d(hidden_channels),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(hidden_channels, slabs, 1),
-        )
+        self.convs = conv_classifier(in_channels, hidden_channels, slabs)
         for module in self.convs:
             if isinstance(module, nn.Conv2d) and module.kernel_size == (3, 3):
                 nn.init.kaiming_normal_(module.weight, mode="fan_out", nonlinearity="relu")

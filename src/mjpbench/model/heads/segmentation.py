@@ -17,6 +17,20 @@ from torch import Tensor, nn
 from mjpbench.data.classes import MAP_LAYERS
 
 
+
+def conv_classifier(in_channels: int, hidden: int, out_channels: int) -> nn.Sequential:
+    """BEVFusion's map-segmentation classifier shape: two 3x3 conv + BN + ReLU, then a 1x1 conv to
+    `out_channels` logits per BEV cell (also the LiDAR pruning predictor's convs)."""
+    return nn.Sequential(
+        nn.Conv2d(in_channels, hidden, 3, padding=1, bias=False),
+        nn.BatchNorm2d(hidden),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(hidden, hidden, 3, padding=1, bias=False),
+        nn.BatchNorm2d(hidden),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(hidden, out_channels, 1),
+    )
+
 class BEVGridTransform(nn.Module):
     """Resample (B, C, H, W) over `in_range` (x_min, y_min, x_max, y_max) to the seg grid."""
 
@@ -63,15 +77,7 @@ class SegmentationHead(nn.Module):
         hidden = hidden_channels or in_channels
         self.classes = tuple(classes)
         self.transform = BEVGridTransform(in_range, seg_range, seg_resolution)
-        self.classifier = nn.Sequential(
-            nn.Conv2d(in_channels, hidden, 3, padding=1, bias=False),
-            nn.BatchNorm2d(hidden),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(hidden, hidden, 3, padding=1, bias=False),
-            nn.BatchNorm2d(hidden),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(hidden, len(self.classes), 1),
-        )
+        self.classifier = conv_classifier(in_channels, hidden, len(self.classes))
 
     def forward(self, bev: Tensor) -> Tensor:
         return self.classifier(self.transform(bev))
