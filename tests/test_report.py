@@ -188,6 +188,9 @@ def test_a_report_never_averages_rows_of_different_configurations_or_scenes():
     assert [t.text(0, "mAP") for t in report.tables] == ["20.0", "40.0", "60.0"]  # one run each, never a mean
     assert any("3 variants" in n and "never averaged together" in n for n in report.omitted)
     assert len({t.key for t in report.tables}) == 3
+    # a matched-GFLOPs run's hash suffix is the same configuration: no split
+    same = [make_row("det", config="aaaa0000"), make_row("det", method="random", ratio=0.5, config="aaaa0000-matched")]
+    assert not any("variants" in n for n in build_report(select(frame_of(*same), "store")).omitted)
     out = report_outputs(frame_of(*rows), "store", markdown=False, latex=False)
     assert any(name.startswith("ratio-config-aaaa0000") for name in out.files) or any("[config aaaa0000]" in n for n in out.notes)
 

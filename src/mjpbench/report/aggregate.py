@@ -173,10 +173,16 @@ def sorted_ratios(frame: pd.DataFrame) -> list[float]:
     return sorted({ratio_key(v) for v in column(frame, "ratio") if _is_number(v)})
 
 
+def base_config(config_hash: str | None) -> str | None:
+    """A row's configuration without the suffix a matched-GFLOPs or knob-curve run adds to its
+    hash ("f56f9008-matched" -> "f56f9008"): those runs share the preset, budgets and options."""
+    return None if config_hash is None else config_hash.split("-", 1)[0]
+
+
 def mixed_configs(frame: pd.DataFrame) -> list[str]:
-    """The distinct config hashes of a group's rows, when there are several (a warning: rows of
+    """The distinct configurations of a group's rows, when there are several (a warning: rows of
     different budgets or options are being averaged together)."""
-    hashes = sorted({str(h) for h in column(frame, "config_hash") if h is not None and h == h})
+    hashes = sorted({str(base_config(str(h))) for h in column(frame, "config_hash") if h is not None and h == h})
     return hashes if len(hashes) > 1 else []
 
 

@@ -15,7 +15,7 @@ from mjpbench.fileio import dumps
 from mjpbench.metrics.evidence import Bootstrap
 
 from mjpbench.report import paper_reference as paper
-from mjpbench.report.aggregate import Selection, select_rows
+from mjpbench.report.aggregate import Selection, base_config, select_rows
 from mjpbench.report.paper_tables import (
     BuildOptions,
     detection_table,
@@ -86,7 +86,7 @@ def variants(sel: Selection) -> list[tuple[str, Selection]]:
         return None if v is None or v != v else str(v)
 
     records = sel.ok.to_dict("records")
-    keys = [(value(r, "config_hash"), value(r, "eval_scenes")) for r in records]
+    keys = [(base_config(value(r, "config_hash")), value(r, "eval_scenes")) for r in records]
     distinct = sorted(set(keys), key=lambda k: (k[0] or "", k[1] or ""))
     if len(distinct) <= 1:
         return [("", sel)]
