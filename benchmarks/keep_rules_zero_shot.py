@@ -1,0 +1,69 @@
+"""Benchmark: the zero-cost keep rules on a trained anchor, before any finetuning.
+
+Loads the stage-1 anchor of (preset, task, seed) from the anchors folder (trained by `mjpbench
+train --stop-after 1` or a sweep), installs each input reference's keep rule at drop ratio r with
+its `apply_knob` (exactly what the rule's run starts finetuning from), and evaluates it on the
+held-out scenes: the task metric without finetuning, and the share of object voxels and object
+tokens kept. Content-blind pruning keeps 1 - r of them; the oracle keeps all object voxels.
+
+    .venv/bin/python benchmarks/keep_rules_zero_shot.py [--preset small --task det --seed 0 --ratio 0.5]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import time
+from pathlib import Path
+
+import torch
+
+RULES = ("random", "random_cells", "geometric", "lidar_density", "feature_magnitude", "oracle")
+
+
+def main() -> None:
+    from mjpbench.methods import METHODS
+    from mjpbench.methods.registry import RunContext
+    from mjpbench.presets import get_preset
+    from mjpbench.evaluation import evaluate_model
+    from mjpbench.sweep.runner import datasets
+    from mjpbench.sweep.spec import SweepSpec
+    from mjpbench.train import checkpoints
+    from mjpbench.train.trainer import TrainSpec, build_model, load_anchor
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--preset", default="small")
+    parser.add_argument("--task", default="det")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--ratio", type=float, default=0.5)
+    parser.add_argument("--work", type=Path, default=Path("runs"))
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    preset = get_preset(args.preset)
+    spec = SweepSpec(name="zero-shot", preset=args.preset, tasks=(args.task,), seeds=(args.seed,))
+    train_set, val_set = datasets(spec, args.seed, args.work / "cache")
+    path = checkpoints.anchor_path(args.work / "anchors", preset, args.task, args.seed)
+    if not path.exists():
+        raise SystemExit(f"error: no anchor at {path}: train it first (mjpbench train --stop-after 1)")
+    anchor = build_model(TrainSpec(preset, args.task, 0.0, 1, args.seed, "topk"))
+    load_anchor(anchor, path)
+    metric = "mAP" if args.task == "det" else "mIoU"
+    print(f"anchor {path}; {len(val_set)} held-out scenes; r = {args.ratio}; no finetuning")
+    print(f"{'rule':>18} {metric:>6} {'obj. voxels kept':>17} {'obj. tokens kept':>17} {'seconds':>8}")
+    for name in ("anchor", *RULES):
+        t0 = time.perf_counter()
+        model = copy.deepcopy(anchor)
+        if name == "anchor":
+            report = evaluate_model(model, val_set, mode="off")
+        else:
+            ctx = RunContext(preset=preset, task=args.task, ratio=args.ratio, views=1, seed=args.seed, selection="topk",
+                             run_dir=args.work / "zero-shot", anchors=args.work / "anchors", train_data=train_set,
+                             val_data=val_set)
+            pruned = METHODS[name].apply_knob(model, args.ratio, ctx)
+            report = evaluate_model(pruned.model, val_set, ratio=pruned.ratio, mode=pruned.mode, selection=pruned.selection)
+        print(f"{name:>18} {100 * report.headline:>6.1f} {100 * report.drop['object_voxels_kept']:>16.1f}% "
+              f"{100 * report.drop['object_tokens_kept']:>16.1f}% {time.perf_counter() - t0:>8.0f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
