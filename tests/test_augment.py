@@ -120,3 +120,17 @@ def test_the_training_stream_draws_every_transform_and_keeps_a_processes_share()
     epoch = aided.epoch(np.random.default_rng(3))
     assert set(epoch) <= {0, 1, 2} and epoch == aided.epoch(np.random.default_rng(3))
     assert TrainingStream(data, replace(TINY.train, class_balanced=True), "seg").class_sets is None
+
+
+def test_a_scene_dataset_reads_its_class_sets_once(tmp_path) -> None:
+    from dataclasses import replace
+
+    from mjpbench.data.dataset import SceneDataset
+    from mjpbench.presets import TINY
+    from mjpbench.train.data_stream import TrainingStream
+
+    data = SceneDataset.synthetic(TINY, 0, "train", 2, cache_dir=tmp_path)
+    expected = [set(data[i].boxes.names) for i in range(2)]
+    cfg = replace(TINY.train, class_balanced=True)
+    first = TrainingStream(data, cfg, "det").class_sets
+    assert first == expected and TrainingStream(data, cfg, "det").class_sets is first

@@ -198,3 +198,13 @@ def test_bootstrap_files_store_the_fixed_replicates(tmp_path: Path) -> None:
     direct = paired_difference(evidence, detection_evidence(gt, worse), "mAP", replicates=30)
     stored = percentile_interval(a.metrics["mAP"] - b.metrics["mAP"], a.replicates["mAP"] - b.replicates["mAP"])
     assert stored == direct
+
+
+def test_one_matching_gives_both_the_metrics_and_the_evidence() -> None:
+    from mjpbench.metrics.detection.evidence import evaluate_with_evidence
+
+    gt, pred = _case(8)
+    result, evidence = evaluate_with_evidence(gt, pred)
+    alone = evaluate_detection(gt, pred)
+    assert result.label_aps == alone.label_aps and result.NDS == alone.NDS
+    assert evidence.metrics() == detection_evidence(gt, pred).metrics() == {"mAP": alone.mAP, "NDS": alone.NDS}

@@ -82,3 +82,18 @@ def test_corrupt_row_names_the_file(tmp_path):
     row_path(tmp_path, "a").write_text("{not json")
     with pytest.raises(InputError, match=r"a\.json: not a valid result row"):
         load_rows(tmp_path)
+
+
+def test_a_run_keeps_its_bootstrap_file_only_while_its_row_is_a_successful_evaluation(tmp_path):
+    from mjpbench.store import bootstrap_path, write_run
+
+    replicates = tmp_path / "work-bootstrap.npz"
+    replicates.write_bytes(b"replicates of run a")
+    write_run(tmp_path / "s", _row("a"), replicates)
+    assert bootstrap_path(tmp_path / "s", "a").read_bytes() == b"replicates of run a"
+    # the same run id failing on a rerun: its old replicates go, the failed row stays alone
+    write_run(tmp_path / "s", _row("a", status="failed", error="boom"), replicates)
+    assert not bootstrap_path(tmp_path / "s", "a").exists()
+    write_run(tmp_path / "s", _row("a"), replicates)
+    write_run(tmp_path / "s", _row("a"), tmp_path / "absent.npz")  # re-evaluated with < 2 scenes
+    assert not bootstrap_path(tmp_path / "s", "a").exists()

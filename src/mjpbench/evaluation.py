@@ -22,8 +22,7 @@ import torch
 from mjpbench.data.classes import ATTRIBUTES, DETECTION_CLASSES
 from mjpbench.data.sample import Sample
 from mjpbench.metrics.detection.boxes import NO_ATTRIBUTE, DetectionBoxes
-from mjpbench.metrics.detection.evaluate import evaluate_detection
-from mjpbench.metrics.detection.evidence import DetectionEvidence, detection_evidence
+from mjpbench.metrics.detection.evidence import DetectionEvidence, evaluate_with_evidence
 from mjpbench.metrics.segmentation import SegmentationEvidence, SegmentationMeter
 from mjpbench.model.batch import Batch, collate
 from mjpbench.model.heads.det_output import default_attribute
@@ -116,8 +115,8 @@ def evaluate_model(
     else:
         gt = DetectionBoxes.from_sample_boxes(samples)
         pred_boxes = DetectionBoxes.from_per_sample(tokens, det_columns, to_ego=[s.lidar_to_ego for s in samples])
-        metrics = evaluate_detection(gt, pred_boxes).to_dict()
-        evidence = detection_evidence(gt, pred_boxes)
+        result, evidence = evaluate_with_evidence(gt, pred_boxes)
+        metrics = result.to_dict()
     drop = {k: v / max(n, 1) for k, v in drops.items()}
     drop["object_voxels_kept"] = objects_kept / objects_total if objects_total else 1.0
     drop["object_tokens_kept"] = tokens_kept / tokens_total if tokens_total else 1.0

@@ -103,10 +103,14 @@ def load_bootstraps(store: Path, run_ids: Iterable[str] | None = None) -> dict[s
 
 
 def write_run(store: Path, row: dict[str, Any], bootstrap_file: Path | None = None) -> Path:
-    """Store a finished run: its bootstrap file first (copied atomically, when it has one), then
-    its row, which is what marks the run done."""
-    if bootstrap_file is not None and Path(bootstrap_file).is_file():
-        atomic_write_bytes(bootstrap_path(store, str(row["run_id"])), Path(bootstrap_file).read_bytes())
+    """Store a finished run: its bootstrap file first (copied atomically, when the run succeeded
+    and has one; otherwise an older one of the same run id is removed, so the store never pairs a
+    row with replicates it was not evaluated with), then its row, which marks the run done."""
+    target = bootstrap_path(store, str(row["run_id"]))
+    if row.get("status") == "ok" and bootstrap_file is not None and Path(bootstrap_file).is_file():
+        atomic_write_bytes(target, Path(bootstrap_file).read_bytes())
+    else:
+        target.unlink(missing_ok=True)
     return write_row(store, row)
 
 

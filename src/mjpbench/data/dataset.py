@@ -179,6 +179,7 @@ class SceneDataset(Dataset):
         self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self._db = db
         self._length = length
+        self._box_classes: list[set[str]] | None = None
 
     @classmethod
     def synthetic(
@@ -227,6 +228,13 @@ class SceneDataset(Dataset):
         if self.cache_dir is not None:
             _write_cached(path, sample)
         return sample
+
+    def box_classes(self) -> list[set[str]]:
+        """The box class names of every sample, read once per dataset (class-balanced sampling
+        asks for them at the start of every training stage)."""
+        if self._box_classes is None:
+            self._box_classes = [set(self[i].boxes.names) for i in range(self._length)]
+        return self._box_classes
 
     def describe(self) -> dict[str, Any]:
         """What this dataset is, for logs and result rows."""

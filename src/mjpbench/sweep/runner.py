@@ -147,7 +147,7 @@ def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callab
     pruned = get_method(key.method).build(ctx)
     report = evaluate_model(pruned.model, val_set, ratio=pruned.ratio, mode=pruned.mode,
                             selection=pruned.selection, device=device)
-    _save_evidence(ctx.run_dir, report.evidence)
+    _save_evidence(ctx.run_dir, bootstrap_file(work, key.run_id), report.evidence)
     measured = [val_set[i] for i in range(min(spec.measure.samples, len(val_set)))]
     m = measure_model(preset, key.task, pruned.ratio if pruned.mode != "off" else 0.0, views=key.views,
                       threshold=pruned.selection == "threshold", repeats=spec.measure.repeats,
@@ -212,14 +212,15 @@ def bootstrap_file(work: Path, run_id: str) -> Path:
     return work / "runs" / run_id / "bootstrap.npz"
 
 
-def _save_evidence(run_dir: Path, evidence: Any) -> None:
-    """The run's per-scene evidence, and its bootstrap replicates when it has two scenes or more."""
+def _save_evidence(run_dir: Path, bootstrap: Path, evidence: Any) -> None:
+    """The run's per-scene evidence, and its bootstrap replicates (`bootstrap`) when it has two
+    scenes or more."""
     from mjpbench.metrics.evidence import bootstrap_of, save_bootstrap, save_evidence
 
     save_evidence(run_dir / "evidence.npz", evidence)
-    (run_dir / "bootstrap.npz").unlink(missing_ok=True)
+    bootstrap.unlink(missing_ok=True)
     if len(evidence.scenes) >= 2:
-        save_bootstrap(run_dir / "bootstrap.npz", bootstrap_of(evidence))
+        save_bootstrap(bootstrap, bootstrap_of(evidence))
 
 
 def _metric_columns(metrics: dict[str, Any]) -> dict[str, Any]:

@@ -18,9 +18,9 @@ class TrainingStream:
     def __init__(self, data: Sequence[Sample], cfg: TrainConfig, task: str) -> None:
         self.data = data
         self.augment = GlobalAugment() if cfg.augment else None
-        # CBGS balances detection classes; the class sets are read once (cheap next to a stage).
-        self.class_sets = ([set(data[i].boxes.names) for i in range(len(data))]
-                           if cfg.class_balanced and task == "det" else None)
+        # CBGS balances detection classes; a SceneDataset reads its class sets once for every
+        # stage and finetuning that shares it.
+        self.class_sets = _class_sets(data) if cfg.class_balanced and task == "det" else None
 
     def epoch(self, rng: np.random.Generator) -> list[int]:
         """The next epoch's sample indices, shuffled."""
@@ -40,3 +40,10 @@ class TrainingStream:
             sample = self.data[indices[k]]
             out.append(sample if transforms is None else transform_sample(sample, transforms[k]))
         return out
+
+
+def _class_sets(data: Sequence[Sample]) -> list[set[str]]:
+    box_classes = getattr(data, "box_classes", None)
+    if callable(box_classes):
+        return box_classes()
+    return [set(data[i].boxes.names) for i in range(len(data))]

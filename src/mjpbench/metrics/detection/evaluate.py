@@ -197,6 +197,12 @@ def evaluate_detection(
         >>> result.mAP, result.NDS, result.per_class["car"]["AP"]
     """
     pred, matches = match_classes(gt, pred, config)
+    return summarize(gt, pred, matches, config)
+
+
+def summarize(gt: DetectionBoxes, pred: DetectionBoxes, matches: dict[str, ClassMatches],
+              config: DetectionConfig = DETECTION_CVPR_2019) -> DetectionResult:
+    """The metrics of matches `match_classes` made (`pred` as it returned it, aligned on `gt`)."""
     label_aps: dict[str, dict[float, float]] = {}
     label_tp_errors: dict[str, dict[str, float]] = {}
     metric_data: dict[tuple[str, float], DetectionMetricData] = {}

@@ -16,10 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mjpbench.metrics.detection.algo import ERROR_KEYS, calc_ap, curves, tp_errors
+from mjpbench.metrics.detection.algo import ERROR_KEYS, ClassMatches, calc_ap, curves, tp_errors
 from mjpbench.metrics.detection.boxes import DetectionBoxes
 from mjpbench.metrics.detection.config import DETECTION_CVPR_2019, DetectionConfig
-from mjpbench.metrics.detection.evaluate import DetectionResult, class_tp_errors, match_classes
+from mjpbench.metrics.detection.evaluate import DetectionResult, class_tp_errors, match_classes, summarize
 
 
 @dataclass(frozen=True)
@@ -91,6 +91,19 @@ def detection_evidence(gt: DetectionBoxes, pred: DetectionBoxes,
     """The per-scene evidence of `pred` against `gt` (the same filtering and matching as
     `evaluate_detection`)."""
     pred, matches = match_classes(gt, pred, config)
+    return evidence_of_matches(gt, pred, matches, config)
+
+
+def evaluate_with_evidence(gt: DetectionBoxes, pred: DetectionBoxes,
+                           config: DetectionConfig = DETECTION_CVPR_2019) -> tuple[DetectionResult, DetectionEvidence]:
+    """`evaluate_detection` and `detection_evidence` from one matching (the costly part)."""
+    pred, matches = match_classes(gt, pred, config)
+    return summarize(gt, pred, matches, config), evidence_of_matches(gt, pred, matches, config)
+
+
+def evidence_of_matches(gt: DetectionBoxes, pred: DetectionBoxes, matches: dict[str, ClassMatches],
+                        config: DetectionConfig = DETECTION_CVPR_2019) -> DetectionEvidence:
+    """The evidence of matches `match_classes` made (`pred` as it returned it, aligned on `gt`)."""
     th_tp = config.dist_ths.index(config.dist_th_tp)
     classes = {}
     for name, m in matches.items():
@@ -103,4 +116,3 @@ def detection_evidence(gt: DetectionBoxes, pred: DetectionBoxes,
         classes[name] = ClassEvidence(pred.sample[m.pred_rows].astype(np.int64), pred.score[m.pred_rows].copy(),
                                       is_tp, errors, gt.sample[m.gt_rows].astype(np.int64))
     return DetectionEvidence(tuple(gt.sample_tokens), classes, config)
-
