@@ -40,16 +40,13 @@ class Stat:
         """The same statistic in other units (e.g. fraction → percent)."""
         if self.mean is None:
             return self
-        spread = self.spread
-        if spread is not None:
-            half = None if spread.half is None else spread.half * factor
-            spread = Spread(spread.low * factor, spread.high * factor, half, spread.basis)
+        spread = None if self.spread is None else self.spread.scaled(factor)
         return Stat(self.mean * factor, None if self.std is None else self.std * factor, self.n, spread)
 
     @property
     def significant(self) -> bool:
         """Whether the interval excludes 0 (for differences)."""
-        return self.spread is not None and (self.spread.low > 0 or self.spread.high < 0)
+        return self.spread is not None and self.spread.excludes_zero
 
 
 MISSING = Stat(None, None, 0)
@@ -62,7 +59,7 @@ def stat(values: Iterable[object]) -> Stat:
     >>> stat([1.0, 3.0]).std, stat([1.0, 3.0]).spread.half   # t(0.975, 1) * sqrt(2) / sqrt(2)
     (1.4142135623730951, 12.706204736174698)
     """
-    numbers = [float(v) for v in values if _is_number(v)]
+    numbers = [float(v) for v in values if is_number(v)]
     if not numbers:
         return MISSING
     n = len(numbers)
@@ -80,7 +77,8 @@ def delta_stat(delta: Delta | None) -> Stat:
     return Stat(delta.estimate, None, delta.pairs, delta.spread)
 
 
-def _is_number(value: object) -> bool:
+def is_number(value: object) -> bool:
+    """Whether `value` converts to a finite float (None, NaN and bools do not count)."""
     if value is None or isinstance(value, bool):
         return False
     try:
@@ -149,7 +147,7 @@ def subset(frame: pd.DataFrame, **equal: object) -> pd.DataFrame:
         values = column(frame, name)
         if name == "ratio":
             target = ratio_key(want)
-            mask = [m and _is_number(v) and ratio_key(v) == target for m, v in zip(mask, values)]
+            mask = [m and is_number(v) and ratio_key(v) == target for m, v in zip(mask, values)]
         else:
             mask = [m and v == want for m, v in zip(mask, values)]
     return frame[mask].reset_index(drop=True)
@@ -166,11 +164,11 @@ def primary_views(frame: pd.DataFrame) -> int | None:
 
 def int_values(frame: pd.DataFrame, name: str) -> list[int]:
     """The distinct integer values of a column (views, seed), sorted; missing values skipped."""
-    return sorted({int(v) for v in column(frame, name) if _is_number(v)})  # type: ignore[call-overload]
+    return sorted({int(v) for v in column(frame, name) if is_number(v)})  # type: ignore[call-overload]
 
 
 def sorted_ratios(frame: pd.DataFrame) -> list[float]:
-    return sorted({ratio_key(v) for v in column(frame, "ratio") if _is_number(v)})
+    return sorted({ratio_key(v) for v in column(frame, "ratio") if is_number(v)})
 
 
 def base_config(config_hash: str | None) -> str | None:

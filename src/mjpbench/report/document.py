@@ -74,7 +74,7 @@ def build_report(sel: Selection, with_paper: bool = False) -> Report:
             elif len(parts) == 1:
                 tables.append(result)
             else:
-                tables.append(replace(result, key=f"{result.key}-{_slug(label)}", title=f"{result.title} [{label}]"))
+                tables.append(replace(result, key=f"{result.key}-{variant_slug(label)}", title=f"{result.title} [{label}]"))
     return Report(sel.preset, tuple(tables), tuple(omitted), failed_table(sel), len(sel.ok), len(sel.failed),
                   with_paper, paper.RATIO_STATEMENTS if with_paper else ())
 
@@ -99,7 +99,7 @@ def variants(sel: Selection) -> list[tuple[str, Selection]]:
     return out
 
 
-def _slug(label: str) -> str:
+def variant_slug(label: str) -> str:
     """A label as a file-name / LaTeX-label fragment."""
     return "".join(c if c.isalnum() else "-" for c in label).strip("-")
 

@@ -36,6 +36,16 @@ class Spread:
     half: float | None
     basis: str  # "t" (over seeds), "bootstrap" (over seeds), "scenes" (paired scene bootstrap)
 
+    @property
+    def excludes_zero(self) -> bool:
+        """For a difference: whether it is significant at this level."""
+        return self.low > 0 or self.high < 0
+
+    def scaled(self, factor: float) -> Spread:
+        """The same interval in other units (e.g. fraction -> percent)."""
+        return Spread(self.low * factor, self.high * factor, None if self.half is None else self.half * factor,
+                      self.basis)
+
 
 def seed_interval(values: Sequence[float]) -> Spread | None:
     """The 95 % interval of the mean of `values` (one per seed); None for fewer than two."""
@@ -62,12 +72,10 @@ class Delta:
 
     @property
     def significant(self) -> bool:
-        return self.spread.low > 0 or self.spread.high < 0
+        return self.spread.excludes_zero
 
     def scaled(self, factor: float) -> Delta:
-        s = self.spread
-        half = None if s.half is None else s.half * factor
-        return Delta(self.estimate * factor, Spread(s.low * factor, s.high * factor, half, s.basis), self.pairs)
+        return Delta(self.estimate * factor, self.spread.scaled(factor), self.pairs)
 
 
 def paired_seed_delta(method: dict[int, float], control: dict[int, float]) -> Delta | None:

@@ -13,7 +13,7 @@ import pandas as pd
 
 from mjpbench.metrics.evidence import Bootstrap
 
-from mjpbench.report.document import Report, _slug, build_report, select, variants
+from mjpbench.report.document import Report, build_report, select, variant_slug, variants
 from mjpbench.report.figures import FIGURES, png_bytes
 from mjpbench.report.latex import render_latex, render_main
 from mjpbench.report.markdown import render_markdown
@@ -61,7 +61,7 @@ def report_outputs(
             for name, make in FIGURES.items():
                 fig = make(part)
                 if len(parts) > 1:  # one figure per variant, never averaged together
-                    name = name.replace(".png", f"-{_slug(label)}.png")
+                    name = name.replace(".png", f"-{variant_slug(label)}.png")
                     fig = fig if not isinstance(fig, str) else f"[{label}] {fig}"
                 if isinstance(fig, str):
                     notes.append(fig)

@@ -29,6 +29,7 @@ from mjpbench.report.aggregate import (
     Stat,
     column,
     int_values,
+    is_number,
     mixed_configs,
     primary_views,
     sorted_ratios,
@@ -342,11 +343,7 @@ def _delta(sel: Selection, runs: pd.DataFrame, control: pd.DataFrame, name: str)
 def _budgets(frame: pd.DataFrame) -> set[tuple[int, int]]:
     """The distinct (total, backbone) training iterations of the rows that record them."""
     pairs = zip(column(frame, "budget.total_iters"), column(frame, "budget.backbone_iters"))
-    return {(int(t), int(b)) for t, b in pairs if _is_count(t) and _is_count(b)}
-
-
-def _is_count(value: object) -> bool:
-    return stat([value]).mean is not None
+    return {(int(t), int(b)) for t, b in pairs if is_number(t) and is_number(b)}
 
 
 def _iters_text(frame: pd.DataFrame) -> str:
