@@ -95,6 +95,15 @@ def test_train_command_writes_run_json(tmp_path):
     assert json.loads((tmp_path / "run" / "run.json").read_text())["stages_run"] == [1, 2]
 
 
+def test_train_curve_points_sets_the_stage_1_evaluations(tmp_path):
+    args = ["train", "--preset", "tiny", "--task", "det", "--ratio", "0", "--iters", "4,1,1,1", "--curve-points", "2",
+            "--out", str(tmp_path / "run"), "--anchors", str(tmp_path / "anchors"), "--cache", str(tmp_path / "cache"),
+            "--stop-after", "1", "--json"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert [point["step"] for point in json.loads(result.stdout)["learning_curve"]] == [2, 4]
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
@@ -103,6 +112,7 @@ def test_train_command_writes_run_json(tmp_path):
         (["--views", "7"], "views"),
         (["--preset", "huge"], "unknown preset 'huge'"),
         (["--iters", "1,2"], "--iters: expected four positive integers"),
+        (["--curve-points", "0"], "--curve-points: must be at least 1"),
     ],
 )
 def test_train_bad_input_exits_2(tmp_path, extra, message):

@@ -81,6 +81,8 @@ def train(
     val_data: Path = typer.Option(None, "--val-data", help="Dataroot to validate on (default: --data)."),
     iters: str = typer.Option(None, "--iters", help="Override the preset's iterations per stage: a,b,c,d."),
     stop_after: int = typer.Option(4, "--stop-after", help="Stop after this stage (1 = the shared anchor only)."),
+    curve_points: int = typer.Option(4, "--curve-points",
+                                     help="Evaluations along stage 1 (its learning curve), evenly spaced."),
     json_out: bool = typer.Option(False, "--json", help="Print the result as one JSON object."),
 ) -> None:
     """Train MJP in the paper's four stages, resuming from the last finished stage."""
@@ -99,6 +101,8 @@ def train(
         chosen = replace(chosen, train=replace(chosen.train, stage_iters=stage_iters))
     if not 1 <= stop_after <= 4:
         raise InputError(f"--stop-after: must be 1..4, got {stop_after}")
+    if curve_points < 1:
+        raise InputError(f"--curve-points: must be at least 1, got {curve_points}")
     variant = mjp_variant(method)
     spec = TrainSpec(preset=chosen, task=task, ratio=ratio, views=views, seed=seed, selection=selection,
                      soft_scores=soft_scores if soft_scores != "raw" else variant.soft_scores, design=variant.design)
@@ -120,7 +124,7 @@ def train(
 
     with reporter:
         result = train_mjp(spec, out, anchors, train_set, val_set, on_event=reporter.stage_event, dist=dist,
-                           device=device, stop_after=stop_after)
+                           device=device, stop_after=stop_after, curve_points=curve_points)
         reporter.log(f"train finished in {hms(result.seconds)}: stages run {result.stages_run}, "
                      f"skipped {result.stages_skipped}")
 
