@@ -271,3 +271,34 @@ def test_the_design_sweep_spec_loads():
     runs = spec.runs()
     assert {k.method for k in runs} >= {"mjp", "anchor_ft", "random_cells", *VARIANT_NAMES}
     assert {k.seed for k in runs} == {0, 1, 2} and {k.ratio for k in runs} == {0.5} and {k.task for k in runs} == {"det"}
+
+
+@pytest.mark.parametrize("name", ["mjp_camheat", "mjp_heatmap"])
+def test_heatmap_stage_2_skips_the_backbones_with_the_full_forwards_loss_and_gradients(data, anchors, name):
+    from mjpbench.train.losses import sparsity_loss
+    from mjpbench.train.trainer import _heatmap_term, _set_trainable, _stage_losses, load_anchor
+
+    spec = TrainSpec(PRESET, "det", 0.5, design=mjp_variant(name).design)
+    model = build_model(spec)
+    load_anchor(model, anchors[1])
+    _set_trainable(model, 2)
+    batch = collate([data[0][0], data[0][1]], PRESET)
+
+    def predictor_grads():
+        grads = [p.grad.clone() for p in model.predictor.parameters()]
+        model.zero_grad(set_to_none=True)
+        return grads
+
+    torch.manual_seed(3)
+    fast = _stage_losses(model, model, 2, batch, spec)
+    fast["total"].backward()
+    fast_grads = predictor_grads()
+    torch.manual_seed(3)  # the same Gumbel noise on the cell logits
+    full = model(batch, ratio=0.5, mode="soft")
+    reference = _heatmap_term(model, spec, full.cell_scores, batch) + spec.weights.beta * sparsity_loss(full.keep, 0.5)
+    reference.backward()
+    assert set(fast) == {"total", "heat", "sparse"}
+    assert torch.allclose(fast["total"], reference, rtol=1e-6, atol=0)
+    assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-8) for a, b in zip(fast_grads, predictor_grads()))
+    # Only the predictor ran: the backbones saw no gradient and no forward was needed.
+    assert all(p.grad is None for n, p in model.named_parameters() if not n.startswith("predictor."))

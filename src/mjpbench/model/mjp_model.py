@@ -33,7 +33,7 @@ outside the nine modules; measurements report them as "other".
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Literal, Protocol, overload
 
 import torch
 from torch import Tensor, nn
@@ -42,7 +42,7 @@ from mjpbench.errors import InputError
 from mjpbench.model.batch import Batch
 from mjpbench.model.bev import BEVEncoder, ConvFuser
 from mjpbench.model.camera.deit import DeiT
-from mjpbench.model.camera.lss import LSSTransform
+from mjpbench.model.camera.lss import LiftGeometry, LSSTransform
 from mjpbench.model.design import MJPDesign
 from mjpbench.model.heads.centerpoint import CenterPointHead, GridSpec
 from mjpbench.model.heads.segmentation import SegmentationHead
@@ -117,6 +117,18 @@ class MJPOutput:
         preds = (self.preds,) if isinstance(self.preds, Tensor) else tuple(t for g in self.preds for t in g.values())
         scores = () if self.cell_scores is None else (self.cell_scores,)
         return preds + (self.bev,) + scores
+
+
+@dataclass
+class InputSelection:
+    """What the model keeps of a batch (`MJPModel.select_inputs`): every non-empty voxel, the
+    frustum geometry, the predictor's cell logits (None when it did not run) and the keep masks
+    (None in mode "off")."""
+
+    voxels: Voxels
+    geometry: LiftGeometry
+    cell_scores: Tensor | None
+    keep: KeepMasks | None
 
 
 def check_task(task: object) -> str:
@@ -228,29 +240,25 @@ class MJPModel(nn.Module):
         return self.predictor(batch.images, batch.intrinsics, batch.img_aug, batch.camera_to_lidar, batch.points)
 
     # ------------------------------------------------------------------------------ forward
-    def forward(
+    def select_inputs(
         self,
         batch: Batch,
         ratio: float = 0.0,
         keep: KeepMasks | None = None,
         mode: Mode = "hard",
         selection: Selection = "topk",
-    ) -> MJPOutput:
-        """Run the model; see the module docstring for the modes.
-
-        `keep` given: those masks are used as they are (no predictor). Otherwise, in modes "hard"
-        and "soft", `self.keep_policy` chooses them when set, else the predictor's scores at drop
-        `ratio` by `selection`.
-        """
+    ) -> InputSelection:
+        """What `forward` keeps, without running the backbones: the voxelization, the frustum
+        geometry, the predictor's cell logits and the keep masks (see `forward` for the arguments).
+        Training a predictor on a target of its own (`MJPDesign.supervision` "heatmap") needs
+        nothing more, so its stage 2 skips both full forwards."""
         ratio = check_ratio(ratio)
         mode = check_mode(mode)  # type: ignore[assignment]
         if selection not in ("topk", "threshold"):
             raise InputError(f"selection: must be 'topk' or 'threshold', got {selection!r}")
-        images = batch.images
-        bsz, n_cam = images.shape[:2]
-        voxels = all_voxels = self.voxelize(batch)
+        bsz = batch.images.shape[0]
+        voxels = self.voxelize(batch)
         geometry = self.view_transform.geometry(batch.intrinsics, batch.img_aug, batch.camera_to_lidar)
-
         cell_scores: Tensor | None = None
         used: KeepMasks | None = None
         if mode != "off":
@@ -275,6 +283,40 @@ class MJPModel(nn.Module):
                 )
             else:
                 used = keep
+        return InputSelection(voxels=voxels, geometry=geometry, cell_scores=cell_scores, keep=used)
+
+    @overload
+    def forward(self, batch: Batch, ratio: float = ..., keep: KeepMasks | None = ..., mode: Mode = ...,
+                selection: Selection = ..., selection_only: Literal[False] = ...) -> MJPOutput: ...
+
+    @overload
+    def forward(self, batch: Batch, ratio: float = ..., keep: KeepMasks | None = ..., mode: Mode = ...,
+                selection: Selection = ..., *, selection_only: Literal[True]) -> InputSelection: ...
+
+    def forward(
+        self,
+        batch: Batch,
+        ratio: float = 0.0,
+        keep: KeepMasks | None = None,
+        mode: Mode = "hard",
+        selection: Selection = "topk",
+        selection_only: bool = False,
+    ) -> MJPOutput | InputSelection:
+        """Run the model; see the module docstring for the modes.
+
+        `keep` given: those masks are used as they are (no predictor). Otherwise, in modes "hard"
+        and "soft", `self.keep_policy` chooses them when set, else the predictor's scores at drop
+        `ratio` by `selection`. `selection_only` stops after the keep masks and returns
+        `select_inputs`'s result (through `forward`, so a DistributedDataParallel wrapper still
+        averages the predictor's gradients).
+        """
+        chosen = self.select_inputs(batch, ratio, keep, mode, selection)
+        if selection_only:
+            return chosen
+        images = batch.images
+        bsz, n_cam = images.shape[:2]
+        voxels = all_voxels = chosen.voxels
+        geometry, cell_scores, used = chosen.geometry, chosen.cell_scores, chosen.keep
         voxel_keep = None if used is None else used.voxels
         token_keep = None if used is None else used.tokens
         if voxel_keep is not None and voxel_keep.shape != (len(voxels),):
@@ -282,7 +324,7 @@ class MJPModel(nn.Module):
         n_tokens = self.camera_backbone.num_tokens
         if token_keep is not None and token_keep.shape != (bsz, n_cam, n_tokens):
             raise InputError(f"keep.tokens: expected shape ({bsz}, {n_cam}, {n_tokens}), got {tuple(token_keep.shape)}")
-        hard = mode != "soft"
+        hard = check_mode(mode) != "soft"
         # Nothing dropped: run unmasked so the result is bit-identical to the anchor.
         if voxel_keep is not None and hard and bool((voxel_keep > 0.5).all()):
             voxel_keep = None

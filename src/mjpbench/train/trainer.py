@@ -190,6 +190,13 @@ def _stage_losses(
         out = model(batch, mode="off")
         terms = core.loss(out, batch)
         return {"total": terms["loss"], "task": terms["loss"]}
+    if stage == 2 and spec.design.supervision == "heatmap":
+        # The heatmap target needs only the predictor and the keep masks: neither full forward
+        # (the backbones are frozen and nothing of theirs enters the loss).
+        chosen = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection, selection_only=True)
+        heat = _heatmap_term(core, spec, chosen.cell_scores, batch)
+        sparse = sparsity_loss(chosen.keep, spec.ratio)
+        return {"total": heat + w.beta * sparse, "heat": heat, "sparse": sparse}
     with torch.no_grad():
         original = model(batch, mode="off")
         task_original = core.loss(original, batch)["loss"] if stage in (3, 4) else None
@@ -228,9 +235,14 @@ def _predictor_terms(core: MJPModel, spec: TrainSpec, pruned, original, batch) -
         height, width = pruned.bev.shape[-2:]
         fg = foreground_map(batch, spec.task, core.cfg, (width, height), design.radius_scale)
         return {"cons": weighted_consistency_loss(pruned.bev, original.bev, 1.0 + design.fg_weight * fg)}
-    height, width = pruned.cell_scores.shape[-2:]
-    target = foreground_map(batch, spec.task, core.cfg, (width, height), design.radius_scale)
-    return {"cons": consistency_loss(pruned.bev, original.bev), "heat": heatmap_loss(pruned.cell_scores, target)}
+    return {"cons": consistency_loss(pruned.bev, original.bev), "heat": _heatmap_term(core, spec, pruned.cell_scores, batch)}
+
+
+def _heatmap_term(core: MJPModel, spec: TrainSpec, cell_scores, batch) -> torch.Tensor:
+    """The predictor's heatmap MSE against the batch's ground-truth foreground (supervision only)."""
+    height, width = cell_scores.shape[-2:]
+    target = foreground_map(batch, spec.task, core.cfg, (width, height), spec.design.radius_scale)
+    return heatmap_loss(cell_scores, target)
 
 
 def _run_stage(
