@@ -6,7 +6,13 @@ its `apply_knob` (exactly what the rule's run starts finetuning from), and evalu
 held-out scenes: the task metric without finetuning, and the share of object voxels and object
 tokens kept. Content-blind pruning keeps 1 - r of them; the oracle keeps all object voxels.
 
+`--runs DIR ...` adds learned predictors: each MJP run folder's last stage checkpoint (for example
+`mjpbench train --method mjp_heatmap --stop-after 2`, the predictor trained on the frozen anchor)
+evaluated the same way at the run's own ratio, so a design's content-awareness is seen before
+its costly stages 3-4. `--rules` picks the rules (`none` for runs only).
+
     .venv/bin/python benchmarks/keep_rules_zero_shot.py [--preset small --task det --seed 0 --ratio 0.5]
+    .venv/bin/python benchmarks/keep_rules_zero_shot.py --rules none --runs runs/probe/*
 """
 
 from __future__ import annotations
@@ -26,6 +32,8 @@ def main() -> None:
     from mjpbench.methods.registry import RunContext
     from mjpbench.presets import get_preset
     from mjpbench.evaluation import evaluate_model
+    from mjpbench.errors import InputError
+    from mjpbench.pruning_view import load_checkpoint_model
     from mjpbench.sweep.runner import datasets
     from mjpbench.sweep.spec import SweepSpec
     from mjpbench.train import checkpoints
@@ -37,7 +45,13 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--ratio", type=float, default=0.5)
     parser.add_argument("--work", type=Path, default=Path("runs"))
+    parser.add_argument("--rules", default=",".join(RULES), help=f"comma-separated, from {', '.join(RULES)}; or none")
+    parser.add_argument("--runs", type=Path, nargs="*", default=[], help="MJP run folders (stage 2-4 checkpoints)")
     args = parser.parse_args()
+    rules = () if args.rules == "none" else tuple(args.rules.split(","))
+    unknown = sorted(set(rules) - set(RULES))
+    if unknown:
+        raise SystemExit(f"error: --rules: unknown {', '.join(unknown)} (choose from {', '.join(RULES)}, or none)")
     torch.set_num_threads(1)
     preset = get_preset(args.preset)
     spec = SweepSpec(name="zero-shot", preset=args.preset, tasks=(args.task,), seeds=(args.seed,))
@@ -50,12 +64,21 @@ def main() -> None:
     metric = "mAP" if args.task == "det" else "mIoU"
     print(f"anchor {path}; {len(val_set)} held-out scenes; r = {args.ratio}; no finetuning")
     print(f"{'rule':>18} {metric:>6} {'obj. voxels kept':>17} {'obj. tokens kept':>17} {'seconds':>8}")
-    for name in ("anchor", *RULES):
+    for name in ("anchor", *rules, *map(str, args.runs)):
         t0 = time.perf_counter()
-        model = copy.deepcopy(anchor)
-        if name == "anchor":
+        if name in map(str, args.runs):
+            try:
+                model = load_checkpoint_model(Path(name))
+            except InputError as err:
+                raise SystemExit(f"error: {err}") from None
+            ratio = float(torch.load(_last_stage(Path(name)), map_location="cpu", weights_only=False)["spec"]["ratio"])
+            report = evaluate_model(model, val_set, ratio=ratio, mode="hard")
+            name = Path(name).name
+        elif name == "anchor":
+            model = copy.deepcopy(anchor)
             report = evaluate_model(model, val_set, mode="off")
         else:
+            model = copy.deepcopy(anchor)
             ctx = RunContext(preset=preset, task=args.task, ratio=args.ratio, views=1, seed=args.seed, selection="topk",
                              run_dir=args.work / "zero-shot", anchors=args.work / "anchors", train_data=train_set,
                              val_data=val_set)
@@ -63,6 +86,10 @@ def main() -> None:
             report = evaluate_model(pruned.model, val_set, ratio=pruned.ratio, mode=pruned.mode, selection=pruned.selection)
         print(f"{name:>18} {100 * report.headline:>6.1f} {100 * report.drop['object_voxels_kept']:>16.1f}% "
               f"{100 * report.drop['object_tokens_kept']:>16.1f}% {time.perf_counter() - t0:>8.0f}", flush=True)
+
+
+def _last_stage(run: Path) -> Path:
+    return next(run / f"stage{k}.pt" for k in (4, 3, 2) if (run / f"stage{k}.pt").exists())
 
 
 if __name__ == "__main__":
