@@ -34,7 +34,7 @@ from mjpbench.report import (
 )
 from mjpbench.report import paper_reference as paper
 from mjpbench.report.figures import pareto_figure
-from mjpbench.report.paper_tables import BuildOptions, _pick_ratio
+from mjpbench.report.paper_tables import METHOD_LABELS, BuildOptions, _pick_ratio
 from mjpbench.report.table import Table
 from mjpbench.store import rows_frame, write_row, load_rows
 
@@ -243,6 +243,22 @@ def test_methods_table_places_the_content_rules_and_shows_object_tokens_kept():
     assert keys.index("object_tokens_kept") == keys.index("object_kept") + 1
     assert [table.text(i, "object_tokens_kept") for i in range(4)] == ["35.0", "75.0", "60.0", "–"]
     assert table.text(2, "object_kept") == "30.0" and table.text(1, "object_kept") == "–"
+
+
+def test_methods_table_shows_the_predictors_share_of_macs_and_latency():
+    rows = [make_row("det", "mjp", 0.5, sweep="methods", gflops=8.0, gflops__predictor=0.4,
+                     latency_ms_median=80.0, latency_ms__predictor=12.0),
+            make_row("det", "mjp_heatmap", 0.5, sweep="methods", gflops=8.0, gflops__predictor=0.04,
+                     latency_ms_median=50.0, latency_ms__predictor=1.0),
+            make_row("det", "random", 0.5, sweep="methods")]
+    table = methods_table(select(frame_of(*rows), "store"))
+    assert isinstance(table, Table)
+    names = [table.text(i, "method") for i in range(3)]
+    mjp, heat, rand = names.index("MJP"), names.index(METHOD_LABELS["mjp_heatmap"]), names.index("Random drop")
+    assert (table.text(mjp, "predictor_macs"), table.text(mjp, "predictor_latency")) == ("5.0", "15.0")
+    assert (table.text(heat, "predictor_macs"), table.text(heat, "predictor_latency")) == ("0.5", "2.0")
+    assert table.text(rand, "predictor_macs") == "–" and table.text(rand, "predictor_latency") == "–"
+    assert "Pred.: the pruning predictor's share" in table.caption
 
 
 def test_methods_table_without_methods_sweep_uses_ratio_with_most_methods():

@@ -89,6 +89,12 @@ DROP_COLUMNS_OUT: tuple[Column, ...] = (
     Column("object_kept", "Obj. vox. kept (%)", r"Obj.\ vox.\ kept (\%)", "pct"),
     Column("object_tokens_kept", "Obj. tok. kept (%)", r"Obj.\ tok.\ kept (\%)", "pct"),
 )
+PREDICTOR_COLUMNS: tuple[Column, ...] = (
+    Column("predictor_macs", "Pred. MACs (%)", r"Pred.\ MACs (\%)", "pct"),
+    Column("predictor_latency", "Pred. lat. (%)", r"Pred.\ lat.\ (\%)", "pct"),
+)
+PREDICTOR_NOTE = ("Pred.: the pruning predictor's share of the pruned model's MACs and of its batch-1 latency "
+                  "(both from the run's own measurement, module by module); 0 where no predictor runs.")
 STATS_NOTE = ("Cells: mean over runs (seeds); with 2-9 seeds ± the half-width of the mean's 95 % t-interval "
               "(t(0.975, n - 1) · s / √n), from 10 seeds [low, high] a 95 % percentile bootstrap over seeds.")
 CONTROL_METHOD = "anchor_ft"
@@ -136,6 +142,15 @@ def _latency_cells(lat: LatencySource, group: pd.DataFrame, average: Callable[[p
     if lat.ratio_field is not None:
         cells.append(average(group, lat.ratio_field))
     return cells
+
+
+def _with_predictor_shares(frame: pd.DataFrame) -> pd.DataFrame:
+    """The predictor's share of each row's MACs and latency, as fractions (NaN where none ran)."""
+    def share(part: str, whole: str) -> list[float]:
+        return [float(p) / float(w) if is_number(p) and is_number(w) and float(w) > 0 else float("nan")
+                for p, w in zip(column(frame, part), column(frame, whole))]
+    return frame.assign(predictor_macs=share("gflops.predictor", "gflops"),
+                        predictor_latency=share("latency_ms.predictor", "latency_ms_median"))
 
 
 def _drops(frame: pd.DataFrame) -> list[Stat]:
@@ -388,7 +403,7 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
     if not counts and not options.with_paper:
         return "Table III (methods) omitted: no 'methods' sweep rows and no ratio with two or more methods."
     ratio = _pick_ratio(counts) if counts else None
-    rows = subset(pool, ratio=ratio) if ratio is not None else pool.iloc[0:0]
+    rows = _with_predictor_shares(subset(pool, ratio=ratio) if ratio is not None else pool.iloc[0:0])
     lat = latency_source(rows)
     control = subset(rows, method=CONTROL_METHOD)
     with_delta = not control.empty
@@ -401,7 +416,8 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
     columns.append(Column("mIoU", "mIoU", "mIoU", "pct"))
     if with_delta:
         columns.append(Column("d_mIoU", "Δ mIoU", r"$\Delta$ mIoU", "delta"))
-    columns += [GFLOPS_COLUMN, *lat.columns, *DROP_COLUMNS_OUT, ITERS_COLUMN, Column("runs", "Runs (det/seg)", "Runs (det/seg)")]
+    columns += [GFLOPS_COLUMN, *lat.columns, *DROP_COLUMNS_OUT, *PREDICTOR_COLUMNS, ITERS_COLUMN,
+                Column("runs", "Runs (det/seg)", "Runs (det/seg)")]
     body: list[tuple[Cell, ...]] = []
     notes: list[str] = []
     budget_notes: list[str] = []
@@ -420,7 +436,8 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
         if with_delta:
             cells.append("(control)" if is_control else _delta(sel, seg, subset(control, task="seg"), "metric.mIoU"))
         cells += [_task_mean(group, "gflops"), *_latency_cells(lat, group, _task_mean),
-                  *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS), _iters_text(group), f"{len(det)}/{len(seg)}"]
+                  *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS),
+                  *(_task_mean(group, c.key, 100.0) for c in PREDICTOR_COLUMNS), _iters_text(group), f"{len(det)}/{len(seg)}"]
         body.append(tuple(cells))
         if det.empty or seg.empty:
             single_task.append((METHOD_LABELS.get(method, method), "det" if seg.empty else "seg"))
@@ -434,7 +451,7 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
                "mAP (%) from det rows, mIoU (%) from seg rows. GFLOPs, latency and drops average the two tasks "
                "as the paper reports the average performance across them: for each seed the mean of its det and "
                "seg runs, then the mean over seeds. "
-               f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}"
+               f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {PREDICTOR_NOTE} {STATS_NOTE}"
                + f" {ITERS_NOTE}" + (f" {DELTA_NOTE}" if with_delta else ""))
     if not counts:
         caption = ("No 'methods' sweep rows and no ratio with two or more methods here; "
