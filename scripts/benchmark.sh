@@ -11,6 +11,8 @@
 #   scripts/benchmark.sh views     # views 1, 2, 4, 6 at r = 0.5, seed 0
 #   scripts/benchmark.sh methods   # Table III at matched GFLOPs, det, seeds 0-2
 #   scripts/benchmark.sh design    # the MJP design ablation (sweeps/mjp_design.toml), seeds 0-2
+#   scripts/benchmark.sh probe     # each MJP design's predictor after stage 2 only (on the det seed-0
+#                                  # anchor, r = 0.5): object voxels / tokens kept before stages 3-4
 #   scripts/benchmark.sh finish    # one interleaved latency pass, then the report
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -29,12 +31,20 @@ case "${1:-}" in
   views)   $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --store "$store" ;;
   methods) $mjp compare-methods --task det --seeds 0,1,2 --store "$store" ;;
   design)  $mjp run sweeps/mjp_design.toml --store "$store" ;;
+  probe)
+    designs=(mjp_heatmap mjp_camheat mjp mjp_lidar mjp_occupied mjp_consfg mjp_fusedin mjp_std)
+    for m in "${designs[@]}"; do
+      $mjp train --preset small --task det --ratio 0.5 --seed 0 --method "$m" --stop-after 2 --out "runs/probe/$m"
+    done
+    .venv/bin/python benchmarks/keep_rules_zero_shot.py --rules none --runs "${designs[@]/#/runs/probe/}" \
+      > results/lanes/predictor-probe-det-small-s0-r0.5.txt
+    ;;
   finish)
     $mjp latency --store "$store" --work runs
     $mjp report --store "$store" --out results/report-small
     ;;
   *)
-    echo "usage: $0 anchors|ratio|seg|views|methods|design|finish" >&2
+    echo "usage: $0 anchors|ratio|seg|views|methods|design|probe|finish" >&2
     exit 2
     ;;
 esac
