@@ -32,7 +32,7 @@ case "${1:-}" in
   methods) $mjp compare-methods --task det --seeds 0,1,2 --store "$store" ;;
   design)  $mjp run sweeps/mjp_design.toml --store "$store" ;;
   probe)
-    designs=(mjp_heatmap mjp_camheat mjp mjp_lidar mjp_occupied mjp_consfg mjp_fusedin mjp_std)
+    designs=(mjp_heatmap mjp_camheat mjp mjp_lidar mjp_occupied mjp_consfg mjp_distill mjp_fusedin mjp_std)
     for m in "${designs[@]}"; do
       $mjp train --preset small --task det --ratio 0.5 --seed 0 --method "$m" --stop-after 2 --out "runs/probe/$m"
     done

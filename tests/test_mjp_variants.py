@@ -25,7 +25,7 @@ from mjpbench.model.lidar_predictor import LidarBEVPredictor, cell_occupancy, li
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.pruning_view import load_checkpoint_model
 from mjpbench.train.foreground import box_heatmap, map_foreground
-from mjpbench.train.losses import consistency_loss, heatmap_loss, weighted_consistency_loss
+from mjpbench.train.losses import consistency_loss, distillation_loss, heatmap_loss, weighted_consistency_loss
 from mjpbench.train.trainer import TrainSpec, build_model, train_mjp
 
 PRESET = replace(TINY, train=replace(TINY.train, stage_iters=(1, 1, 1, 1), batch_size=2, train_samples=2, val_samples=1))
@@ -137,6 +137,32 @@ def test_supervision_losses_on_hand_built_values():
     assert heatmap_loss(scores, torch.tensor([[[1.0, 0.0]]])).item() == pytest.approx(0.25)
 
 
+def test_distillation_loss_is_the_binary_kl_of_the_class_outputs():
+    teacher = torch.tensor([[0.0, 2.0]])  # p = 0.5, sigmoid(2)
+    student = torch.tensor([[0.0, -1.0]])
+    p, q = torch.sigmoid(teacher), torch.sigmoid(student)
+    kl = p * torch.log(p / q) + (1 - p) * torch.log((1 - p) / (1 - q))
+    assert distillation_loss(student, teacher).item() == pytest.approx(kl.mean().item(), rel=1e-6)
+    assert distillation_loss(teacher, teacher).item() == pytest.approx(0.0, abs=1e-7)
+    # Det: every task group's heatmap counts, the regression maps do not.
+    det_student = [{"heatmap": student, "reg": torch.ones(1, 2)}, {"heatmap": teacher, "reg": torch.zeros(1, 2)}]
+    det_teacher = [{"heatmap": teacher, "reg": torch.zeros(1, 2)}, {"heatmap": teacher, "reg": torch.ones(1, 2)}]
+    assert distillation_loss(det_student, det_teacher).item() == pytest.approx(kl.mean().item() / 2, rel=1e-6)
+    # The teacher is a detached reference: only the student gets a gradient.
+    s, t = student.clone().requires_grad_(), teacher.clone().requires_grad_()
+    distillation_loss(s, t).backward()
+    assert t.grad is None and s.grad is not None and s.grad.abs().sum() > 0
+
+
+def test_options_added_later_keep_earlier_runs_keys():
+    heat = mjp_variant("mjp_heatmap").design
+    assert "distill_weight" not in heat.to_dict()  # as the dict was before the option existed
+    assert MJPDesign.from_dict(heat.to_dict()) == heat
+    tuned = MJPDesign(supervision="distill", distill_weight=0.5)
+    assert tuned.to_dict()["distill_weight"] == 0.5 and MJPDesign.from_dict(tuned.to_dict()) == tuned
+    assert TrainSpec(TINY, design=tuned).key != TrainSpec(TINY, design=MJPDesign(supervision="distill")).key
+
+
 # ---------------------------------------------------------------------------- MACs
 def test_lidar_predictor_macs_are_its_convs():
     torch.manual_seed(0)
@@ -216,6 +242,7 @@ def test_variants_are_registered_mjp_methods_and_mjp_stays_the_paper():
     assert METHODS["mjp_fusedin"].design.predictor_input == "camera+lidar"
     heat = METHODS["mjp_heatmap"].design
     assert (heat.predictor_input, heat.supervision, heat.cells) == ("lidar", "heatmap", "occupied")
+    assert METHODS["mjp_distill"].design.supervision == "distill"
     assert all(v.name.startswith("mjp_") for v in MJP_VARIANTS)
 
 
@@ -247,6 +274,8 @@ def test_other_bad_values_and_unknown_stored_options():
         MJPDesign(radius_scale=0)
     with pytest.raises(InputError, match="lidar_channels"):
         MJPDesign(lidar_channels=0)
+    with pytest.raises(InputError, match="distill_weight"):
+        MJPDesign(supervision="distill", distill_weight=-1.0)
     with pytest.raises(InputError, match="unknown option 'colour'"):
         MJPDesign.from_dict({"colour": "red"})
     with pytest.raises(InputError, match="design"):

@@ -127,7 +127,7 @@ class MJPVariant(MJPPruner):
         self.name, self.summary, self.design = name, summary, design
 
 
-# One ingredient of content-aware input pruning each (Ada3D, Focal Sparse Conv; DESIGN.md §7),
+# One ingredient of content-aware input pruning each (Ada3D, Focal Sparse Conv, DynamicViT; DESIGN.md §7),
 # then Ada3D's recipe, which combines them. `sweeps/mjp_design.toml` runs them side by side.
 MJP_VARIANTS: tuple[MJPVariant, ...] = (
     MJPVariant("mjp_lidar", "MJP whose predictor reads a LiDAR BEV density map (3 small convs) instead of the camera",
@@ -138,6 +138,8 @@ MJP_VARIANTS: tuple[MJPVariant, ...] = (
                MJPDesign(supervision="cons_fg")),
     MJPVariant("mjp_camheat", "MJP (camera predictor) trained to a foreground heatmap (det: boxes, seg: map; training only)",
                MJPDesign(supervision="heatmap")),
+    MJPVariant("mjp_distill", "MJP whose predictor also keeps the head's outputs: L_cons + KL on the class logits (DynamicViT)",
+               MJPDesign(supervision="distill")),
     MJPVariant("mjp_occupied", "MJP whose top-k ranks occupied (non-empty LiDAR) cells only",
                MJPDesign(cells="occupied")),
     MJPVariant("mjp_heatmap", "Ada3D's recipe in MJP: LiDAR BEV predictor, Gaussian heatmap target, top-k among occupied cells",

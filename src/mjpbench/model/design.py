@@ -18,6 +18,10 @@ The paper's MJP is one point of this space (`MJPDesign()`, every field at its de
     heatmap of the ground-truth boxes with the radius enlarged by `radius_scale` (seg: the map
     foreground), in place of L_cons as the predictor's term (stage 3 keeps the paper's L and adds
     it).
+  - "distill": DynamicViT's distillation: L_cons on the BEV features plus `distill_weight` x the
+    KL divergence between the pruned and the unpruned model's class outputs (det: the per-cell
+    class heatmaps, seg: the map-class logits; both sigmoid, so a binary KL per output). The
+    predictor learns to keep what changes the predictions, with no ground truth at all.
 * `cells`: which cells the keep selection ranks.
   - "all": every cell (the paper).
   - "occupied": Ada3D's top-k among non-empty cells only: cells holding no LiDAR voxel rank
@@ -44,10 +48,12 @@ from typing import Any
 from mjpbench.errors import InputError
 
 PREDICTOR_INPUTS: tuple[str, ...] = ("camera", "lidar", "camera+lidar")
-SUPERVISIONS: tuple[str, ...] = ("cons", "cons_fg", "heatmap")
+SUPERVISIONS: tuple[str, ...] = ("cons", "cons_fg", "heatmap", "distill")
 CELL_SCOPES: tuple[str, ...] = ("all", "occupied")
 # Predictor inputs that only ground truth provides: refused, with the reason, rather than
 # listed as unknown (they may supervise the predictor; they cannot feed it).
+# Options added after runs were made, with their defaults (see `MJPDesign.to_dict`).
+LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0}
 GROUND_TRUTH_INPUTS: tuple[str, ...] = ("boxes", "gt", "ground_truth", "heatmap", "map", "oracle")
 
 
@@ -76,6 +82,9 @@ class MJPDesign:
     fg_weight: float = 10.0
     # Hidden channels of the LiDAR BEV convolutions.
     lidar_channels: int = 16
+    # distill: weight of the KL term beside L_cons (DynamicViT's distill_weight is 0.5 on top of
+    # its task loss; here the KL is the predictor's only view of the head, so it counts fully).
+    distill_weight: float = 1.0
 
     def __post_init__(self) -> None:
         if self.predictor_input in GROUND_TRUTH_INPUTS:
@@ -88,6 +97,7 @@ class MJPDesign:
         _choice("cells", self.cells, CELL_SCOPES)
         _positive("radius_scale", self.radius_scale)
         _positive("fg_weight", self.fg_weight)
+        _positive("distill_weight", self.distill_weight)
         if isinstance(self.lidar_channels, bool) or not isinstance(self.lidar_channels, int) or self.lidar_channels < 1:
             raise InputError(f"lidar_channels: must be a positive integer, got {self.lidar_channels!r}")
 
@@ -110,7 +120,12 @@ class MJPDesign:
         return self.supervision in ("cons_fg", "heatmap")
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        d = asdict(self)
+        # Options added after runs were made are stored only when set, so those runs keep their keys.
+        for name, default in LATER_OPTIONS.items():
+            if d[name] == default:
+                d.pop(name)
+        return d
 
     @staticmethod
     def from_dict(d: dict[str, Any] | None) -> MJPDesign:

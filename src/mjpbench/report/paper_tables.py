@@ -43,7 +43,7 @@ from mjpbench.report.table import Cell, Column, Table
 
 MAIN_METHOD = "mjp"
 # Table III's order: the paper's four baselines, MJP, then the input-pruning baselines it lacks.
-METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "mjp_lidar", "mjp_fusedin", "mjp_consfg", "mjp_camheat", "mjp_occupied", "mjp_heatmap", "random", "random_cells", "geometric", "lidar_density", "feature_magnitude", "oracle", "anchor_ft")
+METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "mjp_lidar", "mjp_fusedin", "mjp_consfg", "mjp_camheat", "mjp_distill", "mjp_occupied", "mjp_heatmap", "random", "random_cells", "geometric", "lidar_density", "feature_magnitude", "oracle", "anchor_ft")
 METHOD_LABELS: dict[str, str] = {
     "weight": "Weight",
     "filter": "Filter",
@@ -58,6 +58,7 @@ METHOD_LABELS: dict[str, str] = {
     "mjp_fusedin": "MJP, camera + LiDAR BEV predictor",
     "mjp_consfg": "MJP, foreground-weighted L_cons",
     "mjp_camheat": "MJP, heatmap target",
+    "mjp_distill": "MJP, L_cons + head distillation (DynamicViT)",
     "mjp_occupied": "MJP, top-k among occupied cells",
     "mjp_heatmap": "MJP, LiDAR BEV + heatmap + occupied cells (Ada3D)",
     "random": "Random drop",

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor
 
 from mjpbench.model.mjp_model import KeepMasks
@@ -28,6 +29,26 @@ class LossWeights:
     beta: float = 1.0  # sparsity
     gamma: float = 1.0  # task penalty
     lam: float = 1.0  # λ inside the penalty
+
+
+def distillation_loss(preds_pruned: list[dict[str, Tensor]] | Tensor, preds_original: list[dict[str, Tensor]] | Tensor) -> Tensor:
+    """DynamicViT's output distillation for sigmoid outputs (`MJPDesign.supervision` "distill"):
+    the mean binary KL(teacher || student) between the unpruned model's class outputs (a detached
+    reference) and the pruned model's; det: every task group's class heatmap logits, seg: the
+    map-class logits. KL = BCE(student, p_teacher) - BCE(teacher, p_teacher), which stays exact
+    where a probability saturates."""
+    if isinstance(preds_pruned, Tensor):
+        pairs = [(preds_pruned, preds_original)]
+    else:
+        pairs = [(s["heatmap"], t["heatmap"]) for s, t in zip(preds_pruned, preds_original)]  # type: ignore[index]
+    terms = []
+    for student, teacher in pairs:
+        teacher = teacher.detach()
+        target = teacher.sigmoid()
+        kl = (F.binary_cross_entropy_with_logits(student, target, reduction="none")
+              - F.binary_cross_entropy_with_logits(teacher, target, reduction="none"))
+        terms.append(kl.mean())
+    return torch.stack(terms).mean()
 
 
 def consistency_loss(bev_pruned: Tensor, bev_original: Tensor) -> Tensor:

@@ -47,8 +47,8 @@ from mjpbench.presets import Preset
 from mjpbench.train import checkpoints
 from mjpbench.train.distributed import DistInfo, all_reduce_mean, barrier, broadcast_buffers, shard_indices
 from mjpbench.train.foreground import foreground_map
-from mjpbench.train.losses import (LossWeights, consistency_loss, heatmap_loss, penalty_loss, sparsity_loss,
-                                   weighted_consistency_loss)
+from mjpbench.train.losses import (LossWeights, consistency_loss, distillation_loss, heatmap_loss, penalty_loss,
+                                   sparsity_loss, weighted_consistency_loss)
 from mjpbench.train.data_stream import TrainingStream
 from mjpbench.train.schedule import lr_at, make_optimizer, set_lr
 
@@ -96,6 +96,8 @@ class TrainSpec:
             d.pop("soft_scores")
         if self.design.is_paper:
             d.pop("design")  # likewise: the paper's design keeps the keys of runs made before it
+        else:
+            d["design"] = canonical(self.design.to_dict())  # options added later only when set
         return d
 
     @property
@@ -204,8 +206,9 @@ def _stage_losses(
         pruned = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection)
         terms = _predictor_terms(core, spec, pruned, original, batch)
         sparse = sparsity_loss(pruned.keep, spec.ratio)
-        # The predictor's own term: L_cons (the paper), its foreground-weighted form, or the heatmap.
-        lead = terms["heat"] if "heat" in terms else terms["cons"]
+        # The predictor's own term: L_cons (the paper), its foreground-weighted form, the heatmap,
+        # or L_cons with the head's distillation.
+        lead = terms["heat"] if "heat" in terms else terms["cons"] + terms.get("distill", 0.0)
         return {"total": lead + w.beta * sparse, **terms, "sparse": sparse}
     if stage == 3:
         pruned = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection)
@@ -216,6 +219,8 @@ def _stage_losses(
         total = task + w.alpha * terms["cons"] + w.beta * sparse + w.gamma * pen
         if "heat" in terms:
             total = total + terms["heat"]
+        if "distill" in terms:
+            total = total + terms["distill"]
         return {"total": total, "task": task, **terms, "sparse": sparse, "penalty": pen}
     pruned = model(batch, ratio=spec.ratio, mode="hard", selection=spec.selection)
     task = core.loss(pruned, batch)["loss"]
@@ -227,10 +232,15 @@ def _predictor_terms(core: MJPModel, spec: TrainSpec, pruned, original, batch) -
     """Stages 2-3, by `spec.design.supervision`: "cons" -> L_cons (the paper); "cons_fg" -> L_cons
     weighted by 1 + fg_weight x the foreground map (as "cons"); "heatmap" -> L_cons and the
     predictor's heatmap MSE ("heat", which replaces L_cons as stage 2's objective and is added to
-    stage 3's). The foreground comes from the batch's ground truth: supervision only."""
+    stage 3's); "distill" -> L_cons and distill_weight x the KL between the pruned and unpruned
+    class outputs ("distill", added to L_cons in stage 2 and to stage 3's L). The foreground comes
+    from the batch's ground truth: supervision only."""
     design = spec.design
     if design.supervision == "cons":
         return {"cons": consistency_loss(pruned.bev, original.bev)}
+    if design.supervision == "distill":
+        return {"cons": consistency_loss(pruned.bev, original.bev),
+                "distill": design.distill_weight * distillation_loss(pruned.preds, original.preds)}
     if design.supervision == "cons_fg":
         height, width = pruned.bev.shape[-2:]
         fg = foreground_map(batch, spec.task, core.cfg, (width, height), design.radius_scale)
