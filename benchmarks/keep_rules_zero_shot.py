@@ -46,7 +46,8 @@ def main() -> None:
     parser.add_argument("--ratio", type=float, default=0.5)
     parser.add_argument("--work", type=Path, default=Path("runs"))
     parser.add_argument("--rules", default=",".join(RULES), help=f"comma-separated, from {', '.join(RULES)}; or none")
-    parser.add_argument("--runs", type=Path, nargs="*", default=[], help="MJP run folders (stage 2-4 checkpoints)")
+    parser.add_argument("--runs", type=Path, nargs="*", default=[],
+                        help="MJP run folders (their last stage) or stage 2-4 checkpoint files")
     args = parser.parse_args()
     rules = () if args.rules == "none" else tuple(args.rules.split(","))
     unknown = sorted(set(rules) - set(RULES))
@@ -73,7 +74,7 @@ def main() -> None:
                 raise SystemExit(f"error: {err}") from None
             ratio = float(torch.load(_last_stage(Path(name)), map_location="cpu", weights_only=False)["spec"]["ratio"])
             report = evaluate_model(model, val_set, ratio=ratio, mode="hard")
-            name = Path(name).name
+            name = Path(name).name if Path(name).is_dir() else f"{Path(name).parent.name}/{Path(name).name}"
         elif name == "anchor":
             model = copy.deepcopy(anchor)
             report = evaluate_model(model, val_set, mode="off")
@@ -89,6 +90,9 @@ def main() -> None:
 
 
 def _last_stage(run: Path) -> Path:
+    """The checkpoint itself, or a run folder's last stage."""
+    if run.is_file():
+        return run
     return next(run / f"stage{k}.pt" for k in (4, 3, 2) if (run / f"stage{k}.pt").exists())
 
 

@@ -331,3 +331,41 @@ def test_heatmap_stage_2_skips_the_backbones_with_the_full_forwards_loss_and_gra
     assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-8) for a, b in zip(fast_grads, predictor_grads()))
     # Only the predictor ran: the backbones saw no gradient and no forward was needed.
     assert all(p.grad is None for n, p in model.named_parameters() if not n.startswith("predictor."))
+
+
+def test_stage_3_with_predictor_grad_target_trains_the_predictor_on_its_heatmap_alone(data, anchors):
+    from mjpbench.train.losses import sparsity_loss
+    from mjpbench.train.trainer import _heatmap_term, _set_trainable, _stage_losses, load_anchor
+
+    design = mjp_variant("mjp_heatmap").design
+    assert design.predictor_grad == "target"
+    spec = TrainSpec(PRESET, "det", 0.5, design=design)
+    model = build_model(spec)
+    load_anchor(model, anchors[1])
+    _set_trainable(model, 3)
+    batch = collate([data[0][0], data[0][1]], PRESET)
+
+    torch.manual_seed(5)
+    terms = _stage_losses(model, model, 3, batch, spec)
+    terms["total"].backward()
+    grads = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+    model.zero_grad(set_to_none=True)
+    assert {"task", "cons", "heat", "sparse", "penalty"} <= set(terms)
+    # The backbones learn from the task under the predictor's masks ...
+    assert any(n.startswith("sparse_encoder.") and g.abs().sum() > 0 for n, g in grads.items())
+    # ... and the predictor's gradient is exactly that of its own terms (same noise: same seed).
+    torch.manual_seed(5)
+    with torch.no_grad():
+        model(batch, mode="off")  # the stage's unpruned reference forward comes first
+    chosen = model(batch, ratio=0.5, mode="soft", selection_only=True)
+    (_heatmap_term(model, spec, chosen.cell_scores, batch) + spec.weights.beta * sparsity_loss(chosen.keep, 0.5)).backward()
+    for name, p in model.predictor.named_parameters():
+        assert torch.allclose(grads[f"predictor.{name}"], p.grad, rtol=1e-5, atol=1e-8), name
+
+
+def test_predictor_grad_target_needs_a_target_of_the_predictors_own():
+    with pytest.raises(InputError, match="predictor_grad: 'target' needs supervision 'heatmap'"):
+        MJPDesign(predictor_grad="target")
+    with pytest.raises(InputError, match="predictor_grad: must be one of all, target"):
+        MJPDesign(predictor_grad="some")
+    assert "predictor_grad" not in MJPDesign(supervision="heatmap").to_dict()  # "all": earlier runs keep their keys

@@ -137,13 +137,13 @@ MJP_VARIANTS: tuple[MJPVariant, ...] = (
     MJPVariant("mjp_consfg", "MJP with L_cons weighted by a ground-truth foreground map (training only)",
                MJPDesign(supervision="cons_fg")),
     MJPVariant("mjp_camheat", "MJP (camera predictor) trained to a foreground heatmap (det: boxes, seg: map; training only)",
-               MJPDesign(supervision="heatmap")),
+               MJPDesign(supervision="heatmap", predictor_grad="target")),
     MJPVariant("mjp_distill", "MJP whose predictor also keeps the head's outputs: L_cons + KL on the class logits (DynamicViT)",
                MJPDesign(supervision="distill")),
     MJPVariant("mjp_occupied", "MJP whose top-k ranks occupied (non-empty LiDAR) cells only",
                MJPDesign(cells="occupied")),
     MJPVariant("mjp_heatmap", "Ada3D's recipe in MJP: LiDAR BEV predictor, Gaussian heatmap target, top-k among occupied cells",
-               MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied")),
+               MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied", predictor_grad="target")),
 )
 
 

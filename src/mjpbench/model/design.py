@@ -22,6 +22,14 @@ The paper's MJP is one point of this space (`MJPDesign()`, every field at its de
     KL divergence between the pruned and the unpruned model's class outputs (det: the per-cell
     class heatmaps, seg: the map-class logits; both sigmoid, so a binary KL per output). The
     predictor learns to keep what changes the predictions, with no ground truth at all.
+* `predictor_grad`: what trains the predictor in stage 3 (end to end).
+  - "all": every stage-3 loss (the paper): the task loss, L_cons and the penalty reach the
+    predictor through the straight-through keep weights.
+  - "target": only its own target (supervision "heatmap"); the task loss, L_cons and the
+    penalty train the backbones under its masks, as Ada3D trains its predictor apart from the
+    detector. Measured (det seed 0, r = 0.5, small preset): with "all", stage 3 took Ada3D's
+    recipe from 97 % of the object voxels kept after stage 2 to 71 %, and its mAP from 31.4 to
+    27.1 (`results/lanes/README.md`).
 * `cells`: which cells the keep selection ranks.
   - "all": every cell (the paper).
   - "occupied": Ada3D's top-k among non-empty cells only: cells holding no LiDAR voxel rank
@@ -50,10 +58,11 @@ from mjpbench.errors import InputError
 PREDICTOR_INPUTS: tuple[str, ...] = ("camera", "lidar", "camera+lidar")
 SUPERVISIONS: tuple[str, ...] = ("cons", "cons_fg", "heatmap", "distill")
 CELL_SCOPES: tuple[str, ...] = ("all", "occupied")
+PREDICTOR_GRADS: tuple[str, ...] = ("all", "target")
 # Predictor inputs that only ground truth provides: refused, with the reason, rather than
 # listed as unknown (they may supervise the predictor; they cannot feed it).
 # Options added after runs were made, with their defaults (see `MJPDesign.to_dict`).
-LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0}
+LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0, "predictor_grad": "all"}
 GROUND_TRUTH_INPUTS: tuple[str, ...] = ("boxes", "gt", "ground_truth", "heatmap", "map", "oracle")
 
 
@@ -76,6 +85,7 @@ class MJPDesign:
     predictor_input: str = "camera"
     supervision: str = "cons"
     cells: str = "all"
+    predictor_grad: str = "all"
     # Gaussian radius multiplier of the foreground heatmap (Ada3D enlarges CenterPoint's radius).
     radius_scale: float = 2.0
     # cons_fg: per-location weight 1 + fg_weight * foreground.
@@ -95,6 +105,10 @@ class MJPDesign:
         _choice("predictor_input", self.predictor_input, PREDICTOR_INPUTS)
         _choice("supervision", self.supervision, SUPERVISIONS)
         _choice("cells", self.cells, CELL_SCOPES)
+        _choice("predictor_grad", self.predictor_grad, PREDICTOR_GRADS)
+        if self.predictor_grad == "target" and self.supervision != "heatmap":
+            raise InputError(f"predictor_grad: 'target' needs supervision 'heatmap' (a target of the predictor's own); "
+                             f"{self.supervision!r} reaches it only through the backbones")
         _positive("radius_scale", self.radius_scale)
         _positive("fg_weight", self.fg_weight)
         _positive("distill_weight", self.distill_weight)

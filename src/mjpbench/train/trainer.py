@@ -41,7 +41,7 @@ from mjpbench.evaluation import EvalReport, evaluate_model
 from mjpbench.model.batch import collate
 from mjpbench.model.design import MJPDesign
 from mjpbench.model.keep import check_ratio
-from mjpbench.model.mjp_model import MJPModel, check_task
+from mjpbench.model.mjp_model import KeepMasks, MJPModel, check_task
 from mjpbench.model.predictor import check_views
 from mjpbench.presets import Preset
 from mjpbench.train import checkpoints
@@ -210,6 +210,19 @@ def _stage_losses(
         # or L_cons with the head's distillation.
         lead = terms["heat"] if "heat" in terms else terms["cons"] + terms.get("distill", 0.0)
         return {"total": lead + w.beta * sparse, **terms, "sparse": sparse}
+    if stage == 3 and spec.design.predictor_grad == "target":
+        # The predictor learns from its heatmap alone; the other terms train the backbones under
+        # its (detached) masks, with the same exploration noise as the end-to-end path.
+        chosen = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection, selection_only=True)
+        heat = _heatmap_term(core, spec, chosen.cell_scores, batch)
+        sparse = sparsity_loss(chosen.keep, spec.ratio)
+        masks = KeepMasks(voxels=chosen.keep.voxels.detach(), tokens=chosen.keep.tokens.detach())
+        pruned = model(batch, ratio=spec.ratio, keep=masks, mode="soft", selection=spec.selection)
+        task = core.loss(pruned, batch)["loss"]
+        cons = consistency_loss(pruned.bev, original.bev)
+        pen = penalty_loss(task, task_original, w.lam)
+        total = task + w.alpha * cons + w.beta * sparse + w.gamma * pen + heat
+        return {"total": total, "task": task, "cons": cons, "heat": heat, "sparse": sparse, "penalty": pen}
     if stage == 3:
         pruned = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection)
         task = core.loss(pruned, batch)["loss"]
