@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import sys
 import time
 from pathlib import Path
 
@@ -33,7 +34,7 @@ def main() -> None:
     from mjpbench.presets import get_preset
     from mjpbench.evaluation import evaluate_model
     from mjpbench.errors import InputError
-    from mjpbench.pruning_view import load_checkpoint_model
+    from mjpbench.pruning_view import load_checkpoint
     from mjpbench.sweep.runner import datasets
     from mjpbench.sweep.spec import SweepSpec
     from mjpbench.train import checkpoints
@@ -52,28 +53,31 @@ def main() -> None:
     rules = () if args.rules == "none" else tuple(args.rules.split(","))
     unknown = sorted(set(rules) - set(RULES))
     if unknown:
-        raise SystemExit(f"error: --rules: unknown {', '.join(unknown)} (choose from {', '.join(RULES)}, or none)")
+        _fail(f"--rules: unknown {', '.join(unknown)} (choose from {', '.join(RULES)}, or none)")
+    # Every run is read before anything is evaluated, so a bad path fails before the table starts.
+    learned = {}
+    for run in args.runs:
+        try:
+            learned[str(run)] = load_checkpoint(run)
+        except InputError as err:
+            _fail(str(err))
     torch.set_num_threads(1)
     preset = get_preset(args.preset)
     spec = SweepSpec(name="zero-shot", preset=args.preset, tasks=(args.task,), seeds=(args.seed,))
     train_set, val_set = datasets(spec, args.seed, args.work / "cache")
     path = checkpoints.anchor_path(args.work / "anchors", preset, args.task, args.seed)
     if not path.exists():
-        raise SystemExit(f"error: no anchor at {path}: train it first (mjpbench train --stop-after 1)")
+        _fail(f"no anchor at {path}: train it first (mjpbench train --stop-after 1)")
     anchor = build_model(TrainSpec(preset, args.task, 0.0, 1, args.seed, "topk"))
     load_anchor(anchor, path)
     metric = "mAP" if args.task == "det" else "mIoU"
     print(f"anchor {path}; {len(val_set)} held-out scenes; r = {args.ratio}; no finetuning")
     print(f"{'rule':>18} {metric:>6} {'obj. voxels kept':>17} {'obj. tokens kept':>17} {'seconds':>8}")
-    for name in ("anchor", *rules, *map(str, args.runs)):
+    for name in ("anchor", *rules, *learned):
         t0 = time.perf_counter()
-        if name in map(str, args.runs):
-            try:
-                model = load_checkpoint_model(Path(name))
-            except InputError as err:
-                raise SystemExit(f"error: {err}") from None
-            ratio = float(torch.load(_last_stage(Path(name)), map_location="cpu", weights_only=False)["spec"]["ratio"])
-            report = evaluate_model(model, val_set, ratio=ratio, mode="hard")
+        if name in learned:
+            model, run_spec = learned[name]
+            report = evaluate_model(model, val_set, ratio=float(run_spec["ratio"]), mode="hard")
             name = Path(name).name if Path(name).is_dir() else f"{Path(name).parent.name}/{Path(name).name}"
         elif name == "anchor":
             model = copy.deepcopy(anchor)
@@ -89,11 +93,9 @@ def main() -> None:
               f"{100 * report.drop['object_tokens_kept']:>16.1f}% {time.perf_counter() - t0:>8.0f}", flush=True)
 
 
-def _last_stage(run: Path) -> Path:
-    """The checkpoint itself, or a run folder's last stage."""
-    if run.is_file():
-        return run
-    return next(run / f"stage{k}.pt" for k in (4, 3, 2) if (run / f"stage{k}.pt").exists())
+def _fail(message: str) -> None:
+    print(f"error: {message}", file=sys.stderr)
+    sys.exit(2)
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ from mjpbench.cli import app
 from mjpbench.data.classes import CAMERAS
 from mjpbench.data.nuscenes_writer import write_dataroot
 from mjpbench.presets import TINY
-from mjpbench.pruning_view import load_checkpoint_model, pruning_view
+from mjpbench.pruning_view import load_checkpoint, load_checkpoint_model, pruning_view
 from mjpbench.synth import generate_sample
 from mjpbench.train.checkpoints import atomic_save
 from mjpbench.train.trainer import TrainSpec, build_model
@@ -30,6 +30,13 @@ def checkpoint(tmp_path_factory):
 @pytest.fixture(scope="module")
 def sample():
     return generate_sample(TINY, 0, 0)
+
+
+def test_load_checkpoint_gives_the_model_with_the_spec_it_was_trained_under(checkpoint):
+    model, spec = load_checkpoint(checkpoint)
+    assert spec == TrainSpec(TINY, "det", 0.5).to_dict() and spec["ratio"] == 0.5
+    reference = load_checkpoint_model(checkpoint / "stage4.pt").state_dict()
+    assert all(torch.equal(v, reference[k]) for k, v in model.state_dict().items())
 
 
 def test_view_realizes_the_ratio_and_maps_keeps_onto_inputs(checkpoint, sample):

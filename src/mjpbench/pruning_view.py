@@ -34,6 +34,11 @@ class PruningView:
 
 def load_checkpoint_model(path: Path) -> MJPModel:
     """The model of a stage 2–4 checkpoint (`runs/<run>/stage4.pt`, or the run folder itself)."""
+    return load_checkpoint(path)[0]
+
+
+def load_checkpoint(path: Path) -> tuple[MJPModel, dict]:
+    """`load_checkpoint_model`'s model and the run spec it was trained under (ratio, task, design ...)."""
     path = Path(path)
     if path.is_dir():
         stages = [path / f"stage{k}.pt" for k in (4, 3, 2)]
@@ -53,7 +58,7 @@ def load_checkpoint_model(path: Path) -> MJPModel:
     model = MJPModel(get_preset(spec["preset"]["name"]), spec["task"], spec["views"],
                      design=MJPDesign.from_dict(spec.get("design")))
     model.load_state_dict(blob["model"])
-    return model.eval()
+    return model.eval(), spec
 
 
 @torch.no_grad()
