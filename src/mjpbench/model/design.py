@@ -59,10 +59,10 @@ PREDICTOR_INPUTS: tuple[str, ...] = ("camera", "lidar", "camera+lidar")
 SUPERVISIONS: tuple[str, ...] = ("cons", "cons_fg", "heatmap", "distill")
 CELL_SCOPES: tuple[str, ...] = ("all", "occupied")
 PREDICTOR_GRADS: tuple[str, ...] = ("all", "target")
-# Predictor inputs that only ground truth provides: refused, with the reason, rather than
-# listed as unknown (they may supervise the predictor; they cannot feed it).
 # Options added after runs were made, with their defaults (see `MJPDesign.to_dict`).
 LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0, "predictor_grad": "all"}
+# Predictor inputs that only ground truth provides: refused, with the reason, rather than
+# listed as unknown (they may supervise the predictor; they cannot feed it).
 GROUND_TRUTH_INPUTS: tuple[str, ...] = ("boxes", "gt", "ground_truth", "heatmap", "map", "oracle")
 
 

@@ -324,7 +324,7 @@ class MJPModel(nn.Module):
         n_tokens = self.camera_backbone.num_tokens
         if token_keep is not None and token_keep.shape != (bsz, n_cam, n_tokens):
             raise InputError(f"keep.tokens: expected shape ({bsz}, {n_cam}, {n_tokens}), got {tuple(token_keep.shape)}")
-        hard = check_mode(mode) != "soft"
+        hard = mode != "soft"  # validated by select_inputs
         # Nothing dropped: run unmasked so the result is bit-identical to the anchor.
         if voxel_keep is not None and hard and bool((voxel_keep > 0.5).all()):
             voxel_keep = None

@@ -206,28 +206,26 @@ def _stage_losses(
         pruned = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection)
         terms = _predictor_terms(core, spec, pruned, original, batch)
         sparse = sparsity_loss(pruned.keep, spec.ratio)
-        # The predictor's own term: L_cons (the paper), its foreground-weighted form, the heatmap,
-        # or L_cons with the head's distillation.
-        lead = terms["heat"] if "heat" in terms else terms["cons"] + terms.get("distill", 0.0)
+        # The predictor's own term: L_cons (the paper), its foreground-weighted form, or L_cons with
+        # the head's distillation (the heatmap designs took the branch above).
+        lead = terms["cons"] + terms.get("distill", 0.0)
         return {"total": lead + w.beta * sparse, **terms, "sparse": sparse}
-    if stage == 3 and spec.design.predictor_grad == "target":
-        # The predictor learns from its heatmap alone; the other terms train the backbones under
-        # its (detached) masks, with the same exploration noise as the end-to-end path.
-        chosen = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection, selection_only=True)
-        heat = _heatmap_term(core, spec, chosen.cell_scores, batch)
-        sparse = sparsity_loss(chosen.keep, spec.ratio)
-        masks = KeepMasks(voxels=chosen.keep.voxels.detach(), tokens=chosen.keep.tokens.detach())
-        pruned = model(batch, ratio=spec.ratio, keep=masks, mode="soft", selection=spec.selection)
-        task = core.loss(pruned, batch)["loss"]
-        cons = consistency_loss(pruned.bev, original.bev)
-        pen = penalty_loss(task, task_original, w.lam)
-        total = task + w.alpha * cons + w.beta * sparse + w.gamma * pen + heat
-        return {"total": total, "task": task, "cons": cons, "heat": heat, "sparse": sparse, "penalty": pen}
     if stage == 3:
-        pruned = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection)
+        if spec.design.predictor_grad == "target":
+            # The predictor learns from its heatmap alone; the other terms train the backbones
+            # under its (detached) masks, with the same exploration noise as the end-to-end path.
+            chosen = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection, selection_only=True)
+            keep = chosen.keep
+            masks = KeepMasks(voxels=keep.voxels.detach(), tokens=keep.tokens.detach())
+            pruned = model(batch, ratio=spec.ratio, keep=masks, mode="soft", selection=spec.selection)
+            terms = {"cons": consistency_loss(pruned.bev, original.bev),
+                     "heat": _heatmap_term(core, spec, chosen.cell_scores, batch)}
+        else:
+            pruned = model(batch, ratio=spec.ratio, mode="soft", selection=spec.selection)
+            keep = pruned.keep
+            terms = _predictor_terms(core, spec, pruned, original, batch)
         task = core.loss(pruned, batch)["loss"]
-        terms = _predictor_terms(core, spec, pruned, original, batch)
-        sparse = sparsity_loss(pruned.keep, spec.ratio)
+        sparse = sparsity_loss(keep, spec.ratio)
         pen = penalty_loss(task, task_original, w.lam)
         total = task + w.alpha * terms["cons"] + w.beta * sparse + w.gamma * pen
         if "heat" in terms:
