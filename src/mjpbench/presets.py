@@ -142,8 +142,9 @@ SMALL_V1 = Preset(
 # The paper's shape at CPU scale (benchmarks/preset_shape.py, results/speed/preset_shape.txt,
 # candidate d256x4+lite with the det head kept at 16): a wide DeiT (256 x 4 layers) is the largest
 # module, as DeiT is at paper scale, and the dense side is lean (fused 32, SECOND (32, 64), FPN 64);
-# r = 0.5 then saves 36-37 % of the GMACs at a training step no slower than SMALL_V1's. The training aids are on, the held-out set
-# has 200 scenes, and the stage-1 budget is long enough to approach its plateau (issue 13).
+# r = 0.5 then saves 36-37 % of the GMACs at a training step no slower than SMALL_V1's. The training aids are on and the held-out set
+# has 200 scenes. Stage 1 runs 6000 iterations (results/lanes: det seed 0 reached 35.1 mAP at 3000 and 44.6 at 6000, still
+# rising): the most this machine affords for three det seeds and a seg anchor, about 75 minutes each on two threads.
 SMALL = Preset(
     name="small",
     sensors=SMALL_V1.sensors,
@@ -156,7 +157,7 @@ SMALL = Preset(
         second_channels=(32, 64),
         fpn_channels=64,
     ),
-    train=TrainConfig(batch_size=2, stage_iters=(3000, 750, 750, 750), train_samples=1000, val_samples=200,
+    train=TrainConfig(batch_size=2, stage_iters=(6000, 750, 750, 750), train_samples=1000, val_samples=200,
                       augment=True, class_balanced=True),
 )
 
