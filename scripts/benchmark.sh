@@ -5,7 +5,12 @@
 # shared anchors and the scene cache to runs/. One torch thread per process; two lanes at a time
 # on a 2-core machine. Run `anchors` first (every other lane starts from those anchors).
 #
-#   scripts/benchmark.sh anchors   # det anchors of seeds 0, 1, 2 and the seg anchor of seed 0 (stage 1 only)
+# Only what git holds outlives a session on these machines (runs/ is ignored and may be gone next
+# time), so each finished anchor (weights only, ~18 MB; the hours of the benchmark) is copied to
+# results/anchors/ and committed, and every lane first restores the committed ones into runs/anchors.
+#
+#   scripts/benchmark.sh anchors   # det anchors of seeds 0, 1, 2 and the seg anchor of seed 0 (stage 1
+#                                  # only, one at a time on two threads: faster than two on one each)
 #   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2
 #   scripts/benchmark.sh seg       # Table II: seg r = 0 ... 0.6, seed 0
 #   scripts/benchmark.sh views     # views 1, 2, 4, 6 at r = 0.5, seed 0
@@ -19,12 +24,39 @@ cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
 mjp=.venv/bin/mjpbench
 store=results/store-small
+kept=results/anchors
+
+# Committed anchors into runs/anchors, never over a file already there.
+restore_anchors() {
+  local d
+  for d in "$kept"/*/; do
+    [ -f "$d/stage1.pt" ] || continue
+    mkdir -p "runs/anchors/$(basename "$d")"
+    cp -n "$d/stage1.pt" "runs/anchors/$(basename "$d")/"
+  done
+}
+
+# Finished anchors (never a partial: it has another name) into results/anchors, to be committed.
+persist_anchors() {
+  local d
+  for d in runs/anchors/*/; do
+    [ -f "$d/stage1.pt" ] || continue
+    mkdir -p "$kept/$(basename "$d")"
+    cp -n "$d/stage1.pt" "$kept/$(basename "$d")/"
+  done
+}
+
+mkdir -p runs/anchors
+restore_anchors
 case "${1:-}" in
   anchors)
-    for seed in 0 1 2; do
-      $mjp train --preset small --task det --ratio 0 --stop-after 1 --seed "$seed" --out "runs/anchor-det-s$seed"
+    for job in "det 0" "det 1" "det 2" "seg 0"; do
+      set -- $job
+      OMP_NUM_THREADS=2 $mjp train --preset small --task "$1" --ratio 0 --stop-after 1 --seed "$2" \
+        --curve-points 8 --out "runs/anchor-$1-s$2"
+      cp "runs/anchor-$1-s$2/run.json" "results/lanes/anchor-$1-small-s$2.json"
+      persist_anchors
     done
-    $mjp train --preset small --task seg --ratio 0 --stop-after 1 --seed 0 --out runs/anchor-seg-s0
     ;;
   ratio)   $mjp sweep ratio --task det --from 0 --to 0.6 --seeds 0,1,2 --store "$store" ;;
   seg)     $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --store "$store" ;;

@@ -15,6 +15,7 @@ from mjpbench.data.dataset import (
     SceneDataset,
     cache_path,
     collate_samples,
+    render_into_cache,
     sample_from_arrays,
     sample_to_arrays,
 )
@@ -145,3 +146,21 @@ def test_real_generator_is_deterministic_and_cacheable(tmp_path):
     c = SceneDataset.synthetic("small", seed=0, split="val", count=1)[0]  # rendered again
     assert_same_content(a, b)
     assert_same_content(a, c)
+
+
+def test_parallel_rendering_writes_the_files_serial_rendering_writes(tmp_path):
+    # Two spawned workers (the real world: a monkeypatched one does not reach them) fill one cache,
+    # this process another; every cached file is byte-identical, and progress counts every sample.
+    def splits(cache):
+        return [SceneDataset.synthetic("tiny", seed=3, split=split, count=count, cache_dir=cache)
+                for split, count in (("train", 3), ("val", 2))]
+
+    counted: list[int] = []
+    assert render_into_cache(splits(tmp_path / "par"), 2, counted.append) == 5
+    assert sum(counted) == 5 and len(counted) == 2  # one chunk per split
+    assert render_into_cache(splits(tmp_path / "ser"), 1) == 5
+    par = sorted(p.relative_to(tmp_path / "par") for p in (tmp_path / "par").rglob("*.npz"))
+    ser = sorted(p.relative_to(tmp_path / "ser") for p in (tmp_path / "ser").rglob("*.npz"))
+    assert len(par) == 5 and par == ser
+    for rel in par:
+        assert (tmp_path / "par" / rel).read_bytes() == (tmp_path / "ser" / rel).read_bytes()

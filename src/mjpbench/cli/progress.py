@@ -158,16 +158,16 @@ class Reporter:
         stream.flush()
 
     # ---- counting (scenes rendered, samples written)
-    def count(self, description: str, total: int) -> Callable[[], None]:
-        """A bar of `total` items; returns the function to call after each item."""
+    def count(self, description: str, total: int) -> Callable[..., None]:
+        """A bar of `total` items; returns the function to call after each item (or `n` items)."""
         task = self.progress.add_task(description, total=total)
         start = self._clock()
         state = {"done": 0, "last": start}
         self.log(f"{description}: {total} to do")
 
-        def advance() -> None:
-            self.progress.advance(task)
-            state["done"] += 1
+        def advance(n: int = 1) -> None:
+            self.progress.advance(task, n)
+            state["done"] += n
             now, done = self._clock(), state["done"]
             if done == total:
                 self.log(f"{description}: {done}/{total} done in {hms(now - start)}")

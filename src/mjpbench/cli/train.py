@@ -51,15 +51,17 @@ def open_datasets(preset, seed: int, data: Path | None, val_data: Path | None, c
 
 
 def warm(datasets, console: Console, show: bool, since: float | None = None) -> None:
-    """Render (and cache) every sample once up front, so training steps time the model only."""
+    """Render (and cache) every sample once up front, so training steps time the model only; in
+    as many processes as torch has threads (the cores the training will use would idle otherwise)."""
+    import torch
+
+    from mjpbench.data.dataset import render_into_cache
+
     total = sum(len(d) for d in datasets)
     with Reporter(console, TextColumn("scenes"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   show=show, transient=True, since=since) as reporter:
         advance = reporter.count("scenes", total)
-        for d in datasets:
-            for i in range(len(d)):
-                d[i]
-                advance()
+        render_into_cache(list(datasets), torch.get_num_threads(), advance)
 
 
 @app.command("train")

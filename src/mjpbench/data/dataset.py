@@ -253,3 +253,40 @@ def _generator() -> Callable[[Preset, int, int], Sample]:
     from mjpbench.synth import generate_sample
 
     return generate_sample
+
+
+RENDER_CHUNK = 25  # samples per task when rendering in parallel: fine-grained enough for progress
+
+
+def _render_share(dataset: SceneDataset, indices: list[int]) -> int:
+    for i in indices:
+        dataset[i]
+    return len(indices)
+
+
+def render_into_cache(datasets: list[SceneDataset], workers: int, on_rendered: Callable[[int], None] | None = None) -> int:
+    """Render (or find cached) every sample of `datasets` once, in `workers` processes where each
+    dataset is synthetic with a cache folder (a sample is a pure function of preset, seed and index,
+    written atomically, so it is the same whichever process renders it); in this process otherwise.
+    Calls `on_rendered(n)` as chunks finish; returns the number of samples."""
+    on_rendered = on_rendered or (lambda _n: None)
+    parallel = workers > 1 and all(d.source == "synthetic" and d.cache_dir is not None for d in datasets)
+    if not parallel:
+        for d in datasets:
+            for i in range(len(d)):
+                d[i]
+                on_rendered(1)
+        return sum(len(d) for d in datasets)
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    chunks = [(d, list(range(s, min(s + RENDER_CHUNK, len(d))))) for d in datasets for s in range(0, len(d), RENDER_CHUNK)]
+    # spawn, not fork: the caller may already run torch's thread pools
+    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+        futures = [pool.submit(_render_share, d, share) for d, share in chunks]
+        done = 0
+        for future in as_completed(futures):
+            n = future.result()
+            done += n
+            on_rendered(n)
+    return done
