@@ -27,3 +27,24 @@ def test_config_hash_is_stable_and_sensitive():
     assert config_hash({"a": 1.0, "b": (1, 2)}) == config_hash({"b": [1, 2], "a": 1})
     assert canonical((1.5, 2.0)) == [1.5, 2]
     assert len(config_hash(SMALL)) == 12
+
+
+def test_anchor_key_follows_everything_stage_1_depends_on():
+    from mjpbench.presets import SMALL_V1
+    from mjpbench.train.checkpoints import anchor_key
+
+    def with_train(preset, **changes):
+        return replace(preset, train=replace(preset.train, **changes))
+
+    key = anchor_key(SMALL, "det", 0)
+    assert key == anchor_key(with_train(SMALL, stage_iters=(SMALL.train.stage_iters[0], 1, 1, 1), val_samples=7), "det", 0)
+    for changed in (with_train(SMALL, augment=False), with_train(SMALL, class_balanced=False),
+                    with_train(SMALL, stage_iters=(5, 750, 750, 750)), with_train(SMALL, train_samples=10)):
+        assert anchor_key(changed, "det", 0) != key
+    assert anchor_key(SMALL, "seg", 0) != key and anchor_key(SMALL, "det", 1) != key
+    # a preset without the aids keeps the key its anchors had before the aids were hashed
+    t = SMALL_V1.train
+    before = {"batch_size": t.batch_size, "iters": t.stage_iters[0], "lr": (t.lr_start, t.lr_peak, t.warmup_fraction),
+              "weight_decay": t.weight_decay, "train_samples": t.train_samples}
+    assert anchor_key(SMALL_V1, "det", 0) == config_hash(
+        {"task": "det", "seed": 0, "sensors": SMALL_V1.sensors, "model": SMALL_V1.model, "stage1": before})

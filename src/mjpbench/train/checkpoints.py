@@ -35,6 +35,9 @@ def anchor_key(preset: Preset, task: str, seed: int) -> str:
         "weight_decay": preset.train.weight_decay,
         "train_samples": preset.train.train_samples,
     }
+    # The training aids came later: named only when on, so the keys of anchors trained without them
+    # (small-v1, tiny) are the ones their folders already have.
+    stage1.update({aid: True for aid in ("augment", "class_balanced") if getattr(preset.train, aid)})
     return config_hash({"task": task, "seed": seed, "sensors": preset.sensors, "model": preset.model, "stage1": stage1})
 
 
