@@ -98,3 +98,7 @@ def test_controls_and_variants_build_from_the_anchor(tmp_path):
         with torch.no_grad():
             out = built.model(batch, built.ratio, mode=built.mode)
         assert built.mode == "hard" and out.drop.tokens == pytest.approx(0.5), name
+        if name == "mjp_std":  # an MJP run records the design it trained, for the report's design table
+            assert {k: v for k, v in built.info.items() if k.startswith("design.")} == {
+                "design.predictor_input": "camera", "design.supervision": "cons", "design.cells": "all",
+                "design.predictor_grad": "all"}

@@ -154,3 +154,32 @@ def test_the_anchor_curve_table_says_whether_the_last_quarter_gained_under_a_poi
     assert table.text(2, "gain") == "–" and table.text(2, "plateau") == "–"  # one point: no last quarter
     assert not isinstance(curve_figure(select(frame_of(*rows), "store")), str)
     assert isinstance(curve_table(select(frame_of(make_row("det")), "store")), str)
+
+
+def test_the_design_table_lists_each_designs_ingredients_beside_the_control() -> None:
+    from mjpbench.report import design_table
+
+    kept = {"mjp": (0.44, 0.44), "mjp_heatmap": (0.97, 0.89), "anchor_ft": (1.0, 1.0), "random_cells": (0.5, 0.55)}
+    recorded = {"mjp_heatmap": ("lidar", "heatmap", "occupied", "target")}  # mjp's rows predate the record
+    rows = [make_row("det", method, 0.5, seed=seed, sweep="mjp_design", metric__mAP=value,
+                     object_voxels_kept=kept[method][0], object_tokens_kept=kept[method][1],
+                     **{f"info__design__{k}": v for k, v in zip(("predictor_input", "supervision", "cells",
+                                                                  "predictor_grad"), recorded.get(method, ()))})
+            for method, values in {**MAP, "mjp_heatmap": (0.28, 0.30, 0.31), "random_cells": (0.1, 0.1, 0.1)}.items()
+            if method in kept for seed, value in enumerate(values)]
+    rows.append(make_row("det", "mjp", 0.3, sweep="ratio", metric__mAP=0.9))  # not at the design sweep's ratio
+    table = design_table(select(frame_of(*rows), "store"))
+    labels = [table.text(i, "method") for i in range(len(table.rows))]
+    assert labels == ["MJP", "MJP, LiDAR BEV + heatmap + occupied cells (Ada3D)", "Random cells",
+                      "Anchor + finetune (control, nothing pruned)"]
+    heat = labels.index("MJP, LiDAR BEV + heatmap + occupied cells (Ada3D)")
+    assert [table.text(heat, c) for c in ("input", "supervision", "cells", "grad")] == ["lidar", "heatmap", "occupied", "target"]
+    assert [table.text(0, c) for c in ("input", "supervision", "cells", "grad")] == ["?"] * 4
+    assert table.text(2, "input") == "–"
+    # heatmap Δ per seed -2, -2, 0 points: mean -1.33, s = 1.155, half = 4.3027 * 1.155 / sqrt(3) = 2.87
+    assert table.text(heat, "d_mAP") == "-1.3 [-4.2, +1.5]"
+    assert table.text(heat, "object_kept") == "97.0 ± 0.0" and table.text(heat, "object_tokens_kept") == "89.0 ± 0.0"
+    assert table.text(heat, "seeds") == "0, 1, 2"
+    assert table.text(3, "d_mAP") == "(control)"
+    # no design sweep: omitted, with the reason
+    assert "omitted" in design_table(select(frame_of(*three_seed_rows()), "store"))

@@ -11,7 +11,7 @@ import torch
 
 from mjpbench.data.sample import Sample
 from mjpbench.errors import InputError
-from mjpbench.model.design import MJPDesign
+from mjpbench.model.design import DESIGN_INGREDIENTS, NAMED_DESIGNS, MJPDesign
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.presets import Preset
 from mjpbench.train.distributed import DistInfo
@@ -104,7 +104,9 @@ class MJPPruner:
         _, s2, s3, s4 = (0, 0, 0, 0) if anchor_only else ctx.preset.train.stage_iters
         # Stage 2 trains the predictor alone, stage 3 everything, stage 4 all but the predictor.
         info = {"anchor": str(result.anchor), "finetune_iters": s2 + s3 + s4, "backbone_iters": s3 + s4,
-                "predictor_iters": s2 + s3, "learning_curve": anchor_curve(result.learning_curve)}
+                "predictor_iters": s2 + s3, "learning_curve": anchor_curve(result.learning_curve),
+                # the design as trained, in the row (`info.design.*`): the report never infers it from the name
+                **{f"design.{k}": getattr(self.design, k) for k in DESIGN_INGREDIENTS}}
         return PrunedModel(model, ctx.ratio, mode, ctx.selection, info=info)
 
 
@@ -127,23 +129,17 @@ class MJPVariant(MJPPruner):
         self.name, self.summary, self.design = name, summary, design
 
 
-# One ingredient of content-aware input pruning each (Ada3D, Focal Sparse Conv, DynamicViT; DESIGN.md §7),
-# then Ada3D's recipe, which combines them. `sweeps/mjp_design.toml` runs them side by side.
-MJP_VARIANTS: tuple[MJPVariant, ...] = (
-    MJPVariant("mjp_lidar", "MJP whose predictor reads a LiDAR BEV density map (3 small convs) instead of the camera",
-               MJPDesign(predictor_input="lidar")),
-    MJPVariant("mjp_fusedin", "MJP whose predictor reads the camera and the LiDAR BEV density map",
-               MJPDesign(predictor_input="camera+lidar")),
-    MJPVariant("mjp_consfg", "MJP with L_cons weighted by a ground-truth foreground map (training only)",
-               MJPDesign(supervision="cons_fg")),
-    MJPVariant("mjp_camheat", "MJP (camera predictor) trained to a foreground heatmap (det: boxes, seg: map; training only)",
-               MJPDesign(supervision="heatmap", predictor_grad="target")),
-    MJPVariant("mjp_distill", "MJP whose predictor also keeps the head's outputs: L_cons + KL on the class logits (DynamicViT)",
-               MJPDesign(supervision="distill")),
-    MJPVariant("mjp_occupied", "MJP whose top-k ranks occupied (non-empty LiDAR) cells only",
-               MJPDesign(cells="occupied")),
-    MJPVariant("mjp_heatmap", "Ada3D's recipe in MJP: LiDAR BEV predictor, Gaussian heatmap target, top-k among occupied cells",
-               MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied", predictor_grad="target")),
+# The design variants (their designs: `NAMED_DESIGNS`); `sweeps/mjp_design.toml` runs them side by side.
+MJP_VARIANTS: tuple[MJPVariant, ...] = tuple(
+    MJPVariant(name, summary, NAMED_DESIGNS[name]) for name, summary in (
+        ("mjp_lidar", "MJP whose predictor reads a LiDAR BEV density map (3 small convs) instead of the camera"),
+        ("mjp_fusedin", "MJP whose predictor reads the camera and the LiDAR BEV density map"),
+        ("mjp_consfg", "MJP with L_cons weighted by a ground-truth foreground map (training only)"),
+        ("mjp_camheat", "MJP (camera predictor) trained to a foreground heatmap (det: boxes, seg: map; training only)"),
+        ("mjp_distill", "MJP whose predictor also keeps the head's outputs: L_cons + KL on the class logits (DynamicViT)"),
+        ("mjp_occupied", "MJP whose top-k ranks occupied (non-empty LiDAR) cells only"),
+        ("mjp_heatmap", "Ada3D's recipe in MJP: LiDAR BEV predictor, Gaussian heatmap target, top-k among occupied cells"),
+    )
 )
 
 

@@ -59,6 +59,8 @@ PREDICTOR_INPUTS: tuple[str, ...] = ("camera", "lidar", "camera+lidar")
 SUPERVISIONS: tuple[str, ...] = ("cons", "cons_fg", "heatmap", "distill")
 CELL_SCOPES: tuple[str, ...] = ("all", "occupied")
 PREDICTOR_GRADS: tuple[str, ...] = ("all", "target")
+# The options that make one design another (the rest are their hyperparameters).
+DESIGN_INGREDIENTS: tuple[str, ...] = ("predictor_input", "supervision", "cells", "predictor_grad")
 # Options added after runs were made, with their defaults (see `MJPDesign.to_dict`).
 LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0, "predictor_grad": "all"}
 # Predictor inputs that only ground truth provides: refused, with the reason, rather than
@@ -153,3 +155,21 @@ class MJPDesign:
         if unknown:
             raise InputError(f"design: unknown option {unknown[0]!r} (choose from {', '.join(sorted(known))})")
         return MJPDesign(**d)
+
+
+# The registered MJP methods' designs by method name (`mjpbench.methods.registry` registers a method for
+# each; the report's design table reads them without importing the models). One ingredient of
+# content-aware input pruning each (Ada3D, Focal Sparse Conv, DynamicViT; DESIGN.md §7), then Ada3D's
+# recipe, which combines them. `mjp_std` is the paper's design with standardised logits in the
+# relaxation (`TrainSpec.soft_scores`), not a design option.
+NAMED_DESIGNS: dict[str, MJPDesign] = {
+    "mjp": MJPDesign(),
+    "mjp_std": MJPDesign(),
+    "mjp_lidar": MJPDesign(predictor_input="lidar"),
+    "mjp_fusedin": MJPDesign(predictor_input="camera+lidar"),
+    "mjp_consfg": MJPDesign(supervision="cons_fg"),
+    "mjp_camheat": MJPDesign(supervision="heatmap", predictor_grad="target"),
+    "mjp_distill": MJPDesign(supervision="distill"),
+    "mjp_occupied": MJPDesign(cells="occupied"),
+    "mjp_heatmap": MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied", predictor_grad="target"),
+}

@@ -15,6 +15,7 @@ from mjpbench.report.latex import latex_escape, render_latex, render_main
 from mjpbench.report.markdown import render_markdown
 from mjpbench.report.outputs import ReportOutputs, report_outputs
 from mjpbench.report.paper_tables import (
+    design_table,
     detection_table,
     failed_table,
     methods_table,
@@ -24,7 +25,7 @@ from mjpbench.report.paper_tables import (
 from mjpbench.report.table import Column, Table, format_cell
 
 __all__ = [
-    "Column", "Report", "ReportOutputs", "Selection", "Stat", "Table", "build_report", "detection_table",
+    "Column", "Report", "ReportOutputs", "Selection", "Stat", "Table", "build_report", "design_table", "detection_table",
     "failed_table", "format_cell", "latex_escape", "methods_table", "pareto_figure", "png_bytes", "ratio_figure",
     "render_latex", "render_main", "render_markdown", "report_outputs", "segmentation_table", "select",
     "select_rows", "stat", "views_figure", "views_table",

@@ -6,6 +6,8 @@
 - Table III (methods): every method at the comparison ratio, mAP from det rows, mIoU from seg
   rows, GFLOPs / latency averaged over the two tasks (see `_task_mean`).
 - Views: MJP at the views-ablation ratio for each predictor view count.
+- MJP design ablation: each MJP design of the "mjp_design" sweep with its ingredients, beside the
+  control and the zero-cost references, and what each keeps of the objects.
 - Failed runs: listed, never averaged.
 
 Every builder returns a `Table`, or a `str` saying why the table is omitted (missing data is a
@@ -21,6 +23,7 @@ from dataclasses import dataclass
 import pandas as pd
 
 from mjpbench.data.classes import MAP_LAYERS
+from mjpbench.model.design import DESIGN_INGREDIENTS, NAMED_DESIGNS
 from mjpbench.report import paper_reference as paper
 from mjpbench.report.aggregate import (
     DROP_COLUMNS,
@@ -460,6 +463,65 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
     value_keys = {"gflops": "gflops", "latency": "latency_ms_median", "mAP": "mAP", "mIoU": "mIoU"}
     return _assemble("methods", "Table III: pruning methods", caption, columns, body, paper.METHODS, value_keys,
                      options, notes)
+
+
+# Rows of the design table besides the MJP designs: the control and the content-blind / zero-cost rules.
+DESIGN_REFERENCES: tuple[str, ...] = ("anchor_ft", "random", "random_cells", "geometric", "lidar_density",
+                                      "feature_magnitude", "oracle")
+DESIGN_NOTE = ("Input: what the predictor reads; Supervision: what trains it (L_cons, L_cons weighted by a "
+               "box foreground map, a Gaussian box heatmap, or L_cons + KL to the unpruned head); Cells: which "
+               "cells top-k ranks (every cell, or occupied ones only); Pred. grad: what reaches the predictor in "
+               "stage 3 (every loss, or its own target only), as the run recorded it (? where the row predates "
+               "that record). References (–) are rules or the control, no predictor.")
+
+
+def _recorded(group: pd.DataFrame, name: str) -> str:
+    """The one value of `name` the rows record; "?" where they do not (rows from before it was
+    recorded), "mixed" where they disagree."""
+    values = {str(v) for v in column(group, name) if isinstance(v, str)}
+    return "?" if not values else values.pop() if len(values) == 1 else "mixed"
+
+
+def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
+    """The MJP design ablation (issue 14): every MJP design that ran at the "mjp_design" sweep's ratio
+    (det, its primary view count) with its ingredients, beside the control and the references."""
+    del options  # the paper has no such table
+    pool = subset(_at_sweep_ratios(sel.ok, "mjp_design"), task="det")
+    views = primary_views(pool)
+    pool = subset(pool, views=views) if views is not None else pool
+    wanted = set(NAMED_DESIGNS) | set(DESIGN_REFERENCES)
+    present = {str(m) for m in column(pool, "method")} & wanted
+    if not present & set(NAMED_DESIGNS):
+        return "MJP design table omitted: no det rows of an MJP design at an 'mjp_design' sweep ratio."
+    counts = {r: len({str(m) for m in column(subset(pool, ratio=r), "method")} & wanted) for r in sorted_ratios(pool)}
+    ratio = _pick_ratio(counts)
+    rows = _with_predictor_shares(subset(pool, ratio=ratio))
+    control = subset(rows, method=CONTROL_METHOD)
+    columns = [Column("method", "Method", "Method"), Column("input", "Input", "Input"),
+               Column("supervision", "Supervision", "Supervision"), Column("cells", "Cells", "Cells"),
+               Column("grad", "Pred. grad", "Pred.\\ grad"), Column("mAP", "mAP", "mAP", "pct"),
+               Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta"), Column("NDS", "NDS", "NDS", "pct"),
+               *DROP_COLUMNS_OUT[3:], PREDICTOR_COLUMNS[0], ITERS_COLUMN, Column("seeds", "Seeds", "Seeds")]
+    body: list[tuple[Cell, ...]] = []
+    notes: list[str] = []
+    for method in _method_order({str(m) for m in column(rows, "method")} & wanted):
+        group = subset(rows, method=method)
+        ingredients = ["–"] * len(DESIGN_INGREDIENTS) if method not in NAMED_DESIGNS else [
+            _recorded(group, f"info.design.{k}") for k in DESIGN_INGREDIENTS]
+        label = METHOD_LABELS.get(method, method)
+        delta: Cell = "(control)" if method == CONTROL_METHOD else _delta(sel, group, control, "metric.mAP")
+        body.append((label, *ingredients, _metric(group, "metric.mAP", 100.0), delta, _metric(group, "metric.NDS", 100.0),
+                     _metric(group, "object_voxels_kept", 100.0), _metric(group, "object_tokens_kept", 100.0),
+                     _metric(group, PREDICTOR_COLUMNS[0].key, 100.0), _iters_text(group),
+                     ", ".join(str(s) for s in int_values(group, "seed"))))
+        if method != CONTROL_METHOD:
+            notes += _budget_note(label, group, control)
+        notes += _mix_notes(f"{method} r={ratio:.2f}", group)
+    caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design "
+               "changes one ingredient of the paper's (Ada3D, Focal Sparse Conv, DynamicViT), then Ada3D's recipe "
+               f"combines them. {DESIGN_NOTE} {DROP_NOTE} {PREDICTOR_NOTE} {STATS_NOTE} {ITERS_NOTE}"
+               + (f" {DELTA_NOTE}" if not control.empty else " No control rows here, so no Δ."))
+    return Table("design", "MJP design ablation", caption, tuple(columns), tuple(body), (), tuple(notes))
 
 
 def views_rows(sel: Selection) -> tuple[pd.DataFrame, float | None]:
