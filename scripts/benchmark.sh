@@ -11,6 +11,9 @@
 #
 #   scripts/benchmark.sh anchors   # det anchors of seeds 0, 1, 2 and the seg anchor of seed 0 (stage 1
 #                                  # only, one at a time on two threads: faster than two on one each)
+#   scripts/benchmark.sh core      # seed by seed: the det anchor, then sweeps/mjp_core.toml (Ada3D's
+#                                  # recipe, the control, random cells / thinning, geometric, the paper's
+#                                  # MJP at r = 0.5): issue 14's comparisons first, on two threads
 #   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2
 #   scripts/benchmark.sh seg       # Table II: seg r = 0 ... 0.6, seed 0
 #   scripts/benchmark.sh views     # views 1, 2, 4, 6 at r = 0.5, seed 0
@@ -58,6 +61,15 @@ case "${1:-}" in
       persist_anchors
     done
     ;;
+  core)
+    for seed in 0 1 2; do
+      OMP_NUM_THREADS=2 $mjp train --preset small --task det --ratio 0 --stop-after 1 --seed "$seed" \
+        --curve-points 8 --out "runs/anchor-det-s$seed"
+      cp "runs/anchor-det-s$seed/run.json" "results/lanes/anchor-det-small-s$seed.json"
+      persist_anchors
+      OMP_NUM_THREADS=2 $mjp run sweeps/mjp_core.toml --seeds "$seed" --store "$store" --work runs
+    done
+    ;;
   ratio)   $mjp sweep ratio --task det --from 0 --to 0.6 --seeds 0,1,2 --store "$store" ;;
   seg)     $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --store "$store" ;;
   views)   $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --store "$store" ;;
@@ -76,7 +88,7 @@ case "${1:-}" in
     $mjp report --store "$store" --out results/report-small
     ;;
   *)
-    echo "usage: $0 anchors|ratio|seg|views|methods|design|probe|finish" >&2
+    echo "usage: $0 anchors|core|ratio|seg|views|methods|design|probe|finish" >&2
     exit 2
     ;;
 esac
