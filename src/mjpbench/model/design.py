@@ -158,7 +158,8 @@ class MJPDesign:
 
 
 # The registered MJP methods' designs by method name (`mjpbench.methods.registry` registers a method for
-# each; the report's design table reads them without importing the models). One ingredient of
+# each; the report's design table knows the MJP methods by these names without importing the models,
+# and reads each run's design from its row). One ingredient of
 # content-aware input pruning each (Ada3D, Focal Sparse Conv, DynamicViT; DESIGN.md §7), then Ada3D's
 # recipe, which combines them. `mjp_std` is the paper's design with standardised logits in the
 # relaxation (`TrainSpec.soft_scores`), not a design option.
