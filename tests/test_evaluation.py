@@ -54,7 +54,11 @@ def test_object_voxels_kept_counts_the_kept_share_of_in_box_voxels(tmp_path):
     torch.manual_seed(0)
     model = MJPModel(TINY, "det").eval()
     samples = [synthetic_sample(0), synthetic_sample(1)]
-    assert evaluate_model(model, samples, mode="off").drop["object_voxels_kept"] == 1.0
+    unpruned = evaluate_model(model, samples, mode="off")
+    assert unpruned.drop["object_voxels_kept"] == 1.0
+    # the report carries the boxes it scored: every ground-truth box of both samples, in their samples
+    gt, pred = unpruned.boxes
+    assert len(gt.label) == sum(len(s.boxes.names) for s in samples) and gt.sample_tokens == pred.sample_tokens
     model.keep_policy = refs.OracleKeep(model, build_truth(samples, model.cfg.point_range), margin=0.0)
     assert evaluate_model(model, samples, ratio=0.3, mode="hard").drop["object_voxels_kept"] == 1.0
 

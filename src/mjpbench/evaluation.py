@@ -42,6 +42,8 @@ class EvalReport:
     samples: int = 0
     # What the metrics were computed from, scene by scene (for bootstrap intervals).
     evidence: DetectionEvidence | SegmentationEvidence | None = None
+    # det: the ground truth and the predictions scored, ego frame (diagnostics read them).
+    boxes: tuple[DetectionBoxes, DetectionBoxes] | None = None
 
     @property
     def headline(self) -> float:
@@ -109,6 +111,7 @@ def evaluate_model(
     finally:
         model.train(was_training)
     tokens = tuple(s.token for s in samples)
+    boxes = None
     if seg_meter is not None:
         metrics = seg_meter.compute()
         evidence: DetectionEvidence | SegmentationEvidence = seg_meter.evidence(tokens)
@@ -117,10 +120,11 @@ def evaluate_model(
         pred_boxes = DetectionBoxes.from_per_sample(tokens, det_columns, to_ego=[s.lidar_to_ego for s in samples])
         result, evidence = evaluate_with_evidence(gt, pred_boxes)
         metrics = result.to_dict()
+        boxes = (gt, pred_boxes)
     drop = {k: v / max(n, 1) for k, v in drops.items()}
     drop["object_voxels_kept"] = objects_kept / objects_total if objects_total else 1.0
     drop["object_tokens_kept"] = tokens_kept / tokens_total if tokens_total else 1.0
-    return EvalReport(task=model.task, metrics=metrics, drop=drop, samples=n, evidence=evidence)
+    return EvalReport(task=model.task, metrics=metrics, drop=drop, samples=n, evidence=evidence, boxes=boxes)
 
 
 def _object_voxels(model: MJPModel, clouds: Sequence[torch.Tensor], truth: dict[str, Truth],

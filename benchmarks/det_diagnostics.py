@@ -1,6 +1,6 @@
-"""Benchmark: where the det anchor's orientation error comes from, class by class.
+"""Benchmark: where the det anchor's errors come from, class by class: orientation, and classes confused.
 
-The devkit's mAOE is the mean yaw error of the true positives (2 m centre distance); a model that
+Orientation. The devkit's mAOE is the mean yaw error of the true positives (2 m centre distance); a model that
 finds a box's axis but not which end is its front errs by about pi on half of them, and its mean
 error lands near pi/2 as if it guessed at random. This evaluates the stage-1 anchor of (preset, det,
 seed) on the held-out scenes and splits every true positive's yaw error (period 2 pi; pi for the
@@ -9,7 +9,11 @@ barrier, as the devkit) into: within pi/4 of the truth, within pi/4 of the truth
 ignores the front/back choice. The devkit averages over the TPs up to its recall cut-off, this over
 all of them, so its mean differs slightly from the class's AOE.
 
-    .venv/bin/python benchmarks/heading_errors.py [--preset small --seed 0 --work runs]
+Confusion. For every ground-truth box, the class of the highest-scoring prediction (score at least
+`--min-score`) whose centre lies within 2 m of it, whatever its class, or none: a class at AP 0 is
+either never found there or found under another name.
+
+    .venv/bin/python benchmarks/det_diagnostics.py [--preset small --seed 0 --work runs --min-score 0.1]
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import torch
 
 
 def main() -> None:
+    from mjpbench.data.classes import DETECTION_CLASSES
     from mjpbench.evaluation import evaluate_model
     from mjpbench.metrics.detection.algo import ERROR_KEYS
     from mjpbench.presets import get_preset
@@ -36,6 +41,7 @@ def main() -> None:
     parser.add_argument("--preset", default="small")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--work", type=Path, default=Path("runs"))
+    parser.add_argument("--min-score", type=float, default=0.1)
     args = parser.parse_args()
     torch.set_num_threads(1)
     preset = get_preset(args.preset)
@@ -43,7 +49,7 @@ def main() -> None:
     if not path.exists():
         print(f"error: no anchor at {path}: train it first (mjpbench train --stop-after 1)", file=sys.stderr)
         sys.exit(2)
-    _, val_set = datasets(SweepSpec(name="heading", preset=args.preset, tasks=("det",), seeds=(args.seed,)),
+    _, val_set = datasets(SweepSpec(name="diagnostics", preset=args.preset, tasks=("det",), seeds=(args.seed,)),
                           args.seed, args.work / "cache")
     model = build_model(TrainSpec(preset, "det", 0.0, 1, args.seed, "topk"))
     load_anchor(model, path)
@@ -63,6 +69,39 @@ def main() -> None:
         axis = np.minimum(errors, math.pi - errors)
         print(f"{name:>22} {len(errors):>6} {errors.mean():>6.2f} {axis.mean():>6.2f} {100 * close:>6.1f}% "
               f"{100 * flipped:>7.1f}% {100 * (1 - close - flipped):>5.1f}%   {devkit:.3f}")
+
+    assert report.boxes is not None
+    gt, pred = report.boxes
+    names = list(DETECTION_CLASSES) + ["none"]
+    found = nearest_prediction_class(gt, pred, args.min_score)
+    print(f"\nclass of the best prediction (score >= {args.min_score}) within 2 m of each ground-truth box")
+    print(f"{'ground truth':>22} {'boxes':>6}   found as (share of the boxes)")
+    for label, name in enumerate(DETECTION_CLASSES):
+        got = found[gt.label == label]
+        if len(got) == 0:
+            continue
+        counts = np.bincount(got, minlength=len(names))
+        top = [f"{names[k]} {100 * counts[k] / len(got):.0f}%" for k in np.argsort(-counts)[:3] if counts[k]]
+        print(f"{name:>22} {len(got):>6}   {', '.join(top)}")
+
+
+def nearest_prediction_class(gt, pred, min_score: float, radius: float = 2.0) -> np.ndarray:
+    """Per ground-truth box: the label of the highest-scoring prediction of the same sample within
+    `radius` metres (centre distance in the ground plane) with score >= `min_score`, or
+    len(DETECTION_CLASSES) ("none")."""
+    from mjpbench.data.classes import DETECTION_CLASSES
+
+    out = np.full(len(gt.label), len(DETECTION_CLASSES), np.int64)
+    pred_index = {token: i for i, token in enumerate(pred.sample_tokens)}
+    confident = pred.score >= min_score
+    for g in range(len(gt.label)):
+        rows = np.nonzero(confident & (pred.sample == pred_index.get(gt.sample_tokens[gt.sample[g]], -1)))[0]
+        if len(rows) == 0:
+            continue
+        near = rows[np.linalg.norm(pred.translation[rows, :2] - gt.translation[g, :2], axis=1) < radius]
+        if len(near):
+            out[g] = pred.label[near[np.argmax(pred.score[near])]]
+    return out
 
 
 if __name__ == "__main__":
