@@ -144,7 +144,7 @@ SMALL_V1 = Preset(
 # module, as DeiT is at paper scale, and the dense side is lean (fused 32, SECOND (32, 64), FPN 64);
 # r = 0.5 then saves 36-37 % of the GMACs at a training step no slower than SMALL_V1's. The training aids are on and the held-out set
 # has 200 scenes. Stage 1 runs 6000 iterations (results/lanes: det seed 0 reached 35.1 mAP at 3000 and 44.6 at 6000, still
-# rising): the most this machine affords for three det seeds and a seg anchor, about 75 minutes each on two threads.
+# rising): the most this machine affords for three det seeds and a seg anchor (1 h 44 min each on two threads, 2026-12-17).
 SMALL = Preset(
     name="small",
     sensors=SMALL_V1.sensors,
