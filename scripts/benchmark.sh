@@ -57,7 +57,7 @@ case "${1:-}" in
       set -- $job
       OMP_NUM_THREADS=2 $mjp train --preset small --task "$1" --ratio 0 --stop-after 1 --seed "$2" \
         --curve-points 8 --out "runs/anchor-$1-s$2"
-      cp "runs/anchor-$1-s$2/run.json" "results/lanes/anchor-$1-small-s$2.json"
+      cp -n "runs/anchor-$1-s$2/run.json" "results/lanes/anchor-$1-small-s$2.json"  # the training run's, not a later skip's
       persist_anchors
     done
     ;;
@@ -65,7 +65,7 @@ case "${1:-}" in
     for seed in 0 1 2; do
       OMP_NUM_THREADS=2 $mjp train --preset small --task det --ratio 0 --stop-after 1 --seed "$seed" \
         --curve-points 8 --out "runs/anchor-det-s$seed"
-      cp "runs/anchor-det-s$seed/run.json" "results/lanes/anchor-det-small-s$seed.json"
+      cp -n "runs/anchor-det-s$seed/run.json" "results/lanes/anchor-det-small-s$seed.json"  # the training run's, not a later skip's
       persist_anchors
       OMP_NUM_THREADS=2 $mjp run sweeps/mjp_core.toml --seeds "$seed" --store "$store" --work runs
     done
