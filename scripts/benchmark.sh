@@ -29,28 +29,20 @@ mjp=.venv/bin/mjpbench
 store=results/store-small
 kept=results/anchors
 
-# Committed anchors into runs/anchors, never over a file already there.
-restore_anchors() {
+# Every finished anchor of folder $1 into folder $2 (the same <task>-<preset>-<key>/stage1.pt
+# layout), never over a file already there. A partial checkpoint has another name: never copied.
+copy_anchors() {
   local d
-  for d in "$kept"/*/; do
+  for d in "$1"/*/; do
     [ -f "$d/stage1.pt" ] || continue
-    mkdir -p "runs/anchors/$(basename "$d")"
-    cp -n "$d/stage1.pt" "runs/anchors/$(basename "$d")/"
+    mkdir -p "$2/$(basename "$d")"
+    cp -n "$d/stage1.pt" "$2/$(basename "$d")/"
   done
 }
-
-# Finished anchors (never a partial: it has another name) into results/anchors, to be committed.
-persist_anchors() {
-  local d
-  for d in runs/anchors/*/; do
-    [ -f "$d/stage1.pt" ] || continue
-    mkdir -p "$kept/$(basename "$d")"
-    cp -n "$d/stage1.pt" "$kept/$(basename "$d")/"
-  done
-}
+persist_anchors() { copy_anchors runs/anchors "$kept"; }  # into results/anchors, to be committed
 
 mkdir -p runs/anchors
-restore_anchors
+copy_anchors "$kept" runs/anchors
 case "${1:-}" in
   anchors)
     for job in "det 0" "det 1" "det 2" "seg 0"; do
