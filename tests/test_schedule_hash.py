@@ -1,7 +1,10 @@
 import math
+
 from dataclasses import replace
 
 import pytest
+
+import mjpbench.synth
 
 from mjpbench.config_hash import canonical, config_hash
 from mjpbench.presets import SMALL, PAPER
@@ -42,9 +45,23 @@ def test_anchor_key_follows_everything_stage_1_depends_on():
                     with_train(SMALL, stage_iters=(5, 750, 750, 750)), with_train(SMALL, train_samples=10)):
         assert anchor_key(changed, "det", 0) != key
     assert anchor_key(SMALL, "seg", 0) != key and anchor_key(SMALL, "det", 1) != key
-    # a preset without the aids keeps the key its anchors had before the aids were hashed
+    # a preset without the aids does not name them in its key
     t = SMALL_V1.train
     before = {"batch_size": t.batch_size, "iters": t.stage_iters[0], "lr": (t.lr_start, t.lr_peak, t.warmup_fraction),
               "weight_decay": t.weight_decay, "train_samples": t.train_samples}
     assert anchor_key(SMALL_V1, "det", 0) == config_hash(
-        {"task": "det", "seed": 0, "sensors": SMALL_V1.sensors, "model": SMALL_V1.model, "stage1": before})
+        {"task": "det", "seed": 0, "sensors": SMALL_V1.sensors, "model": SMALL_V1.model, "stage1": before,
+         "world": mjpbench.synth.WORLD_VERSION})
+
+
+def test_a_new_synthetic_world_changes_every_key_that_results_depend_on(monkeypatch):
+    """Anchors, run checkpoints and store rows made on an older world are never reused on a newer one."""
+    from mjpbench.sweep.spec import SweepSpec
+    from mjpbench.train.checkpoints import anchor_key
+    from mjpbench.train.trainer import TrainSpec
+
+    spec = SweepSpec(name="s", preset="small")
+    before = anchor_key(SMALL, "det", 0), TrainSpec(SMALL).key, spec.variant
+    monkeypatch.setattr(mjpbench.synth, "WORLD_VERSION", mjpbench.synth.WORLD_VERSION + 1)
+    after = anchor_key(SMALL, "det", 0), TrainSpec(SMALL).key, spec.variant
+    assert all(b != a for b, a in zip(before, after))

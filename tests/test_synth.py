@@ -466,6 +466,66 @@ def test_vehicles_follow_lanes_and_pedestrians_use_walkways():
     assert checked_vehicles >= 10 and checked_peds >= 10
 
 
+def _object_parts_local(world, m: int):
+    """Parts of annotation m as (centre in the object's frame: x forward, y left, z up; half; part index)."""
+    a = world.annotations[m]
+    c, s = np.cos(a.yaw), np.sin(a.yaw)
+    for k in np.flatnonzero(world.part_object == m):
+        d = world.parts.center[k, :2] - a.center[:2]
+        yield np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], world.parts.center[k, 2]]), world.parts.half[k], k
+
+
+def test_every_object_part_lies_inside_its_annotation_box():
+    for index in range(6):
+        w = build_world(SEED, index)
+        for m, a in enumerate(w.annotations):
+            for centre, half, _ in _object_parts_local(w, m):
+                assert np.all(np.abs(centre[:2]) + half[:2] <= a.size[[1, 0]] / 2 + 1e-9), a.name
+                assert centre[2] - half[2] >= -1e-9 and centre[2] + half[2] <= a.size[2] + 1e-9, a.name
+
+
+def test_vehicles_show_a_front_unlike_their_back():
+    """What a sensor sees at each end of a vehicle's box differs (lights, windscreen, boom): with
+    symmetric bodies the heading is a coin toss, as the 6000-iteration anchor's yaw errors showed."""
+    from mjpbench.synth import appearance as look
+    from mjpbench.synth.world import LIGHT_DEPTH
+
+    seen = set()
+    for index in range(12):
+        w = build_world(SEED, index)
+        for m, a in enumerate(w.annotations):
+            if a.name not in ("car", "truck", "bus", "trailer", "construction_vehicle"):
+                continue
+            length = a.size[1]
+            ends = {+1: set(), -1: set()}
+            for centre, half, k in _object_parts_local(w, m):
+                for side in ends:  # parts reaching the end slab of the box
+                    if side * (centre[0] + side * half[0]) >= length / 2 - LIGHT_DEPTH - 1e-9:
+                        ends[side].add((tuple(np.round(w.part_color[k], 1)), round(float(centre[2]), 2)))
+            assert ends[+1] != ends[-1], a.name
+            if a.name != "construction_vehicle":
+                tail = [c for c, _ in ends[-1]]
+                assert tuple(np.round(look.TAIL_LIGHT, 1)) in tail or any(abs(np.array(c) - look.TAIL_LIGHT).max() < 0.15 for c in tail)
+            seen.add(a.name)
+    assert {"car", "truck"} <= seen
+
+
+def test_the_construction_vehicle_is_not_shaped_like_a_truck():
+    """Above half height, a truck's front is its full-width cab; an excavator's is a narrow boom."""
+    from mjpbench.synth.world import _Builder
+
+    def widest_part_in_front_quarter(name: str) -> float:
+        rng = np.random.default_rng(0)
+        b = _Builder(rng, build_world(SEED, 0).layout)
+        size = np.array([2.85, 6.37, 3.19]) if name == "construction_vehicle" else np.array([2.51, 6.93, 2.84])
+        b._object_parts(name, 0, np.zeros(2), 0.0, size, "vehicle.parked")
+        front = [(c, h) for c, h in zip(b.centers, b.halves) if c[0] + h[0] > 0.3 * size[1] and c[2] + h[2] > 0.5 * size[2]]
+        return max((2 * h[1] / size[0] for _, h in front), default=0.0)
+
+    assert widest_part_in_front_quarter("truck") > 0.95
+    assert widest_part_in_front_quarter("construction_vehicle") < 0.3
+
+
 def test_clutter_is_in_the_world_but_not_annotated(world):
     clutter = world.part_object < 0
     assert clutter.sum() > 50  # buildings, trees, poles, far masses

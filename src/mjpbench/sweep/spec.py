@@ -38,6 +38,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from mjpbench import synth
 from mjpbench.config_hash import config_hash
 from mjpbench.data.classes import PREDICTOR_VIEW_ORDER
 from mjpbench.errors import InputError
@@ -113,7 +114,7 @@ class SweepSpec:
     def variant(self) -> str:
         """Hash of what, besides the run key, a run's result depends on."""
         return config_hash({"preset": self.preset_obj(), "selection": self.selection, "measure": self.measure,
-                            "data": (self.train_data, self.val_data)}, length=8)
+                            "data": (self.train_data, self.val_data), "world": synth.WORLD_VERSION}, length=8)
 
     def with_seeds(self, seeds: tuple[int, ...]) -> SweepSpec:
         """The same sweep over other seeds (in every sub-grid)."""

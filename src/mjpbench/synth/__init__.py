@@ -14,7 +14,9 @@ from mjpbench.synth.world import build_world
 
 # 1: the first world (no near-sensor points). 2: one LiDAR point per firing, with ego-body returns
 # and motion-compensated no-return placeholders (`mjpbench.synth.near_sensor`); the ego roof
-# refitted to where the real sample's roof returns lie.
-WORLD_VERSION = 2
+# refitted to where the real sample's roof returns lie. 3: vehicles with a front unlike their back
+# (light bars, a car's bonnet, a bus's windscreen, a trailer's drawbar), the construction vehicle an
+# excavator rather than a yellow truck, backpacks on some pedestrians.
+WORLD_VERSION = 3
 
 __all__ = ["WORLD_VERSION", "build_world", "generate_sample"]

@@ -4,7 +4,9 @@ Everything is built in the ego frame (x forward, y left, ground z = 0, the ego v
 origin heading +x) from one seeded generator, so a (seed, index) pair always yields the same
 world. The world is a list of upright boxes ("parts") with a colour, a LiDAR reflectivity and a
 texture; an annotated object is one annotation box holding one or more parts (a car is an
-undercarriage, a body and a glass cabin), so LiDAR points on the parts fall inside the annotation.
+undercarriage, a bonnet, a body, a glass cabin and two light bars), so LiDAR points on the parts
+fall inside the annotation. Every vehicle has a front unlike its back (lights, bonnet, cab,
+windscreen, drawbar or boom), as real ones do: orientation is observable, not a coin toss.
 
 Clutter is what input pruning should learn to drop: building facades, trees and hedges, street
 lights, traffic-light and sign poles, far static masses beyond the LiDAR range, and the sky.
@@ -74,6 +76,11 @@ SPEED_RANGE: dict[str, tuple[float, float]] = {
     "motorcycle": (4.0, 12.0),
     "bicycle": (2.0, 6.0),
 }
+
+# Vehicle bodies stop this far short of both ends of their box; the light bars fill the slabs.
+LIGHT_DEPTH = 0.04
+# Share of pedestrians (construction workers aside) carrying a backpack.
+BACKPACK_SHARE = 0.4
 
 # Objects are placed within this square around the ego (the map raster covers +-51.2 m).
 OBJECT_EXTENT = 62.0
@@ -214,30 +221,66 @@ class _Builder:
         self._object_parts(name, index, np.asarray(xy), float(yaw), size, attribute)
         return True
 
+    @staticmethod
+    def _lights(part, l: float, w: float, h: float, z: float, headlights: bool) -> None:
+        """Light bars filling the LIGHT_DEPTH slab at each end: retro-reflective red at the back,
+        white at the front (a trailer has none at its front, where the drawbar is)."""
+        half = (LIGHT_DEPTH / 2, 0.40 * w, 0.05 * h)
+        part((-l / 2 + LIGHT_DEPTH / 2, 0.0, z), half, look.TAIL_LIGHT, 70.0)
+        if headlights:
+            part((l / 2 - LIGHT_DEPTH / 2, 0.0, z), half, look.HEAD_LIGHT, 90.0)
+
+    @staticmethod
+    def _construction_vehicle_parts(part, l: float, w: float, h: float) -> None:
+        """An excavator, shaped unlike a truck: tracks, a yellow upper body over the rear two
+        thirds, a cab to one side, a narrow boom rising at the front and a bucket on the ground."""
+        part((-0.10 * l, 0.0, 0.125 * h), (0.35 * l, 0.48 * w, 0.125 * h), look.TYRE, 6.0)
+        part((-0.15 * l, 0.0, 0.425 * h), (0.30 * l, 0.45 * w, 0.175 * h), look.MACHINE_YELLOW, 30.0)
+        part((0.0, 0.2 * w, 0.80 * h), (0.12 * l, 0.22 * w, 0.20 * h), look.GLASS, 6.0)
+        part((0.30 * l, 0.0, 0.70 * h), (0.12 * l, 0.12 * w, 0.25 * h), look.MACHINE_YELLOW, 30.0)
+        part((0.47 * l, 0.0, 0.15 * h), (0.03 * l, 0.40 * w, 0.15 * h), look.METAL, 25.0)
+
     def _object_parts(self, name: str, owner: int, xy: np.ndarray, yaw: float, size: np.ndarray, attribute: str) -> None:
         rng = self.rng
         w, l, h = (float(v) for v in size)
         part = lambda off, half, color, refl, tex=look.PLAIN: self.local_part(xy, yaw, off, half, color, refl, owner, tex)  # noqa: E731
-        if name in ("car", "truck", "bus", "trailer", "construction_vehicle"):
+        if name == "construction_vehicle":
+            self._construction_vehicle_parts(part, l, w, h)
+        elif name in ("car", "truck", "bus", "trailer"):
             paint = look.CAR_PAINT[rng.integers(len(look.CAR_PAINT))]
             refl = float(rng.uniform(10, 28))
             under = 0.18 * h if name == "car" else 0.22 * h
+            # Every body stops LIGHT_DEPTH short of both ends of its box; the ends carry the lights
+            # (white at the front, red at the back), so camera and LiDAR intensity tell front from
+            # back, as on real vehicles.
+            half_body = l / 2 - LIGHT_DEPTH
             part((0.0, 0.0, under / 2), (0.42 * l, 0.46 * w, under / 2), look.TYRE, 4.0)
             if name == "car":
-                body_top = 0.58 * h
-                part((0.0, 0.0, (under + body_top) / 2), (l / 2, w / 2, (body_top - under) / 2), paint, refl)
-                part((-0.06 * l, 0.0, (body_top + h) / 2), (0.27 * l, 0.46 * w, (h - body_top) / 2), look.GLASS, 6.0)
+                # A low bonnet in front of a higher body, the cabin behind the middle.
+                hood_top, body_top, hood_start = 0.48 * h, 0.60 * h, 0.22 * l
+                front = (half_body - hood_start) / 2
+                part((hood_start + front, 0.0, (under + hood_top) / 2), (front, w / 2, (hood_top - under) / 2), paint, refl)
+                back = (hood_start + half_body) / 2
+                part((hood_start - back, 0.0, (under + body_top) / 2), (back, w / 2, (body_top - under) / 2), paint, refl)
+                part((-0.12 * l, 0.0, (body_top + h) / 2), (0.25 * l, 0.46 * w, (h - body_top) / 2), look.GLASS, 6.0)
+                lights_z = 0.40 * h
             elif name == "bus":
-                part((0.0, 0.0, (under + h) / 2), (l / 2, w / 2, (h - under) / 2), paint, refl, look.FACADE)
+                part((0.0, 0.0, (under + h) / 2), (half_body, w / 2, (h - under) / 2), paint, refl, look.FACADE)
+                # The windscreen covers the front's upper half.
+                part((l / 2 - LIGHT_DEPTH / 2, 0.0, 0.70 * h), (LIGHT_DEPTH / 2, 0.46 * w, 0.25 * h), look.GLASS, 6.0)
+                lights_z = 0.32 * h
             elif name == "trailer":
-                part((0.0, 0.0, (0.3 * h + h) / 2), (l / 2, w / 2, 0.35 * h), (0.78, 0.78, 0.74), refl)
-            else:
+                part((-0.05 * l, 0.0, (0.3 * h + h) / 2), (half_body - 0.05 * l, w / 2, 0.35 * h), (0.78, 0.78, 0.74), refl)
+                # The drawbar reaches forward from under the box's front.
+                part((0.44 * l, 0.0, 0.2 * h), (0.06 * l, 0.08 * w, 0.04 * h), look.METAL, 25.0)
+                lights_z = 0.33 * h
+            else:  # truck: the cab in front, the cargo box behind it
                 cab_len = 0.25 * l
-                cab_color = (0.90, 0.65, 0.10) if name == "construction_vehicle" else paint
-                part((l / 2 - cab_len / 2, 0.0, (under + 0.85 * h) / 2), (cab_len / 2, w / 2, (0.85 * h - under) / 2), cab_color, refl)
-                cargo = (0.80, 0.80, 0.78) if name == "truck" else (0.90, 0.65, 0.10)
-                cargo_top = h if name == "truck" else 0.6 * h
-                part((-cab_len / 2, 0.0, (under + cargo_top) / 2), ((l - cab_len) / 2, w / 2, (cargo_top - under) / 2), cargo, refl)
+                part((half_body - cab_len / 2, 0.0, (under + 0.85 * h) / 2), (cab_len / 2, w / 2, (0.85 * h - under) / 2), paint, refl)
+                cargo = (half_body * 2 - cab_len) / 2
+                part((-half_body + cargo, 0.0, (under + h) / 2), (cargo, w / 2, (h - under) / 2), (0.80, 0.80, 0.78), refl)
+                lights_z = 0.35 * h
+            self._lights(part, l, w, h, lights_z, headlights=name != "trailer")
         elif name == "pedestrian":
             clothes = look.CLOTHES[rng.integers(len(look.CLOTHES))]
             worker = self.worker
@@ -245,6 +288,8 @@ class _Builder:
             part((0.0, 0.0, 0.24 * h), (0.3 * l, 0.33 * w, 0.24 * h), clothes, 10.0)
             part((0.0, 0.0, 0.67 * h), (0.35 * l, 0.5 * w, 0.19 * h), top, 60.0 if worker else 14.0)
             part((0.0, 0.0, 0.93 * h), (0.2 * l, 0.2 * w, 0.07 * h), look.SKIN, 12.0)
+            if not worker and rng.random() < BACKPACK_SHARE:  # on the back: a cue to the facing
+                part((-0.42 * l, 0.0, 0.67 * h), (0.07 * l, 0.35 * w, 0.12 * h), look.BACKPACK, 8.0)
         elif name in ("bicycle", "motorcycle"):
             frame = (0.15, 0.15, 0.15) if name == "bicycle" else tuple(look.CAR_PAINT[rng.integers(len(look.CAR_PAINT))])
             rider = attribute == "cycle.with_rider"

@@ -15,6 +15,7 @@ from typing import Any
 import torch
 
 from mjpbench.config_hash import config_hash
+from mjpbench import synth
 from mjpbench.fileio import atomic_write_bytes
 from mjpbench.presets import Preset
 
@@ -38,7 +39,9 @@ def anchor_key(preset: Preset, task: str, seed: int) -> str:
     # The training aids came later: named only when on, so the keys of anchors trained without them
     # (small-v1, tiny) are the ones their folders already have.
     stage1.update({aid: True for aid in ("augment", "class_balanced") if getattr(preset.train, aid)})
-    return config_hash({"task": task, "seed": seed, "sensors": preset.sensors, "model": preset.model, "stage1": stage1})
+    # The synthetic world's revision: an anchor trained on an older world is not served to a newer one.
+    return config_hash({"task": task, "seed": seed, "sensors": preset.sensors, "model": preset.model, "stage1": stage1,
+                        "world": synth.WORLD_VERSION})
 
 
 def anchor_path(anchors_root: Path, preset: Preset, task: str, seed: int) -> Path:

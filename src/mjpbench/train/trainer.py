@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from mjpbench import synth
 from mjpbench.config_hash import canonical, config_hash
 from mjpbench.data.sample import Sample
 from mjpbench.errors import InputError
@@ -98,6 +99,7 @@ class TrainSpec:
             d.pop("design")  # likewise: the paper's design keeps the keys of runs made before it
         else:
             d["design"] = canonical(self.design.to_dict())  # options added later only when set
+        d["world"] = synth.WORLD_VERSION  # runs on an older synthetic world never resume on a newer one
         return d
 
     @property
