@@ -12,11 +12,19 @@ import hashlib
 import json
 from typing import Any
 
+# Field metadata of an option added to a hashed dataclass after results were keyed on it: the field
+# is hashed only when it differs from its default, so everything made before keeps its key.
+ADDED_LATER = {"hashed_only_when_set": True}
+
+
+def _hashed(obj: Any, f: dataclasses.Field) -> bool:
+    return not (f.metadata.get("hashed_only_when_set") and getattr(obj, f.name) == f.default)
+
 
 def canonical(obj: Any) -> Any:
     """A JSON-ready form of `obj` with a fixed layout (dataclasses → dicts, tuples → lists)."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: canonical(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {f.name: canonical(getattr(obj, f.name)) for f in dataclasses.fields(obj) if _hashed(obj, f)}
     if isinstance(obj, dict):
         return {str(k): canonical(v) for k, v in sorted(obj.items(), key=lambda kv: str(kv[0]))}
     if isinstance(obj, (list, tuple)):

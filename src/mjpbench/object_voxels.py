@@ -47,7 +47,7 @@ def build_truth(samples: Iterable[Sample], point_range: Sequence[float]) -> dict
             truth = Truth(boxes, raster.layers.astype(bool), (raster.x_min, raster.y_min, raster.resolution))
         else:
             truth = Truth(boxes, None)
-        table[cloud_key(s.points)] = truth
+        table[cloud_key(s.lidar_input())] = truth  # the cloud the model's batch holds
     return table
 
 

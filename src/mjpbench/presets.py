@@ -11,7 +11,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 
+from mjpbench.config_hash import ADDED_LATER
 from mjpbench.errors import InputError
+
+# The nuScenes LiDAR spins at 20 Hz: one sweep every 50 ms, keyframes every tenth.
+LIDAR_SWEEP_PERIOD_S = 0.05
+# Earlier sweeps drop their points within this distance of their sensor (the ego's roof and the
+# no-return placeholders), as BEVFusion's LoadPointsFromMultiSweeps(remove_close=True) does.
+SWEEP_REMOVE_CLOSE_M = 1.0
 
 
 @dataclass(frozen=True)
@@ -32,6 +39,24 @@ class SensorConfig:
     # BEV map raster stored with each sample (canonical, finer than any model output).
     map_range: float = 51.2  # the raster covers [-map_range, map_range)^2 in the LiDAR frame
     map_resolution: float = 0.2
+    # Multi-sweep LiDAR input, as BEVFusion's (the keyframe and the 9 sweeps before it, every
+    # point's fifth column its time lag in seconds): the keyframe plus lidar_sweeps - 1 earlier
+    # sweeps, every lidar_sweep_stride-th of the sensor's 20 Hz ones. Moving objects leave a trail,
+    # so velocity becomes observable. 1: the keyframe alone, its fifth column the ring index as in
+    # the .pcd.bin. (Added later: hashed only when set and left out of the repr, so older keys stay.)
+    lidar_sweeps: int = field(default=1, repr=False, metadata=ADDED_LATER)
+    lidar_sweep_stride: int = field(default=1, repr=False, metadata=ADDED_LATER)
+
+    def __post_init__(self) -> None:
+        for name in ("lidar_sweeps", "lidar_sweep_stride"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise InputError(f"{name}: must be an integer >= 1, got {value!r}")
+
+    @property
+    def sweep_lags(self) -> tuple[float, ...]:
+        """Time lags (s) of the earlier sweeps, nearest first (empty for the keyframe alone)."""
+        return tuple(j * self.lidar_sweep_stride * LIDAR_SWEEP_PERIOD_S for j in range(1, self.lidar_sweeps))
 
 
 @dataclass(frozen=True)

@@ -50,13 +50,19 @@ def transform_sample(sample: Sample, a: np.ndarray) -> Sample:
     """`sample` seen through the similarity `a` (rotation about z, BEV flips, uniform scale)."""
     linear = a[:3, :3]
     scale = float(np.cbrt(abs(np.linalg.det(linear))))
-    points = sample.points.copy()
-    points[:, :3] = (points[:, :3].astype(np.float64) @ linear.T + a[:3, 3]).astype(np.float32)
+    points = _transform_points(sample.points, a)
+    sweeps = None if sample.sweeps is None else _transform_points(sample.sweeps, a)
     inverse = np.linalg.inv(a)
     cameras = [replace(cam, lidar_to_camera=cam.lidar_to_camera @ inverse) for cam in sample.cameras]
     bev_map = None if sample.bev_map is None else replace(sample.bev_map, lidar_to_map=_raster_frame(sample.bev_map) @ inverse)
-    return replace(sample, points=points, cameras=cameras, boxes=_transform_boxes(sample.boxes, a, scale),
+    return replace(sample, points=points, sweeps=sweeps, cameras=cameras, boxes=_transform_boxes(sample.boxes, a, scale),
                    lidar_to_ego=sample.lidar_to_ego @ inverse, bev_map=bev_map)
+
+
+def _transform_points(points: np.ndarray, a: np.ndarray) -> np.ndarray:
+    out = points.copy()
+    out[:, :3] = (points[:, :3].astype(np.float64) @ a[:3, :3].T + a[:3, 3]).astype(np.float32)
+    return out
 
 
 def _raster_frame(raster: MapRaster) -> np.ndarray:

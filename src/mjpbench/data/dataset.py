@@ -73,6 +73,8 @@ def sample_to_arrays(sample: Sample) -> dict[str, np.ndarray]:
     # dtype=str keeps an empty list a (0,) unicode array rather than float64.
     for k in ("names", "attributes", "tokens"):
         arrays[f"box_{k}"] = np.array(getattr(sample.boxes, k), dtype=str)
+    if sample.sweeps is not None:
+        arrays["sweeps"] = sample.sweeps
     if sample.bev_map is not None:
         m = sample.bev_map
         arrays["map_layers"] = m.layers
@@ -108,6 +110,7 @@ def sample_from_arrays(a: Any) -> Sample:
     return Sample(
         cameras=cameras,
         points=a["points"],
+        sweeps=a["sweeps"] if "sweeps" in a else None,
         lidar_to_ego=a["lidar_to_ego"],
         ego_to_global=a["ego_to_global"],
         boxes=boxes,
@@ -123,6 +126,8 @@ def preset_fingerprint(preset: Preset) -> str:
     from mjpbench import synth  # read at call time: the version is a property of the code
 
     key = f"{preset.sensors!r}|world={synth.WORLD_VERSION}"
+    if preset.sensors.lidar_sweeps > 1:  # not in the repr: the older single-sweep keys stay
+        key += f"|sweeps={preset.sensors.lidar_sweeps}x{preset.sensors.lidar_sweep_stride}"
     return hashlib.sha1(key.encode()).hexdigest()[:10]
 
 
@@ -214,7 +219,8 @@ class SceneDataset(Dataset):
             raise IndexError(f"index {i} out of range for {self._length} samples")
         i = i % self._length
         if self._db is not None:
-            return load_sample(self._db, i)
+            sensors = self.preset.sensors
+            return load_sample(self._db, i, sensors.lidar_sweeps, sensors.lidar_sweep_stride)
         return self._synthetic_sample(world_index(self.split, i))
 
     def _synthetic_sample(self, index: int) -> Sample:

@@ -39,6 +39,7 @@ from mjpbench.data.classes import CAMERAS, CATEGORY_TO_DETECTION, IGNORED_CLASS,
 from mjpbench.data.geometry import invert_transform, matrix_to_yaw, quaternion_to_matrix, transform_from_pose
 from mjpbench.data.sample import Boxes, CameraView, MapRaster, Sample
 from mjpbench.errors import InputError
+from mjpbench.presets import SWEEP_REMOVE_CLOSE_M
 
 TABLES: tuple[str, ...] = (
     "attribute",
@@ -348,8 +349,35 @@ def _is_synthetic(db: NuScenesDB, scene: Record) -> bool:
     return log.get("logfile") == SYNTHETIC_LOGFILE
 
 
-def load_sample(db: NuScenesDB, sample_token_or_index: int | str) -> Sample:
-    """Assemble one keyframe: images, points, calibration, LiDAR-frame boxes, map raster if any."""
+def load_sweeps(db: NuScenesDB, keyframe_sd: Record, global_to_lidar: np.ndarray, sweeps: int, stride: int = 1) -> np.ndarray:
+    """(M, 5) points of up to `sweeps - 1` LiDAR sweeps before the keyframe, every `stride`-th one
+    along the `prev` chain, in the keyframe's LiDAR frame (each through its own calibration and ego
+    pose), the fifth column the time lag in seconds: mmdet3d's LoadPointsFromMultiSweeps. Fewer
+    where the chain ends (a scene's first keyframes), none for a lone keyframe."""
+    t_key = int(db.field("sample_data", keyframe_sd, "timestamp"))
+    out = [np.zeros((0, POINT_DIM), dtype=np.float32)]
+    sd = keyframe_sd
+    for _ in range(sweeps - 1):
+        for _ in range(stride):
+            prev = str(sd.get("prev", "") or "")
+            if not prev:
+                return np.concatenate(out)
+            sd = db.get("sample_data", prev, f"sample_data {sd['token']!r} (prev)")
+        where = f"sample_data {sd['token']!r}"
+        cs = db.get("calibrated_sensor", db.field("sample_data", sd, "calibrated_sensor_token"), where)
+        pose = db.get("ego_pose", db.field("sample_data", sd, "ego_pose_token"), where)
+        points = read_points(_data_path(db, sd))
+        points = points[np.hypot(points[:, 0], points[:, 1]) >= SWEEP_REMOVE_CLOSE_M]
+        to_keyframe = global_to_lidar @ _pose(db, "ego_pose", pose) @ _pose(db, "calibrated_sensor", cs)
+        points[:, :3] = (points[:, :3].astype(np.float64) @ to_keyframe[:3, :3].T + to_keyframe[:3, 3]).astype(np.float32)
+        points[:, 4] = (t_key - int(db.field("sample_data", sd, "timestamp"))) * 1e-6
+        out.append(points)
+    return np.concatenate(out)
+
+
+def load_sample(db: NuScenesDB, sample_token_or_index: int | str, sweeps: int = 1, sweep_stride: int = 1) -> Sample:
+    """Assemble one keyframe: images, points, calibration, LiDAR-frame boxes, map raster if any;
+    with `sweeps` > 1, the earlier sweeps too (`load_sweeps`)."""
     token = db.sample_index(sample_token_or_index)
     sample = db.tables["sample"][token]
     lidar_sd, lidar_to_ego, lidar_ego_to_global, _ = _sensor_record(db, token, LIDAR)
@@ -392,6 +420,7 @@ def load_sample(db: NuScenesDB, sample_token_or_index: int | str) -> Sample:
         timestamp=int(db.field("sample", sample, "timestamp")),
         lidar_token=str(lidar_sd["token"]),
         lidar_filename=str(lidar_sd["filename"]),
+        sweeps=load_sweeps(db, lidar_sd, global_to_lidar, sweeps, sweep_stride) if sweeps > 1 else None,
     )
 
 

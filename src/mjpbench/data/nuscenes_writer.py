@@ -231,6 +231,9 @@ def _add_sample(tables: _Tables, sample: Sample, index: int, staging: Path) -> N
         add_sensor(cam.name, cam.token or _token("sample_data", token, cam.name), int(cam.timestamp), cam.camera_to_ego,
                    cam.ego_to_global, filename, "jpg", [[float(v) for v in row] for row in cam.intrinsic], width, height)
 
+    if sample.sweeps is not None and len(sample.sweeps):
+        # Their sensor poses are not kept once they are in the keyframe's frame: refuse, not guess.
+        raise InputError(f"sample {token!r}: earlier LiDAR sweeps cannot be written (use a preset with lidar_sweeps = 1)")
     filename = f"samples/{LIDAR}/{token}__{LIDAR}__{int(sample.timestamp)}.pcd.bin"
     (staging / filename).write_bytes(np.ascontiguousarray(sample.points, dtype="<f4").tobytes())
     add_sensor(LIDAR, sample.lidar_token or _token("sample_data", token, LIDAR), int(sample.timestamp), sample.lidar_to_ego,

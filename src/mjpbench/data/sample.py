@@ -119,11 +119,12 @@ class MapRaster:
 
 @dataclass
 class Sample:
-    """One keyframe: six camera views, one LiDAR sweep, boxes, and a map raster when known."""
+    """One keyframe: six camera views, its LiDAR sweep (and earlier ones where the preset asks for
+    them), boxes, and a map raster when known."""
 
     token: str
     cameras: list[CameraView]  # in CAMERAS order
-    points: np.ndarray  # (N, 5) float32
+    points: np.ndarray  # (N, 5) float32: the keyframe sweep as the .pcd.bin holds it (x, y, z, intensity, ring)
     lidar_to_ego: np.ndarray  # (4, 4)
     ego_to_global: np.ndarray  # (4, 4), ego pose at the LiDAR timestamp
     boxes: Boxes
@@ -133,6 +134,10 @@ class Sample:
     timestamp: int = 0
     lidar_token: str = ""
     lidar_filename: str = ""
+    # Earlier sweeps (multi-sweep presets): (M, 5) float32 in this keyframe's LiDAR frame, the fifth
+    # column each point's time lag (s) behind the keyframe, as mmdet3d's LoadPointsFromMultiSweeps
+    # gives them. None: a single-sweep sample; an empty array: multi-sweep with none available.
+    sweeps: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         names = tuple(c.name for c in self.cameras)
@@ -140,6 +145,17 @@ class Sample:
             raise ValueError(f"Sample.cameras must be in order {CAMERAS}, got {names}")
         if self.points.ndim != 2 or self.points.shape[1] != 5:
             raise ValueError(f"Sample.points must be (N, 5), got {self.points.shape}")
+        if self.sweeps is not None and (self.sweeps.ndim != 2 or self.sweeps.shape[1] != 5):
+            raise ValueError(f"Sample.sweeps must be (M, 5), got {self.sweeps.shape}")
+
+    def lidar_input(self) -> np.ndarray:
+        """The point cloud the model sees: the keyframe sweep alone (fifth column the ring), or
+        with earlier sweeps, every point's fifth column its time lag (0 for the keyframe's)."""
+        if self.sweeps is None:
+            return self.points
+        keyframe = self.points.copy()
+        keyframe[:, 4] = 0.0
+        return np.concatenate([keyframe, self.sweeps.astype(np.float32, copy=False)])
 
     def camera(self, name: str) -> CameraView:
         return self.cameras[CAMERAS.index(name)]

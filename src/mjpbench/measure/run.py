@@ -76,7 +76,8 @@ def load_samples(preset: Preset, num: int, data: str | Path | None = None, seed:
     available = len(db.tables["sample"])
     if available == 0:
         raise InputError(f"{data}: the dataroot holds no samples")
-    return [load_sample(db, i % available) for i in range(num)]
+    sensors = preset.sensors
+    return [load_sample(db, i % available, sensors.lidar_sweeps, sensors.lidar_sweep_stride) for i in range(num)]
 
 
 def _forward_fn(ratio: float, mode: str, selection: str, drops: list[DropFractions] | None = None):  # noqa: ANN202

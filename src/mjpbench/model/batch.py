@@ -36,7 +36,7 @@ class Batch:
     intrinsics: Tensor  # (B, 6, 3, 3) for the native (un-augmented) image
     img_aug: Tensor  # (B, 6, 3, 3) native pixel -> input pixel
     camera_to_lidar: Tensor  # (B, 6, 4, 4)
-    points: list[Tensor]  # B tensors (N_i, 5) float32 in the LiDAR frame
+    points: list[Tensor]  # B tensors (N_i, 5) float32 in the LiDAR frame (`Sample.lidar_input`)
     lidar_to_ego: Tensor  # (B, 4, 4), for converting predictions to the metrics' ego frame
     gt_boxes: list[Tensor] | None = None  # B tensors (M_i, 9): x, y, z, w, l, h, yaw, vx, vy
     gt_labels: list[Tensor] | None = None  # B int64 tensors (M_i,), index in DETECTION_CLASSES
@@ -186,7 +186,7 @@ def collate(samples: list[Sample], preset: Preset, with_targets: bool = True) ->
         intrinsics=torch.from_numpy(np.stack(intrinsics)).float(),
         img_aug=torch.from_numpy(np.stack(augs)).float(),
         camera_to_lidar=torch.from_numpy(np.stack(cam2lidar)).float(),
-        points=[torch.from_numpy(np.ascontiguousarray(s.points, dtype=np.float32)) for s in samples],
+        points=[torch.from_numpy(np.ascontiguousarray(s.lidar_input(), dtype=np.float32)) for s in samples],
         lidar_to_ego=torch.from_numpy(np.stack([s.lidar_to_ego for s in samples])).float(),
         tokens=tuple(s.token for s in samples),
     )

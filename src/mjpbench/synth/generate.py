@@ -7,14 +7,17 @@ generator, so every array is a pure function of (preset, seed, index).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from mjpbench.data.classes import CAMERAS, MAP_LAYERS
 from mjpbench.data.geometry import invert_transform, make_transform, points_in_boxes, transform_from_pose, yaw_to_matrix
 from mjpbench.data.sample import Boxes, CameraView, MapRaster, Sample
-from mjpbench.presets import Preset, SensorConfig
+from mjpbench.presets import SWEEP_REMOVE_CLOSE_M, Preset, SensorConfig
 from mjpbench.synth.rig import CAMERA_RIG, LIDAR_TOP, NATIVE_IMAGE_SIZE
 from mjpbench.synth.sensors import render_camera, scan_lidar
+from mjpbench.synth.raycast import BoxSet
 from mjpbench.synth.world import World, build_world
 
 # Keyframes are 0.5 s apart (nuScenes' 2 Hz); each seed gets its own stretch of time.
@@ -93,6 +96,40 @@ def count_points_in_boxes(points: np.ndarray, center: np.ndarray, size: np.ndarr
     return counts
 
 
+def world_before(world: World, lag: float) -> World:
+    """The world `lag` seconds before the keyframe, in the keyframe's ego frame: every moving
+    object's parts back along its velocity, the ego's own body back along the route."""
+    shift = np.zeros((len(world.parts.center), 3))
+    velocity = np.array([a.velocity for a in world.annotations]).reshape(-1, 2)
+    owned = world.part_object >= 0
+    shift[owned, :2] = -lag * velocity[world.part_object[owned]]
+    shift[world.is_ego, 0] = -lag * EGO_SPEED
+    parts = BoxSet(center=world.parts.center + shift, half=world.parts.half, yaw=world.parts.yaw)
+    return replace(world, parts=parts)
+
+
+def earlier_sweeps(world: World, lidar_to_ego_: np.ndarray, sensors: SensorConfig, seed: int, index: int) -> np.ndarray:
+    """(M, 5) points of the sweeps before the keyframe (`SensorConfig.sweep_lags`) in the keyframe's
+    LiDAR frame, the fifth column each point's time lag, as a multi-sweep loader assembles them.
+
+    Each sweep is scanned from where the sensor was then (the ego `lag * EGO_SPEED` back along its
+    route) in the world as it was then (`world_before`), with its own noise generator so the
+    keyframe's points and images are the same with or without earlier sweeps."""
+    out = []
+    ego_to_lidar = invert_transform(lidar_to_ego_)
+    for j, lag in enumerate(sensors.sweep_lags, start=1):
+        sensor_then = lidar_to_ego_.copy()
+        sensor_then[0, 3] -= lag * EGO_SPEED
+        rng = np.random.default_rng([int(seed), int(index), 0x5E45, j])
+        points = scan_lidar(world_before(world, lag), sensor_then, sensors, rng, ego_speed=EGO_SPEED).points
+        points = points[np.hypot(points[:, 0], points[:, 1]) >= SWEEP_REMOVE_CLOSE_M]
+        to_keyframe = ego_to_lidar @ sensor_then
+        points[:, :3] = (points[:, :3].astype(np.float64) @ to_keyframe[:3, :3].T + to_keyframe[:3, 3]).astype(np.float32)
+        points[:, 4] = lag
+        out.append(points)
+    return np.concatenate(out) if out else np.zeros((0, 5), dtype=np.float32)
+
+
 def boxes_in_lidar(world: World, lidar_to_ego_: np.ndarray, points: np.ndarray, seed: int, index: int) -> Boxes:
     """The world's annotations as LiDAR-frame `Boxes`, with num_pts counted in `points`."""
     ann = world.annotations
@@ -163,6 +200,7 @@ def generate_sample(preset: Preset, seed: int, index: int) -> Sample:
         ego_to_global=e2g,
         boxes=boxes_in_lidar(world, l2e, scan.points, seed, index),
         bev_map=map_raster(world, l2e, sensors),
+        sweeps=earlier_sweeps(world, l2e, sensors, seed, index) if sensors.lidar_sweeps > 1 else None,
         source="synthetic",
         scene=f"synth-{seed}-scene-{index:05d}",
         timestamp=timestamp,

@@ -28,8 +28,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from mjpbench.presets import LIDAR_SWEEP_PERIOD_S
+
 # nuScenes LIDAR_TOP spins at 20 Hz.
-SWEEP_PERIOD_S = 0.05
+SWEEP_PERIOD_S = LIDAR_SWEEP_PERIOD_S
 
 # Per ring (0 = lowest), the probability that a ray blocked by the ego body returns nothing
 # (a placeholder instead of a body return): placeholders / (placeholders + body returns) of
