@@ -65,3 +65,27 @@ def test_a_new_synthetic_world_changes_every_key_that_results_depend_on(monkeypa
     monkeypatch.setattr(mjpbench.synth, "WORLD_VERSION", mjpbench.synth.WORLD_VERSION + 1)
     after = anchor_key(SMALL, "det", 0), TrainSpec(SMALL).key, spec.variant
     assert all(b != a for b, a in zip(before, after))
+
+
+def test_finetuning_stages_scale_the_schedule_and_the_anchor_keeps_its_key():
+    from mjpbench.errors import InputError
+    from mjpbench.presets import TrainConfig
+    from mjpbench.train.checkpoints import anchor_key
+    from mjpbench.train.schedule import stage_lr
+    from mjpbench.train.trainer import TrainSpec
+
+    cfg = replace(SMALL.train, finetune_lr_scale=0.1)
+    assert stage_lr(cfg, 0, 100, finetuning=False) == pytest.approx(1e-4)  # the anchor: untouched
+    assert stage_lr(cfg, 40, 100, finetuning=False) == pytest.approx(1e-3)
+    assert stage_lr(cfg, 0, 100, finetuning=True) == pytest.approx(1e-5)
+    assert stage_lr(cfg, 40, 100, finetuning=True) == pytest.approx(1e-4)
+    assert stage_lr(cfg, 70, 100, finetuning=True) == pytest.approx(0.5e-4)
+    assert stage_lr(SMALL.train, 40, 100, finetuning=True) == pytest.approx(1e-3)  # default: the paper's
+    scaled = replace(SMALL, train=cfg)
+    # Hashed only when set: every key of the default is the one it had before the option.
+    assert config_hash(SMALL.train) == config_hash({k: v for k, v in vars(SMALL.train).items() if k != "finetune_lr_scale"})
+    assert anchor_key(scaled, "det", 0) == anchor_key(SMALL, "det", 0)  # stage 1 does not see it
+    assert TrainSpec(scaled).key != TrainSpec(SMALL).key
+    for bad in (0, -1.0, 11, True, "0.1"):
+        with pytest.raises(InputError, match="finetune_lr_scale"):
+            TrainConfig(finetune_lr_scale=bad)

@@ -37,6 +37,8 @@ def test_budget_changes_the_variant_and_the_preset():
     b = parse_spec({"name": "a", "preset": "tiny", "budget": {"iters": [1, 1, 1, 1]}}, "b")
     assert a.variant != b.variant
     assert b.preset_obj().train.stage_iters == (1, 1, 1, 1)
+    c = parse_spec({"name": "a", "preset": "tiny", "budget": {"finetune_lr_scale": 0.1}}, "c")
+    assert c.preset_obj().train.finetune_lr_scale == 0.1 and c.variant not in (a.variant, b.variant)
 
 
 @pytest.mark.parametrize(
@@ -51,6 +53,7 @@ def test_budget_changes_the_variant_and_the_preset():
         ({"name": "x", "preset": "huge"}, r"t\.toml: preset: unknown preset 'huge'"),
         ({"name": "x", "budget": {"iters": [1, 2]}}, r"t\.toml: budget\.iters"),
         ({"name": "x", "budget": {"epochs": 3}}, r"t\.toml: budget\.epochs: unknown field"),
+        ({"name": "x", "budget": {"finetune_lr_scale": 0}}, r"t\.toml: budget\.finetune_lr_scale: must be a number"),
         ({"name": "x", "ratio": {"from": 0.5, "to": 0.1}}, r"from \(0\.5\) is above to \(0\.1\)"),
         ({"name": "x", "ratio": {"to": 0.1}}, r"t\.toml: ratio\.from: missing"),
         ({"name": "x", "grid": [{"colour": 1}]}, r"t\.toml: grid\[0\]\.colour: unknown field"),

@@ -234,3 +234,18 @@ def test_a_partial_checkpoint_of_another_run_is_refused(tmp_path, data):
                   on_event=kill, checkpoint_every_s=0.0)
     with pytest.raises(InputError, match="partial checkpoint of another run"):
         train_mjp(TrainSpec(preset, ratio=0.3), tmp_path / "run", tmp_path / "anchors", train, val, checkpoint_every_s=0.0)
+
+
+def test_finetune_lr_scale_scales_stages_2_to_4_and_leaves_the_anchor(tmp_path, data):
+    train, val = data
+    two = replace(PRESET, train=replace(PRESET.train, stage_iters=(2, 2, 2, 2)))
+    scaled = replace(two, train=replace(two.train, finetune_lr_scale=0.1))
+    seen: dict[tuple[str, int], list[float]] = {}
+    for name, preset in (("paper", two), ("scaled", scaled)):
+        def log(event, name=name):
+            if event.kind == "step":
+                seen.setdefault((name, event.stage), []).append(event.lr)
+        train_mjp(TrainSpec(preset, "det", 0.5), tmp_path / name, tmp_path / "anchors", train, val, on_event=log)
+    assert ("scaled", 1) not in seen  # the anchor is shared: same key, trained once
+    for stage in (2, 3, 4):
+        assert seen[("scaled", stage)] == pytest.approx([0.1 * lr for lr in seen[("paper", stage)]])

@@ -112,6 +112,15 @@ class TrainConfig:
     # labels and camera geometry kept consistent, and class-balanced sampling (det).
     augment: bool = False
     class_balanced: bool = False
+    # Stages 2-4 and every baseline's finetuning run the same warm-up / decay with lr_start and
+    # lr_peak times this. 1: the paper's, each stage climbing back to the anchor's peak (the paper's
+    # finetuning stages are as long as its anchor; ours are an eighth). (Added later: hashed only when set.)
+    finetune_lr_scale: float = field(default=1.0, metadata=ADDED_LATER)
+
+    def __post_init__(self) -> None:
+        scale = self.finetune_lr_scale
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0 < scale <= 10:
+            raise InputError(f"finetune_lr_scale: must be a number in (0, 10], got {scale!r}")
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ from mjpbench.model.batch import Batch, collate
 from mjpbench.model.mjp_model import MJPModel, MJPOutput
 from mjpbench.presets import Preset
 from mjpbench.train.data_stream import TrainingStream
-from mjpbench.train.schedule import lr_at, make_optimizer, set_lr
+from mjpbench.train.schedule import make_optimizer, set_lr, stage_lr
 from mjpbench.train.trainer import GRAD_CLIP, StageEvent, TrainSpec, train_mjp
 
 ExtraLoss = Callable[[MJPModel, MJPOutput], Tensor]
@@ -96,7 +96,7 @@ def finetune(
             order.extend(stream.epoch(rng))
         chosen, order = order[: cfg.batch_size], order[cfg.batch_size :]
         batch: Batch = collate(stream.samples(chosen, rng), ctx.preset).to(ctx.device)
-        lr = lr_at(step, iters, cfg.lr_start, cfg.lr_peak, cfg.warmup_fraction)
+        lr = stage_lr(cfg, step, iters, finetuning=True)
         set_lr(optimizer, lr)
         out = model(batch, ratio=ratio, mode=mode)  # type: ignore[arg-type]
         task = model.loss(out, batch)["loss"]

@@ -177,6 +177,7 @@ def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callab
         if isinstance(value, (int, float, str, bool)) or value is None:
             row[f"info.{name}"] = value
     row.update(budget_columns(preset.train.stage_iters[0], pruned.info))
+    row["budget.finetune_lr_scale"] = preset.train.finetune_lr_scale
     if isinstance(pruned.info.get("learning_curve"), list):
         row["anchor_curve"] = pruned.info["learning_curve"]  # the stage-1 curve: step, mAP/NDS or mIoU
     if isinstance(pruned.info.get("theoretical_zero_gmacs"), float):

@@ -15,6 +15,7 @@ ratios = [0.0, 0.3, 0.5]  # or a range table:  [ratio]  from = 0.0  to = 0.6  st
 iters = [600, 150, 150, 150]
 train_samples = 400
 val_samples = 50
+finetune_lr_scale = 0.1   # stages 2-4 and baselines at a tenth of the schedule's learning rates
 
 [measure]                 # optional
 samples = 2               # samples averaged for GFLOPs
@@ -60,6 +61,7 @@ class Budget:
     iters: tuple[int, int, int, int] | None = None
     train_samples: int | None = None
     val_samples: int | None = None
+    finetune_lr_scale: float | None = None  # `TrainConfig.finetune_lr_scale`
 
 
 @dataclass(frozen=True)
@@ -108,6 +110,8 @@ class SweepSpec:
             t = replace(t, train_samples=self.budget.train_samples)
         if self.budget.val_samples is not None:
             t = replace(t, val_samples=self.budget.val_samples)
+        if self.budget.finetune_lr_scale is not None:
+            t = replace(t, finetune_lr_scale=self.budget.finetune_lr_scale)
         return replace(p, train=t)
 
     @property
@@ -202,6 +206,9 @@ def _validate_rest(spec: SweepSpec, source: str) -> None:
         v = getattr(b, name)
         if v is not None and (not isinstance(v, int) or v < 1):
             raise bad(f"budget.{name}", f"must be a positive integer, got {v!r}")
+    scale = b.finetune_lr_scale
+    if scale is not None and (isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0 < scale <= 10):
+        raise bad("budget.finetune_lr_scale", f"must be a number in (0, 10], got {scale!r}")
     m = spec.measure
     if not isinstance(m.samples, int) or m.samples < 1:
         raise bad("measure.samples", f"must be a positive integer, got {m.samples!r}")
@@ -212,7 +219,7 @@ def _validate_rest(spec: SweepSpec, source: str) -> None:
 _TOP_KEYS = {"name", "preset", "tasks", "methods", "ratios", "ratio", "views", "seeds", "selection", "budget", "measure",
              "data", "description", "grid"}
 _GRID_KEYS = {"tasks", "methods", "ratios", "ratio", "views", "seeds"}
-_TABLE_KEYS = {"budget": {"iters", "train_samples", "val_samples"}, "measure": {"samples", "repeats"},
+_TABLE_KEYS = {"budget": {"iters", "train_samples", "val_samples", "finetune_lr_scale"}, "measure": {"samples", "repeats"},
                "ratio": {"from", "to", "step"}, "data": {"train", "val"}}
 
 
@@ -263,6 +270,7 @@ def parse_spec(doc: dict[str, Any], source: str) -> SweepSpec:
         iters=None if iters is None else tuple(iters),
         train_samples=budget_doc.get("train_samples"),
         val_samples=budget_doc.get("val_samples"),
+        finetune_lr_scale=budget_doc.get("finetune_lr_scale"),
     )
     measure_doc = doc.get("measure", {})
     measure = MeasureOptions(samples=measure_doc.get("samples", 2), repeats=measure_doc.get("repeats", 10))

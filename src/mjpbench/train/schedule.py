@@ -21,6 +21,13 @@ def lr_at(step: int, total: int, start: float, peak: float, warmup_fraction: flo
     return peak * max(0.0, (total - step) / remaining)
 
 
+def stage_lr(cfg: TrainConfig, step: int, total: int, finetuning: bool) -> float:
+    """`lr_at` under `cfg`'s schedule; a finetuning stage (MJP's stages 2-4, every baseline's loop)
+    has its start and peak scaled by `cfg.finetune_lr_scale`."""
+    scale = cfg.finetune_lr_scale if finetuning else 1.0
+    return lr_at(step, total, cfg.lr_start * scale, cfg.lr_peak * scale, cfg.warmup_fraction)
+
+
 def make_optimizer(params, cfg: TrainConfig) -> torch.optim.AdamW:
     return torch.optim.AdamW(params, lr=cfg.lr_start, weight_decay=cfg.weight_decay)
 

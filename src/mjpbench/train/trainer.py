@@ -51,7 +51,7 @@ from mjpbench.train.foreground import foreground_map
 from mjpbench.train.losses import (LossWeights, consistency_loss, distillation_loss, heatmap_loss, penalty_loss,
                                    sparsity_loss, weighted_consistency_loss)
 from mjpbench.train.data_stream import TrainingStream
-from mjpbench.train.schedule import lr_at, make_optimizer, set_lr
+from mjpbench.train.schedule import make_optimizer, set_lr, stage_lr
 
 SOFT_SCORES: tuple[str, ...] = ("raw", "standardized")
 GRAD_CLIP = 35.0  # BEVFusion's grad_clip max_norm
@@ -331,7 +331,7 @@ def _run_stage(
         global_batch, order = order[: cfg.batch_size], order[cfg.batch_size :]
         samples = stream.samples(global_batch, rng, positions=shard_indices(list(range(len(global_batch))), dist))
         batch = collate(samples, spec.preset).to(device)
-        lr = lr_at(step, iters, cfg.lr_start, cfg.lr_peak, cfg.warmup_fraction)
+        lr = stage_lr(cfg, step, iters, finetuning=stage > 1)
         set_lr(optimizer, lr)
         losses = _stage_losses(model, core, stage, batch, spec)
         optimizer.zero_grad(set_to_none=True)
