@@ -181,7 +181,10 @@ SMALL_V1 = Preset(
 # rising): the most this machine affords for three det seeds and a seg anchor (1 h 44 min each on two threads, 2026-12-17).
 SMALL = Preset(
     name="small",
-    sensors=SMALL_V1.sensors,
+    # Two LiDAR sweeps, the keyframe and the one 0.45 s before it (the oldest of BEVFusion's ten):
+    # with one sweep velocity is unobservable and mAVE was 1.76 (NDS gets nothing from it); the
+    # second costs 1.55-1.6x the voxels and 1.19x the training step (2026-12-17, README "Presets").
+    sensors=replace(SMALL_V1.sensors, lidar_sweeps=2, lidar_sweep_stride=9),
     model=replace(
         SMALL_V1.model,
         deit_dim=256,
