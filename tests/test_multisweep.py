@@ -15,6 +15,7 @@ from mjpbench.data.dataset import preset_fingerprint, sample_from_arrays, sample
 from mjpbench.data.geometry import invert_transform, make_transform, points_in_boxes, yaw_to_matrix
 from mjpbench.data.nuscenes import load_sample, read_dataroot
 from mjpbench.data.nuscenes_writer import write_dataroot
+from mjpbench.data.sample import Sweep
 from mjpbench.errors import InputError
 from mjpbench.model.batch import collate
 from mjpbench.presets import SMALL, SensorConfig
@@ -23,19 +24,20 @@ from mjpbench.synth.generate import EGO_SPEED
 from mjpbench.train.checkpoints import anchor_key
 from test_nuscenes_writer import make_sample
 
-TWO_SWEEPS = replace(SMALL, sensors=replace(SMALL.sensors, lidar_sweeps=2, lidar_sweep_stride=9))
+TWO_SWEEPS = SMALL  # the keyframe and the sweep 0.45 s before it
+ONE_SWEEP = replace(SMALL, sensors=replace(SMALL.sensors, lidar_sweeps=1, lidar_sweep_stride=1))
 SEED, INDEX = 7, 1
 
 
 @pytest.fixture(scope="module")
 def pair():
-    return generate_sample(SMALL, SEED, INDEX), generate_sample(TWO_SWEEPS, SEED, INDEX)
+    return generate_sample(ONE_SWEEP, SEED, INDEX), generate_sample(TWO_SWEEPS, SEED, INDEX)
 
 
 def test_sweep_lags_follow_the_20_hz_sensor():
-    assert SMALL.sensors.sweep_lags == ()
+    assert ONE_SWEEP.sensors.sweep_lags == ()
     assert TWO_SWEEPS.sensors.sweep_lags == pytest.approx((0.45,))
-    ten = replace(SMALL.sensors, lidar_sweeps=10)  # BEVFusion's: the keyframe and the 9 before it
+    ten = replace(SMALL.sensors, lidar_sweeps=10, lidar_sweep_stride=1)  # BEVFusion's: the keyframe and the 9 before it
     assert ten.sweep_lags == pytest.approx(tuple(0.05 * j for j in range(1, 10)))
 
 
@@ -47,11 +49,11 @@ def test_bad_sweep_settings_name_the_field(field, value):
 
 def test_one_sweep_keeps_every_key_that_existed_before_the_option():
     # The option is hashed only when set: anchors, caches and rows of one-sweep presets keep their names.
-    assert "lidar_sweeps" not in repr(SMALL.sensors)
-    assert config_hash(SMALL.sensors) == config_hash(
-        {k: v for k, v in vars(SMALL.sensors).items() if k not in ("lidar_sweeps", "lidar_sweep_stride")})
-    assert anchor_key(TWO_SWEEPS, "det", 0) != anchor_key(SMALL, "det", 0)
-    assert preset_fingerprint(TWO_SWEEPS) != preset_fingerprint(SMALL)
+    one = ONE_SWEEP.sensors
+    assert "lidar_sweeps" not in repr(one)
+    assert config_hash(one) == config_hash({k: v for k, v in vars(one).items() if k not in ("lidar_sweeps", "lidar_sweep_stride")})
+    assert anchor_key(TWO_SWEEPS, "det", 0) != anchor_key(ONE_SWEEP, "det", 0)
+    assert preset_fingerprint(TWO_SWEEPS) != preset_fingerprint(ONE_SWEEP)
 
 
 def test_earlier_sweeps_leave_the_keyframe_and_images_as_they_were(pair):
@@ -60,19 +62,22 @@ def test_earlier_sweeps_leave_the_keyframe_and_images_as_they_were(pair):
     np.testing.assert_array_equal(one.points, two.points)
     for a, b in zip(one.cameras, two.cameras):
         np.testing.assert_array_equal(a.image, b.image)
-    assert two.sweeps.shape[1] == 5 and len(two.sweeps) > 0.5 * len(two.points)
-    np.testing.assert_array_equal(np.unique(two.sweeps[:, 4]), np.float32([0.45]))
+    (sweep,) = two.sweeps
+    assert sweep.time_lag == pytest.approx(0.45) and len(sweep.points) == len(two.points)  # one point per firing
+    earlier = two.lidar_input()[len(two.points):]
+    assert len(earlier) > 0.5 * len(two.points)
+    np.testing.assert_array_equal(np.unique(earlier[:, 4]), np.float32([0.45]))
 
 
 def test_a_moving_object_is_found_where_it_was_a_lag_ago_and_a_parked_one_where_it_is(pair):
     lag, fast_seen, parked_seen = 0.45, 0, 0
     for s in (pair[1], *(generate_sample(TWO_SWEEPS, SEED, i) for i in (2, 3, 4))):
-        b = s.boxes
+        b, earlier = s.boxes, s.lidar_input()[len(s.points):]
         speed = np.hypot(b.velocity[:, 0], b.velocity[:, 1])
-        now = points_in_boxes(s.sweeps, b.center, b.size, b.yaw).sum(axis=1)
+        now = points_in_boxes(earlier, b.center, b.size, b.yaw).sum(axis=1)
         then_centre = b.center.copy()
         then_centre[:, :2] -= lag * b.velocity
-        then = points_in_boxes(s.sweeps, then_centre, b.size, b.yaw).sum(axis=1)
+        then = points_in_boxes(earlier, then_centre, b.size, b.yaw).sum(axis=1)
         fast = (speed * lag > b.size[:, 1] + 0.5) & (b.num_pts >= 10)  # moved by more than its length
         parked = (speed == 0) & (b.num_pts >= 30)
         assert (then[fast] >= 3).all() and (now[fast] <= 0.2 * then[fast]).all()
@@ -90,7 +95,7 @@ def test_static_world_lines_up_across_sweeps(pair):
     _, s = pair
     to_ego = s.lidar_to_ego
     key = s.points[:, :3] @ to_ego[:3, :3].T + to_ego[:3, 3]
-    old = s.sweeps[:, :3] @ to_ego[:3, :3].T + to_ego[:3, 3]
+    old = s.lidar_input()[len(s.points):, :3] @ to_ego[:3, :3].T + to_ego[:3, 3]
     near = lambda p: p[(np.hypot(p[:, 0], p[:, 1]) < 30) & (p[:, 2] > 0.5)]  # noqa: E731
     key, old = near(key), near(old)[::5]
     assert len(old) > 200
@@ -106,17 +111,19 @@ def test_static_world_lines_up_across_sweeps(pair):
 
 def test_model_input_puts_the_time_lag_in_the_fifth_column():
     s = make_sample(1)
-    sweeps = np.array([[1, 2, 3, 40, 0.45], [4, 5, 6, 50, 0.9]], dtype=np.float32)
+    raw = np.array([[0.5, 0.5, 0, 9, 3], [3, 0, 1, 40, 5], [0, 4, 2, 50, 6]], dtype=np.float32)  # the first within 1 m
+    shift = make_transform(np.eye(3), [-4.0, 0.0, 0.5])  # the sensor was 4 m back and 0.5 m up then
+    sweep = Sweep(points=raw, sensor_to_lidar=shift, time_lag=0.45)
     assert s.lidar_input() is s.points  # one sweep: the file's columns, ring included
-    multi = replace(s, sweeps=sweeps)
-    cloud = multi.lidar_input()
+    cloud = replace(s, sweeps=(sweep,)).lidar_input()
     np.testing.assert_array_equal(cloud[: len(s.points), :4], s.points[:, :4])
     assert (cloud[: len(s.points), 4] == 0).all()
-    np.testing.assert_array_equal(cloud[len(s.points):], sweeps)
-    none_found = replace(s, sweeps=np.zeros((0, 5), np.float32)).lidar_input()  # a scene's first keyframe
+    np.testing.assert_array_equal(cloud[len(s.points):], np.float32([[-1, 0, 1.5, 40, 0.45], [-4, 4, 2.5, 50, 0.45]]))
+    np.testing.assert_array_equal(raw[0], np.float32([0.5, 0.5, 0, 9, 3]))  # the sweep itself is untouched
+    none_found = replace(s, sweeps=()).lidar_input()  # a scene's first keyframe
     assert len(none_found) == len(s.points) and (none_found[:, 4] == 0).all()
-    with pytest.raises(ValueError, match="sweeps"):
-        replace(s, sweeps=np.zeros((3, 4), np.float32))
+    with pytest.raises(ValueError, match="points"):
+        Sweep(points=np.zeros((3, 4), np.float32), sensor_to_lidar=np.eye(4), time_lag=0.05)
 
 
 def test_batch_cache_and_augmentation_carry_the_sweeps(pair):
@@ -124,20 +131,31 @@ def test_batch_cache_and_augmentation_carry_the_sweeps(pair):
     batch = collate([s], TWO_SWEEPS, with_targets=False)
     np.testing.assert_array_equal(batch.points[0].numpy(), s.lidar_input())
     back = sample_from_arrays(sample_to_arrays(s))
-    np.testing.assert_array_equal(back.sweeps, s.sweeps)
+    np.testing.assert_array_equal(back.lidar_input(), s.lidar_input())
+    assert (back.sweeps[0].token, back.sweeps[0].filename, back.sweeps[0].time_lag) == (
+        s.sweeps[0].token, s.sweeps[0].filename, s.sweeps[0].time_lag)
     assert sample_from_arrays(sample_to_arrays(replace(s, sweeps=None))).sweeps is None
+    assert sample_from_arrays(sample_to_arrays(replace(s, sweeps=()))).sweeps == ()
     a = make_transform(yaw_to_matrix(0.3) * 1.05, [1.0, -2.0, 0.0])
     moved = transform_sample(s, a)
-    expected = s.sweeps[:, :3].astype(np.float64) @ a[:3, :3].T + a[:3, 3]
-    np.testing.assert_allclose(moved.sweeps[:, :3], expected, atol=1e-4)
-    np.testing.assert_array_equal(moved.sweeps[:, 3:], s.sweeps[:, 3:])
+    earlier = s.lidar_input()[len(s.points):]
+    expected = earlier[:, :3].astype(np.float64) @ a[:3, :3].T + a[:3, 3]
+    np.testing.assert_allclose(moved.lidar_input()[len(s.points):, :3], expected, atol=1e-4)
+    np.testing.assert_array_equal(moved.sweeps[0].points, s.sweeps[0].points)  # the file's points stay
 
 
-def test_the_writer_refuses_sweeps_it_could_not_place(tmp_path, pair):
+def test_a_written_multi_sweep_sample_reads_back_with_its_sweeps(tmp_path, pair):
     _, s = pair
-    with pytest.raises(InputError, match="sweeps"):
-        write_dataroot([s], tmp_path / "root")
-    assert not (tmp_path / "root").exists()
+    write_dataroot([s], tmp_path / "root")
+    db = read_dataroot(tmp_path / "root")
+    back = load_sample(db, 0, sweeps=2, sweep_stride=9)
+    np.testing.assert_array_equal(back.points, s.points)
+    np.testing.assert_array_equal(back.sweeps[0].points, s.sweeps[0].points)
+    assert back.sweeps[0].time_lag == pytest.approx(0.45)
+    np.testing.assert_allclose(back.sweeps[0].sensor_to_lidar, s.sweeps[0].sensor_to_lidar, atol=1e-6)
+    np.testing.assert_allclose(back.lidar_input(), s.lidar_input(), atol=1e-4)
+    assert load_sample(db, 0, sweeps=2, sweep_stride=1).sweeps == ()  # no sweep 50 ms back was written
+    assert load_sample(db, 0).sweeps is None
 
 
 def test_loader_follows_the_prev_chain_into_the_keyframe_frame(tmp_path):
@@ -181,10 +199,16 @@ def test_loader_follows_the_prev_chain_into_the_keyframe_frame(tmp_path):
         cloud[:, 4] = 0.05 * j
         return cloud
 
+    def earlier(loaded) -> np.ndarray:
+        return loaded.lidar_input()[len(loaded.points):]
+
     assert load_sample(db, 0).sweeps is None
-    np.testing.assert_allclose(load_sample(db, 0, sweeps=3).sweeps, np.concatenate([expected(1), expected(2)]), atol=1e-4)
-    np.testing.assert_allclose(load_sample(db, 0, sweeps=2, sweep_stride=2).sweeps, expected(2), atol=1e-4)
-    assert len(load_sample(db, 0, sweeps=2, sweep_stride=3).sweeps) == 0  # the chain ends first
+    both = load_sample(db, 0, sweeps=3)
+    assert [w.token for w in both.sweeps] == ["sweep-1", "sweep-2"]
+    np.testing.assert_array_equal(both.sweeps[0].points, clouds[1])  # as the file holds it
+    np.testing.assert_allclose(earlier(both), np.concatenate([expected(1), expected(2)]), atol=1e-4)
+    np.testing.assert_allclose(earlier(load_sample(db, 0, sweeps=2, sweep_stride=2)), expected(2), atol=1e-4)
+    assert load_sample(db, 0, sweeps=2, sweep_stride=3).sweeps == ()  # the chain ends first
 
 
 def _quaternion(rotation: np.ndarray) -> list[float]:

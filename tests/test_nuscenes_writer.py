@@ -86,6 +86,11 @@ def make_sample(seed: int, token: str = "", scene: str = "", n_boxes: int = 6, w
 def assert_same_content(a: Sample, b: Sample, image_tol: float = 2.0) -> None:
     """Round-trip equality at the writer's precision; `image_tol` bounds the JPEG mean abs error."""
     np.testing.assert_array_equal(a.points, b.points)
+    assert (a.sweeps is None) == (b.sweeps is None)
+    for sa, sb in zip(a.sweeps or (), b.sweeps or (), strict=True):
+        np.testing.assert_array_equal(sa.points, sb.points)
+        np.testing.assert_allclose(sa.sensor_to_lidar, sb.sensor_to_lidar, atol=1e-6)
+        assert sa.time_lag == pytest.approx(sb.time_lag, abs=1e-6)
     np.testing.assert_allclose(a.lidar_to_ego, b.lidar_to_ego, atol=1e-6)
     np.testing.assert_allclose(a.ego_to_global, b.ego_to_global, atol=1e-6)
     assert a.timestamp == b.timestamp
@@ -211,11 +216,12 @@ def test_round_trip_real_synthetic_world(tmp_path):
         pytest.skip("mjpbench.synth.generate_sample not available yet")
     from mjpbench.presets import get_preset
 
-    samples = [synth.generate_sample(get_preset("small"), 0, i) for i in range(2)]
+    small = get_preset("small")
+    samples = [synth.generate_sample(small, 0, i) for i in range(2)]
     write_dataroot(samples, tmp_path / "root")
     db = read_dataroot(tmp_path / "root")
     for i, written in enumerate(samples):
-        back = load_sample(db, i)
+        back = load_sample(db, i, small.sensors.lidar_sweeps, small.sensors.lidar_sweep_stride)  # the sweeps too
         # The renderer adds per-pixel sensor noise, which JPEG q95 keeps only to ~2.5 grey levels.
         assert_same_content(written, back, image_tol=4.0)
         assert back.token == written.token and back.scene == written.scene

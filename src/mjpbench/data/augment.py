@@ -51,7 +51,8 @@ def transform_sample(sample: Sample, a: np.ndarray) -> Sample:
     linear = a[:3, :3]
     scale = float(np.cbrt(abs(np.linalg.det(linear))))
     points = _transform_points(sample.points, a)
-    sweeps = None if sample.sweeps is None else _transform_points(sample.sweeps, a)
+    # A sweep's points stay as its file holds them; where its sensor lies moves with the frame.
+    sweeps = None if sample.sweeps is None else tuple(replace(s, sensor_to_lidar=a @ s.sensor_to_lidar) for s in sample.sweeps)
     inverse = np.linalg.inv(a)
     cameras = [replace(cam, lidar_to_camera=cam.lidar_to_camera @ inverse) for cam in sample.cameras]
     bev_map = None if sample.bev_map is None else replace(sample.bev_map, lidar_to_map=_raster_frame(sample.bev_map) @ inverse)

@@ -29,7 +29,7 @@ from torch.utils.data import Dataset
 
 from mjpbench.data.classes import CAMERAS
 from mjpbench.data.nuscenes import NuScenesDB, load_sample, read_dataroot
-from mjpbench.data.sample import Boxes, CameraView, MapRaster, Sample
+from mjpbench.data.sample import Boxes, CameraView, MapRaster, Sample, Sweep
 from mjpbench.errors import InputError
 from mjpbench.presets import Preset, get_preset
 
@@ -74,7 +74,12 @@ def sample_to_arrays(sample: Sample) -> dict[str, np.ndarray]:
     for k in ("names", "attributes", "tokens"):
         arrays[f"box_{k}"] = np.array(getattr(sample.boxes, k), dtype=str)
     if sample.sweeps is not None:
-        arrays["sweeps"] = sample.sweeps
+        arrays["sweep_count"] = np.int64(len(sample.sweeps))
+        for j, sweep in enumerate(sample.sweeps):
+            arrays[f"sweep{j}_points"] = sweep.points
+            arrays[f"sweep{j}_to_lidar"] = sweep.sensor_to_lidar
+            arrays[f"sweep{j}_lag"] = np.float64(sweep.time_lag)
+            arrays[f"sweep{j}_text"] = np.array([sweep.token, sweep.filename])
     if sample.bev_map is not None:
         m = sample.bev_map
         arrays["map_layers"] = m.layers
@@ -110,7 +115,7 @@ def sample_from_arrays(a: Any) -> Sample:
     return Sample(
         cameras=cameras,
         points=a["points"],
-        sweeps=a["sweeps"] if "sweeps" in a else None,
+        sweeps=_sweeps_from_arrays(a),
         lidar_to_ego=a["lidar_to_ego"],
         ego_to_global=a["ego_to_global"],
         boxes=boxes,
@@ -120,6 +125,17 @@ def sample_from_arrays(a: Any) -> Sample:
     )
 
 
+def _sweeps_from_arrays(a: Any) -> tuple[Sweep, ...] | None:
+    if "sweep_count" not in a:
+        return None
+    sweeps = []
+    for j in range(int(a["sweep_count"])):
+        token, filename = (str(v) for v in a[f"sweep{j}_text"])
+        sweeps.append(Sweep(points=a[f"sweep{j}_points"], sensor_to_lidar=a[f"sweep{j}_to_lidar"],
+                            time_lag=float(a[f"sweep{j}_lag"]), token=token, filename=filename))
+    return tuple(sweeps)
+
+
 def preset_fingerprint(preset: Preset) -> str:
     """Short hash of what the rendered data depends on: the preset's sensor config and the version
     of the synthetic world's code (`mjpbench.synth.WORLD_VERSION`)."""
@@ -127,7 +143,7 @@ def preset_fingerprint(preset: Preset) -> str:
 
     key = f"{preset.sensors!r}|world={synth.WORLD_VERSION}"
     if preset.sensors.lidar_sweeps > 1:  # not in the repr: the older single-sweep keys stay
-        key += f"|sweeps={preset.sensors.lidar_sweeps}x{preset.sensors.lidar_sweep_stride}"
+        key += f"|sweeps={preset.sensors.lidar_sweeps}x{preset.sensors.lidar_sweep_stride}|files"
     return hashlib.sha1(key.encode()).hexdigest()[:10]
 
 

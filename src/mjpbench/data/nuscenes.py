@@ -37,9 +37,9 @@ from PIL import Image, UnidentifiedImageError
 
 from mjpbench.data.classes import CAMERAS, CATEGORY_TO_DETECTION, IGNORED_CLASS, LIDAR, MAP_LAYERS
 from mjpbench.data.geometry import invert_transform, matrix_to_yaw, quaternion_to_matrix, transform_from_pose
-from mjpbench.data.sample import Boxes, CameraView, MapRaster, Sample
+from mjpbench.data.sample import Boxes, CameraView, MapRaster, Sample, Sweep
 from mjpbench.errors import InputError
-from mjpbench.presets import SWEEP_REMOVE_CLOSE_M
+from mjpbench.presets import LIDAR_SWEEP_PERIOD_S
 
 TABLES: tuple[str, ...] = (
     "attribute",
@@ -349,30 +349,38 @@ def _is_synthetic(db: NuScenesDB, scene: Record) -> bool:
     return log.get("logfile") == SYNTHETIC_LOGFILE
 
 
-def load_sweeps(db: NuScenesDB, keyframe_sd: Record, global_to_lidar: np.ndarray, sweeps: int, stride: int = 1) -> np.ndarray:
-    """(M, 5) points of up to `sweeps - 1` LiDAR sweeps before the keyframe, every `stride`-th one
-    along the `prev` chain, in the keyframe's LiDAR frame (each through its own calibration and ego
-    pose), the fifth column the time lag in seconds: mmdet3d's LoadPointsFromMultiSweeps. Fewer
-    where the chain ends (a scene's first keyframes), none for a lone keyframe."""
+# A wanted sweep is the one whose lag is nearest to j * stride * 50 ms, within half a period.
+SWEEP_LAG_TOLERANCE_S = LIDAR_SWEEP_PERIOD_S / 2
+
+
+def load_sweeps(db: NuScenesDB, keyframe_sd: Record, global_to_lidar: np.ndarray, sweeps: int, stride: int = 1) -> tuple[Sweep, ...]:
+    """Up to `sweeps - 1` LiDAR sweeps before the keyframe along its `prev` chain, nearest first:
+    the ones lagging j * stride * 50 ms (j = 1 ...), each with its own calibration and ego pose
+    composed into where it lies in the keyframe's LiDAR frame (mmdet3d's LoadPointsFromMultiSweeps;
+    chosen by lag, so a dataroot that holds only the chosen sweeps reads the same). Fewer where the
+    chain ends (a scene's first keyframes), none for a lone keyframe."""
     t_key = int(db.field("sample_data", keyframe_sd, "timestamp"))
-    out = [np.zeros((0, POINT_DIM), dtype=np.float32)]
+    wanted = [j * stride * LIDAR_SWEEP_PERIOD_S for j in range(1, sweeps)]
+    found: list[Sweep] = []
     sd = keyframe_sd
-    for _ in range(sweeps - 1):
-        for _ in range(stride):
-            prev = str(sd.get("prev", "") or "")
-            if not prev:
-                return np.concatenate(out)
-            sd = db.get("sample_data", prev, f"sample_data {sd['token']!r} (prev)")
+    while wanted:
+        prev = str(sd.get("prev", "") or "")
+        if not prev:
+            break
+        sd = db.get("sample_data", prev, f"sample_data {sd['token']!r} (prev)")
+        lag = (t_key - int(db.field("sample_data", sd, "timestamp"))) * 1e-6
+        while wanted and lag > wanted[0] + SWEEP_LAG_TOLERANCE_S:
+            wanted.pop(0)  # the chain skips a wanted lag: that sweep is missing
+        if not wanted or abs(lag - wanted[0]) > SWEEP_LAG_TOLERANCE_S:
+            continue
+        wanted.pop(0)
         where = f"sample_data {sd['token']!r}"
         cs = db.get("calibrated_sensor", db.field("sample_data", sd, "calibrated_sensor_token"), where)
         pose = db.get("ego_pose", db.field("sample_data", sd, "ego_pose_token"), where)
-        points = read_points(_data_path(db, sd))
-        points = points[np.hypot(points[:, 0], points[:, 1]) >= SWEEP_REMOVE_CLOSE_M]
         to_keyframe = global_to_lidar @ _pose(db, "ego_pose", pose) @ _pose(db, "calibrated_sensor", cs)
-        points[:, :3] = (points[:, :3].astype(np.float64) @ to_keyframe[:3, :3].T + to_keyframe[:3, 3]).astype(np.float32)
-        points[:, 4] = (t_key - int(db.field("sample_data", sd, "timestamp"))) * 1e-6
-        out.append(points)
-    return np.concatenate(out)
+        found.append(Sweep(points=read_points(_data_path(db, sd)), sensor_to_lidar=to_keyframe, time_lag=lag,
+                           token=str(sd["token"]), filename=str(sd["filename"])))
+    return tuple(found)
 
 
 def load_sample(db: NuScenesDB, sample_token_or_index: int | str, sweeps: int = 1, sweep_stride: int = 1) -> Sample:

@@ -193,7 +193,8 @@ def _add_sample(tables: _Tables, sample: Sample, index: int, staging: Path) -> N
     rows["sample"].append(record)
 
     def add_sensor(channel: str, sd_token: str, timestamp: int, sensor_to_ego: np.ndarray, ego_to_global: np.ndarray,
-                   filename: str, fileformat: str, intrinsic: list[list[float]], width: int, height: int) -> None:
+                   filename: str, fileformat: str, intrinsic: list[list[float]], width: int, height: int,
+                   key_frame: bool = True) -> dict:
         # One calibrated_sensor per sample_data keeps every sample's own calibration exact; the
         # ego_pose shares the sample_data token as in the nuScenes release.
         cs = _pose_record(_token("calibrated_sensor", sd_token), sensor_to_ego)
@@ -211,7 +212,7 @@ def _add_sample(tables: _Tables, sample: Sample, index: int, staging: Path) -> N
                 "calibrated_sensor_token": cs["token"],
                 "timestamp": timestamp,
                 "fileformat": fileformat,
-                "is_key_frame": True,
+                "is_key_frame": key_frame,
                 "height": height,
                 "width": width,
                 "filename": filename,
@@ -219,6 +220,7 @@ def _add_sample(tables: _Tables, sample: Sample, index: int, staging: Path) -> N
                 "next": "",
             }
         )
+        return rows["sample_data"][-1]
 
     for cam in sample.cameras:
         if cam.image.dtype != np.uint8 or cam.image.ndim != 3 or cam.image.shape[2] != 3:
@@ -231,15 +233,24 @@ def _add_sample(tables: _Tables, sample: Sample, index: int, staging: Path) -> N
         add_sensor(cam.name, cam.token or _token("sample_data", token, cam.name), int(cam.timestamp), cam.camera_to_ego,
                    cam.ego_to_global, filename, "jpg", [[float(v) for v in row] for row in cam.intrinsic], width, height)
 
-    if sample.sweeps is not None and len(sample.sweeps):
-        # Their sensor poses are not kept once they are in the keyframe's frame: refuse, not guess.
-        raise InputError(f"sample {token!r}: earlier LiDAR sweeps cannot be written (use a preset with lidar_sweeps = 1)")
     filename = f"samples/{LIDAR}/{token}__{LIDAR}__{int(sample.timestamp)}.pcd.bin"
     (staging / filename).write_bytes(np.ascontiguousarray(sample.points, dtype="<f4").tobytes())
-    add_sensor(LIDAR, sample.lidar_token or _token("sample_data", token, LIDAR), int(sample.timestamp), sample.lidar_to_ego,
-               sample.ego_to_global, filename, "pcd", [], 0, 0)
-
+    later = add_sensor(LIDAR, sample.lidar_token or _token("sample_data", token, LIDAR), int(sample.timestamp),
+                       sample.lidar_to_ego, sample.ego_to_global, filename, "pcd", [], 0, 0)
+    # Earlier sweeps as nuScenes keeps them: non-key sample_data chained by prev / next, each file
+    # in its own sensor frame, its ego pose the one that puts the sensor where the sweep lies.
     lidar_to_global = sample.ego_to_global @ sample.lidar_to_ego
+    for j, sweep in enumerate(sample.sweeps or ()):
+        time_us = int(sample.timestamp) - int(round(sweep.time_lag * 1e6))
+        sweep_file = sweep.filename or f"sweeps/{LIDAR}/{token}__{LIDAR}__{time_us}.pcd.bin"
+        (staging / sweep_file).parent.mkdir(parents=True, exist_ok=True)
+        (staging / sweep_file).write_bytes(np.ascontiguousarray(sweep.points, dtype="<f4").tobytes())
+        ego_to_global = lidar_to_global @ sweep.sensor_to_lidar @ invert_transform(sample.lidar_to_ego)
+        record = add_sensor(LIDAR, sweep.token or _token("sample_data", token, LIDAR, j), time_us, sample.lidar_to_ego,
+                            ego_to_global, sweep_file, "pcd", [], 0, 0, key_frame=False)
+        later["prev"], record["next"] = record["token"], later["token"]
+        later = record
+
     rot = lidar_to_global[:3, :3]
     boxes = sample.boxes
     for i in range(len(boxes)):

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mjpbench.data.classes import CAMERAS, MAP_LAYERS
+from mjpbench.presets import SWEEP_REMOVE_CLOSE_M
 
 
 @dataclass
@@ -118,6 +119,33 @@ class MapRaster:
 
 
 @dataclass
+class Sweep:
+    """A LiDAR sweep before the keyframe, as a nuScenes sweep file holds it, and where it lies."""
+
+    points: np.ndarray  # (N, 5) float32 in its own sensor frame: x, y, z, intensity, ring
+    sensor_to_lidar: np.ndarray  # (4, 4): its sensor frame at its time -> the keyframe's LiDAR frame
+    time_lag: float  # seconds before the keyframe
+    token: str = ""
+    filename: str = ""
+
+    def __post_init__(self) -> None:
+        if self.points.ndim != 2 or self.points.shape[1] != 5:
+            raise ValueError(f"Sweep.points must be (N, 5), got {self.points.shape}")
+        if self.sensor_to_lidar.shape != (4, 4):
+            raise ValueError(f"Sweep.sensor_to_lidar must be (4, 4), got {self.sensor_to_lidar.shape}")
+
+    def in_keyframe_frame(self) -> np.ndarray:
+        """(M, 5): the points beyond SWEEP_REMOVE_CLOSE_M of its sensor (its roof returns and
+        no-return placeholders), moved into the keyframe's LiDAR frame, the fifth column the lag
+        (mmdet3d's LoadPointsFromMultiSweeps with remove_close)."""
+        points = self.points[np.hypot(self.points[:, 0], self.points[:, 1]) >= SWEEP_REMOVE_CLOSE_M]
+        t = self.sensor_to_lidar
+        points[:, :3] = (points[:, :3].astype(np.float64) @ t[:3, :3].T + t[:3, 3]).astype(np.float32)
+        points[:, 4] = self.time_lag
+        return points
+
+
+@dataclass
 class Sample:
     """One keyframe: six camera views, its LiDAR sweep (and earlier ones where the preset asks for
     them), boxes, and a map raster when known."""
@@ -134,10 +162,9 @@ class Sample:
     timestamp: int = 0
     lidar_token: str = ""
     lidar_filename: str = ""
-    # Earlier sweeps (multi-sweep presets): (M, 5) float32 in this keyframe's LiDAR frame, the fifth
-    # column each point's time lag (s) behind the keyframe, as mmdet3d's LoadPointsFromMultiSweeps
-    # gives them. None: a single-sweep sample; an empty array: multi-sweep with none available.
-    sweeps: np.ndarray | None = None
+    # Earlier sweeps (multi-sweep presets), nearest first. None: a single-sweep sample; an empty
+    # tuple: multi-sweep with none available (a scene's first keyframe).
+    sweeps: tuple[Sweep, ...] | None = None
 
     def __post_init__(self) -> None:
         names = tuple(c.name for c in self.cameras)
@@ -145,8 +172,8 @@ class Sample:
             raise ValueError(f"Sample.cameras must be in order {CAMERAS}, got {names}")
         if self.points.ndim != 2 or self.points.shape[1] != 5:
             raise ValueError(f"Sample.points must be (N, 5), got {self.points.shape}")
-        if self.sweeps is not None and (self.sweeps.ndim != 2 or self.sweeps.shape[1] != 5):
-            raise ValueError(f"Sample.sweeps must be (M, 5), got {self.sweeps.shape}")
+        if self.sweeps is not None and not all(isinstance(s, Sweep) for s in self.sweeps):
+            raise ValueError("Sample.sweeps must be a tuple of Sweep")
 
     def lidar_input(self) -> np.ndarray:
         """The point cloud the model sees: the keyframe sweep alone (fifth column the ring), or
@@ -155,7 +182,7 @@ class Sample:
             return self.points
         keyframe = self.points.copy()
         keyframe[:, 4] = 0.0
-        return np.concatenate([keyframe, self.sweeps.astype(np.float32, copy=False)])
+        return np.concatenate([keyframe, *(sweep.in_keyframe_frame() for sweep in self.sweeps)])
 
     def camera(self, name: str) -> CameraView:
         return self.cameras[CAMERAS.index(name)]

@@ -13,8 +13,8 @@ import numpy as np
 
 from mjpbench.data.classes import CAMERAS, MAP_LAYERS
 from mjpbench.data.geometry import invert_transform, make_transform, points_in_boxes, transform_from_pose, yaw_to_matrix
-from mjpbench.data.sample import Boxes, CameraView, MapRaster, Sample
-from mjpbench.presets import SWEEP_REMOVE_CLOSE_M, Preset, SensorConfig
+from mjpbench.data.sample import Boxes, CameraView, MapRaster, Sample, Sweep
+from mjpbench.presets import Preset, SensorConfig
 from mjpbench.synth.rig import CAMERA_RIG, LIDAR_TOP, NATIVE_IMAGE_SIZE
 from mjpbench.synth.sensors import render_camera, scan_lidar
 from mjpbench.synth.raycast import BoxSet
@@ -108,26 +108,25 @@ def world_before(world: World, lag: float) -> World:
     return replace(world, parts=parts)
 
 
-def earlier_sweeps(world: World, lidar_to_ego_: np.ndarray, sensors: SensorConfig, seed: int, index: int) -> np.ndarray:
-    """(M, 5) points of the sweeps before the keyframe (`SensorConfig.sweep_lags`) in the keyframe's
-    LiDAR frame, the fifth column each point's time lag, as a multi-sweep loader assembles them.
+def earlier_sweeps(world: World, lidar_to_ego_: np.ndarray, sensors: SensorConfig, token: str, timestamp: int,
+                   seed: int, index: int) -> tuple[Sweep, ...]:
+    """The sweeps before the keyframe (`SensorConfig.sweep_lags`), nearest first, each as its file
+    holds it with where its sensor was relative to the keyframe's.
 
-    Each sweep is scanned from where the sensor was then (the ego `lag * EGO_SPEED` back along its
-    route) in the world as it was then (`world_before`), with its own noise generator so the
-    keyframe's points and images are the same with or without earlier sweeps."""
-    out = []
+    Each is scanned from where the sensor was then (the ego `lag * EGO_SPEED` back along its route)
+    in the world as it was then (`world_before`), with its own noise generator, so the keyframe's
+    points and images are the same with or without earlier sweeps."""
+    sweeps = []
     ego_to_lidar = invert_transform(lidar_to_ego_)
     for j, lag in enumerate(sensors.sweep_lags, start=1):
         sensor_then = lidar_to_ego_.copy()
         sensor_then[0, 3] -= lag * EGO_SPEED
         rng = np.random.default_rng([int(seed), int(index), 0x5E45, j])
-        points = scan_lidar(world_before(world, lag), sensor_then, sensors, rng, ego_speed=EGO_SPEED).points
-        points = points[np.hypot(points[:, 0], points[:, 1]) >= SWEEP_REMOVE_CLOSE_M]
-        to_keyframe = ego_to_lidar @ sensor_then
-        points[:, :3] = (points[:, :3].astype(np.float64) @ to_keyframe[:3, :3].T + to_keyframe[:3, 3]).astype(np.float32)
-        points[:, 4] = lag
-        out.append(points)
-    return np.concatenate(out) if out else np.zeros((0, 5), dtype=np.float32)
+        scan = scan_lidar(world_before(world, lag), sensor_then, sensors, rng, ego_speed=EGO_SPEED)
+        time_us = timestamp - int(round(lag * 1e6))
+        sweeps.append(Sweep(points=scan.points, sensor_to_lidar=ego_to_lidar @ sensor_then, time_lag=lag,
+                            token=f"{token}-LIDAR_TOP-sweep{j}", filename=f"sweeps/LIDAR_TOP/{token}__LIDAR_TOP__{time_us}.pcd.bin"))
+    return tuple(sweeps)
 
 
 def boxes_in_lidar(world: World, lidar_to_ego_: np.ndarray, points: np.ndarray, seed: int, index: int) -> Boxes:
@@ -200,7 +199,7 @@ def generate_sample(preset: Preset, seed: int, index: int) -> Sample:
         ego_to_global=e2g,
         boxes=boxes_in_lidar(world, l2e, scan.points, seed, index),
         bev_map=map_raster(world, l2e, sensors),
-        sweeps=earlier_sweeps(world, l2e, sensors, seed, index) if sensors.lidar_sweeps > 1 else None,
+        sweeps=earlier_sweeps(world, l2e, sensors, token, timestamp, seed, index) if sensors.lidar_sweeps > 1 else None,
         source="synthetic",
         scene=f"synth-{seed}-scene-{index:05d}",
         timestamp=timestamp,
