@@ -14,6 +14,8 @@
 #   scripts/benchmark.sh core      # seed by seed: the det anchor, then sweeps/mjp_core.toml (Ada3D's
 #                                  # recipe, the control, random cells / thinning, geometric, the paper's
 #                                  # MJP at r = 0.5): issue 14's comparisons first, on two threads
+#   scripts/benchmark.sh finetune-lr  # the control and Ada3D's recipe with finetuning at a tenth of
+#                                  # the schedule's learning rates (sweeps/mjp_finetune_lr.toml), seed by seed
 #   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2
 #   scripts/benchmark.sh seg       # Table II: seg r = 0 ... 0.6, seed 0
 #   scripts/benchmark.sh views     # views 1, 2, 4, 6 at r = 0.5, seed 0
@@ -62,6 +64,7 @@ case "${1:-}" in
       OMP_NUM_THREADS=2 $mjp run sweeps/mjp_core.toml --seeds "$seed" --store "$store" --work runs
     done
     ;;
+  finetune-lr) OMP_NUM_THREADS=2 $mjp run sweeps/mjp_finetune_lr.toml --store "$store" --work runs ;;
   ratio)   $mjp sweep ratio --task det --from 0 --to 0.6 --seeds 0,1,2 --store "$store" ;;
   seg)     $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --store "$store" ;;
   views)   $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --store "$store" ;;
@@ -80,7 +83,7 @@ case "${1:-}" in
     $mjp report --store "$store" --out results/report-small
     ;;
   *)
-    echo "usage: $0 anchors|core|ratio|seg|views|methods|design|probe|finish" >&2
+    echo "usage: $0 anchors|core|finetune-lr|ratio|seg|views|methods|design|probe|finish" >&2
     exit 2
     ;;
 esac

@@ -116,3 +116,21 @@ def test_with_seeds_replaces_the_seeds_of_every_grid() -> None:
     spec = parse_spec({"name": "x", "seeds": [0], "grid": [{"ratios": [0.5]}, {"ratios": [0.3], "seeds": [4]}]}, "x.toml")
     runs = spec.with_seeds((0, 1, 2)).runs()
     assert sorted({(r.ratio, r.seed) for r in runs}) == [(0.3, 0), (0.3, 1), (0.3, 2), (0.5, 0), (0.5, 1), (0.5, 2)]
+
+
+SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
+
+
+@pytest.mark.parametrize("path", sorted(SWEEPS.glob("*.toml")), ids=lambda p: p.name)
+def test_every_committed_sweep_spec_loads(path):
+    assert load_spec(path).runs()
+
+
+def test_the_finetune_lr_grid_shares_the_core_grids_anchors_but_not_its_rows():
+    from mjpbench.train.checkpoints import anchor_key
+
+    core, low = load_spec(SWEEPS / "mjp_core.toml"), load_spec(SWEEPS / "mjp_finetune_lr.toml")
+    assert low.preset_obj().train.finetune_lr_scale == 0.1 and core.preset_obj().train.finetune_lr_scale == 1.0
+    assert anchor_key(low.preset_obj(), "det", 0) == anchor_key(core.preset_obj(), "det", 0)
+    assert low.variant != core.variant
+    assert {k.method for k in low.runs()} == {"anchor_ft", "mjp_heatmap"} and {k.seed for k in low.runs()} == {0, 1, 2}
