@@ -1,4 +1,4 @@
-"""Benchmark: where the det anchor's errors come from, class by class: orientation, and classes confused.
+"""Benchmark: where the det anchor's errors come from, class by class: orientation, velocity, classes confused.
 
 Orientation. The devkit's mAOE is the mean yaw error of the true positives (2 m centre distance); a model that
 finds a box's axis but not which end is its front errs by about pi on half of them, and its mean
@@ -8,6 +8,10 @@ barrier, as the devkit) into: within pi/4 of the truth, within pi/4 of the truth
 ("flipped"), and the rest; beside the mean error and the mean axis error min(e, pi - e), which
 ignores the front/back choice. The devkit averages over the TPs up to its recall cut-off, this over
 all of them, so its mean differs slightly from the class's AOE.
+
+Velocity. The same true positives' velocity errors (m/s), mean, median and the share under 0.5 m/s,
+beside the devkit's AVE and AAE (attributes follow the predicted speed): with one LiDAR sweep
+velocity is unobservable; with earlier sweeps it should not be.
 
 Confusion. For every ground-truth box, the class of the highest-scoring prediction (score at least
 `--min-score`) whose centre lies within 2 m of it, whatever its class, or none: a class at AP 0 is
@@ -69,6 +73,18 @@ def main() -> None:
         axis = np.minimum(errors, math.pi - errors)
         print(f"{name:>22} {len(errors):>6} {errors.mean():>6.2f} {axis.mean():>6.2f} {100 * close:>6.1f}% "
               f"{100 * flipped:>7.1f}% {100 * (1 - close - flipped):>5.1f}%   {devkit:.3f}")
+
+    velocity = ERROR_KEYS.index("vel_err")
+    print(f"\nvelocity error (m/s) of every true positive at 2 m (classes with velocity)")
+    print(f"{'class':>22} {'TPs':>6} {'mean':>6} {'median':>7} {'<0.5':>7}   AVE, AAE (devkit)")
+    for name, evidence in report.evidence.classes.items():
+        errors = evidence.errors[velocity]
+        errors = errors[np.isfinite(errors)]
+        per_class = report.metrics["per_class"][name]
+        if len(errors) == 0:
+            continue
+        print(f"{name:>22} {len(errors):>6} {errors.mean():>6.2f} {np.median(errors):>7.2f} "
+              f"{100 * np.mean(errors < 0.5):>6.1f}%   {per_class['AVE']:.3f}, {per_class['AAE']:.3f}")
 
     assert report.boxes is not None
     gt, pred = report.boxes
