@@ -10,10 +10,10 @@
 # results/anchors/ and committed, and every lane first restores the committed ones into runs/anchors.
 #
 #   scripts/benchmark.sh anchors   # det anchors of seeds 0, 1, 2 and the seg anchor of seed 0 (stage 1
-#                                  # only, one at a time on two threads: faster than two on one each)
-#   scripts/benchmark.sh core      # seed by seed: the det anchor, then sweeps/mjp_core.toml (Ada3D's
-#                                  # recipe, the control, random cells / thinning, geometric, the paper's
-#                                  # MJP at r = 0.5): issue 14's comparisons first, on two threads
+#                                  # only, two at a time on one thread each: 1.5x one on two threads)
+#   scripts/benchmark.sh core      # seed by seed: the det anchor (two threads), then sweeps/mjp_core.toml
+#                                  # (Ada3D's recipe, the control, random cells / thinning, geometric, the
+#                                  # paper's MJP at r = 0.5; two runs at a time): issue 14's comparisons first
 #   scripts/benchmark.sh finetune-lr  # the control and Ada3D's recipe with finetuning at a tenth of
 #                                  # the schedule's learning rates (sweeps/mjp_finetune_lr.toml), seed by seed
 #   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2
@@ -43,28 +43,42 @@ copy_anchors() {
 }
 persist_anchors() { copy_anchors runs/anchors "$kept"; }  # into results/anchors, to be committed
 
+# The stage-1 anchor of task $1, seed $2 on $3 threads, its learning curve at 8 points; its run.json
+# (the training run's, not a later skip's) and its progress lines kept for git.
+anchor() {
+  OMP_NUM_THREADS=$3 $mjp train --preset small --task "$1" --ratio 0 --stop-after 1 --seed "$2" \
+    --curve-points 8 --out "runs/anchor-$1-s$2" >> "runs/anchor-$1-s$2.log" 2>&1
+  cp -n "runs/anchor-$1-s$2/run.json" "results/lanes/anchor-$1-small-s$2.json"
+  cp "runs/anchor-$1-s$2.log" "results/lanes/anchor-$1-small-s$2.log"
+}
+
+# Two anchors side by side, one thread each: 1.5x the throughput of one on two threads (2026-12-17,
+# two-sweep det: 0.68 it/s each side by side against 0.85-0.9 it/s alone; results/lanes/README.md).
+anchor_pair() {
+  local failed=0 a b
+  anchor "$1" "$2" 1 & a=$!
+  anchor "$3" "$4" 1 & b=$!
+  wait "$a" || failed=1
+  wait "$b" || failed=1
+  persist_anchors
+  return "$failed"
+}
+
 mkdir -p runs/anchors
 copy_anchors "$kept" runs/anchors
 case "${1:-}" in
   anchors)
-    for job in "det 0" "det 1" "det 2" "seg 0"; do
-      set -- $job
-      OMP_NUM_THREADS=2 $mjp train --preset small --task "$1" --ratio 0 --stop-after 1 --seed "$2" \
-        --curve-points 8 --out "runs/anchor-$1-s$2"
-      cp -n "runs/anchor-$1-s$2/run.json" "results/lanes/anchor-$1-small-s$2.json"  # the training run's, not a later skip's
-      persist_anchors
-    done
+    anchor_pair det 1 det 2
+    anchor_pair det 0 seg 0
     ;;
   core)
     for seed in 0 1 2; do
-      OMP_NUM_THREADS=2 $mjp train --preset small --task det --ratio 0 --stop-after 1 --seed "$seed" \
-        --curve-points 8 --out "runs/anchor-det-s$seed"
-      cp -n "runs/anchor-det-s$seed/run.json" "results/lanes/anchor-det-small-s$seed.json"  # the training run's, not a later skip's
+      anchor det "$seed" 2
       persist_anchors
-      OMP_NUM_THREADS=2 $mjp run sweeps/mjp_core.toml --seeds "$seed" --store "$store" --work runs
+      OMP_NUM_THREADS=2 $mjp run sweeps/mjp_core.toml --seeds "$seed" --jobs 2 --store "$store" --work runs
     done
     ;;
-  finetune-lr) OMP_NUM_THREADS=2 $mjp run sweeps/mjp_finetune_lr.toml --store "$store" --work runs ;;
+  finetune-lr) OMP_NUM_THREADS=2 $mjp run sweeps/mjp_finetune_lr.toml --jobs 2 --store "$store" --work runs ;;
   ratio)   $mjp sweep ratio --task det --from 0 --to 0.6 --seeds 0,1,2 --store "$store" ;;
   seg)     $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --store "$store" ;;
   views)   $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --store "$store" ;;

@@ -313,3 +313,19 @@ def test_rows_record_budgets_and_scenes_and_the_store_holds_their_bootstrap(tmp_
                                              "budget.predictor_iters": 300}
     slimming = budget_columns(600, {"finetune_iters": 300, "sparsity_iters": 150})
     assert (slimming["budget.total_iters"], slimming["budget.backbone_iters"]) == (1050, 1050)
+
+
+def test_a_trained_anchor_sends_its_runs_straight_to_the_parallel_wave(tmp_path):
+    from mjpbench.presets import TINY
+    from mjpbench.store import RunKey
+    from mjpbench.sweep.runner import anchor_waves
+    from mjpbench.train import checkpoints
+
+    keys = [RunKey("det", "tiny", m, 0.5, 1, seed) for seed in (0, 1) for m in ("mjp", "random", "anchor_ft")]
+    first, second = anchor_waves(keys, TINY, tmp_path)
+    assert first == [keys[0], keys[3]] and second == keys[1:3] + keys[4:]  # one run per untrained anchor first
+    trained = checkpoints.anchor_path(tmp_path, TINY, "det", 0)
+    trained.parent.mkdir(parents=True)
+    trained.write_bytes(b"weights")
+    first, second = anchor_waves(keys, TINY, tmp_path)
+    assert first == [keys[3]] and second == keys[:3] + keys[4:]

@@ -29,9 +29,11 @@ import torch
 from mjpbench import store as result_store
 from mjpbench.config_hash import config_hash
 from mjpbench.errors import InputError
+from mjpbench.presets import Preset
 from mjpbench.runtime import tune_allocator
 from mjpbench.store import RunKey
 from mjpbench.sweep.spec import SweepSpec
+from mjpbench.train import checkpoints
 
 REPORT_POLL_S = 0.5  # how often a parallel sweep passes its workers' progress on
 
@@ -281,6 +283,20 @@ def _run_and_store(spec: SweepSpec, key: RunKey, store: Path, work: Path, thread
     return row
 
 
+def anchor_waves(todo: list[RunKey], preset: Preset, anchors: Path) -> tuple[list[RunKey], list[RunKey]]:
+    """Parallel runs that share an anchor must not train it twice at once: where it is not trained
+    yet, the first run of each (task, seed) goes in a first wave and every other run after it;
+    where it is, its runs need no first wave (and no core idles while one run goes alone)."""
+    first: list[RunKey] = []
+    seen: set[tuple[str, int]] = set()
+    for k in todo:
+        if (k.task, k.seed) not in seen:
+            seen.add((k.task, k.seed))
+            if not checkpoints.anchor_path(anchors, preset, k.task, k.seed).exists():
+                first.append(k)
+    return first, [k for k in todo if k not in first]
+
+
 def run_sweep(
     spec: SweepSpec,
     store: Path,
@@ -318,15 +334,7 @@ def run_sweep(
             record(row, index_of[k.run_id])
         return summary
 
-    # Parallel: the runs that share an anchor must not train it twice at once, so the first run
-    # of each (task, seed) goes in a first wave and everything else after it.
-    first_wave: list[RunKey] = []
-    seen: set[tuple[str, int]] = set()
-    for k in todo:
-        if (k.task, k.seed) not in seen:
-            seen.add((k.task, k.seed))
-            first_wave.append(k)
-    second_wave = [k for k in todo if k not in first_wave]
+    first_wave, second_wave = anchor_waves(todo, spec.preset_obj(), work / "anchors")
     # A run's "start" event is sent when a worker begins it, and its training events (tagged with
     # the run id) come back through a queue; all callbacks run here, in this thread.
     # Cores split evenly between the runs of a wave: a lone first run (the shared anchor of a
