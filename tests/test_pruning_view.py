@@ -47,7 +47,7 @@ def test_view_realizes_the_ratio_and_maps_keeps_onto_inputs(checkpoint, sample):
     assert kept.shape == (6, rows, cols)
     assert kept.mean() == pytest.approx(0.5, abs=0.01)
     assert view.drop["voxels"] == pytest.approx(0.5, abs=0.01)
-    assert view.point_keep.shape == (len(sample.points),)
+    assert view.point_keep.shape == (len(sample.lidar_input()),)
     # Every kept point lies in the range; the kept share matches the realized point drop.
     assert 1.0 - view.point_keep.mean() >= view.drop["points"] - 1e-9
     w, h = sample.cameras[0].size

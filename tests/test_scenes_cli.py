@@ -220,3 +220,11 @@ def test_contact_sheet_panels_and_keep_overlays():
     assert len(bev.collections) == 4  # dropped points, kept points, outlines, headings
     plain = contact_sheet(sample)
     assert all(len(ax.images) == 1 for ax in plain.axes if ax.get_title().split("  ")[0] in CAMERAS)
+    from dataclasses import replace as _replace
+
+    from mjpbench.data.sample import Sweep
+
+    earlier = Sweep(points=np.float32([[5, 5, 0, 10, 1], [6, 6, 0, 10, 1]]), sensor_to_lidar=np.eye(4), time_lag=0.45)
+    swept = _replace(sample, sweeps=(earlier,))  # the model's cloud is drawn, earlier sweeps included
+    bev = next(ax for ax in contact_sheet(swept).axes if ax.get_title().startswith("LiDAR BEV"))
+    assert f"{len(sample.points) + 2:,} points" in bev.get_title()

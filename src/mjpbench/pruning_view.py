@@ -26,7 +26,7 @@ from mjpbench.presets import get_preset
 class PruningView:
     token_keep: dict[str, np.ndarray]  # camera -> (rows, cols) bool
     token_extent: dict[str, tuple[float, float, float, float]]  # camera -> (x0, x1, y0, y1) native px
-    point_keep: np.ndarray  # (N,) bool over Sample.points (the keyframe's; earlier sweeps are pruned alike); out of range = dropped
+    point_keep: np.ndarray  # (N,) bool over Sample.lidar_input() (earlier sweeps included); out of range = dropped
     score_map: np.ndarray  # (H, W) max over height of the cell logits, rows along y
     score_extent: tuple[float, float, float, float]  # (x_min, x_max, y_min, y_max) metres
     drop: dict[str, float]
@@ -81,7 +81,7 @@ def pruning_view(model: MJPModel, sample: Sample, ratio: float, selection: str =
     voxels = out.voxels
     voxel_keep = torch.ones(len(voxels), dtype=torch.bool) if out.keep.voxels is None else out.keep.voxels > 0.5
     p2v = voxels.point_to_voxel
-    point_keep = ((p2v >= 0) & voxel_keep[p2v.clamp(min=0)]).numpy()[: len(sample.points)]  # keyframe first
+    point_keep = ((p2v >= 0) & voxel_keep[p2v.clamp(min=0)]).numpy()
     # Logits, not sigmoids: top-k selection only uses their order, and a trained predictor's
     # sigmoids saturate near 1 where most cells are kept, hiding that order.
     scores = out.cell_scores[0].amax(dim=0).numpy()

@@ -247,7 +247,8 @@ def contact_sheet(
         bev_slot, map_slot = grid[2, 0:3], grid[2, 3:6]
     else:
         bev_slot, map_slot = grid[2, 0:2], grid[2, 2:4]
-    draw_bev(fig.add_subplot(bev_slot), sample.points, sample.boxes, point_keep=point_keep, view_range=view_range)
+    # The cloud the model sees: earlier sweeps too, so a moving object shows its trail.
+    draw_bev(fig.add_subplot(bev_slot), sample.lidar_input(), sample.boxes, point_keep=point_keep, view_range=view_range)
     draw_map(fig.add_subplot(map_slot), sample.bev_map, sample.boxes, view_range=view_range)
     if score_map is not None:
         draw_scores(fig.add_subplot(grid[2, 4:6]), score_map, score_extent or (-view_range, view_range, -view_range, view_range),
