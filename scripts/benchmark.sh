@@ -52,14 +52,26 @@ anchor() {
   cp "runs/anchor-$1-s$2.log" "results/lanes/anchor-$1-small-s$2.log"
 }
 
+# Whether the stage-1 anchor of task $1, seed $2 is trained (in runs/anchors).
+trained() {
+  .venv/bin/python -c "import sys; from pathlib import Path; from mjpbench.presets import SMALL
+from mjpbench.train.checkpoints import anchor_path
+sys.exit(0 if anchor_path(Path('runs/anchors'), SMALL, '$1', int('$2')).exists() else 1)"
+}
+
 # Two anchors side by side, one thread each: 1.5x the throughput of one on two threads (2026-12-17,
 # two-sweep det: 0.68 it/s each side by side against 0.85-0.9 it/s alone; results/lanes/README.md).
+# Where one is trained already, the other gets both threads.
 anchor_pair() {
   local failed=0 a b
-  anchor "$1" "$2" 1 & a=$!
-  anchor "$3" "$4" 1 & b=$!
-  wait "$a" || failed=1
-  wait "$b" || failed=1
+  if trained "$1" "$2"; then anchor "$3" "$4" 2 || failed=1
+  elif trained "$3" "$4"; then anchor "$1" "$2" 2 || failed=1
+  else
+    anchor "$1" "$2" 1 & a=$!
+    anchor "$3" "$4" 1 & b=$!
+    wait "$a" || failed=1
+    wait "$b" || failed=1
+  fi
   persist_anchors
   return "$failed"
 }
