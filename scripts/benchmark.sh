@@ -41,7 +41,24 @@ copy_anchors() {
     cp -n "$d/stage1.pt" "$2/$(basename "$d")/"
   done
 }
-persist_anchors() { copy_anchors runs/anchors "$kept"; }  # into results/anchors, to be committed
+# An anchor cut by the end of a session may have its partial checkpoint committed beside where its
+# weights will go (results/anchors/<key>/stage1.partial.pt, with optimizer state: ~53 MB): it is
+# restored so that the stage resumes where it was, and dropped from results/ once the anchor is done.
+restore_partials() {
+  local d
+  for d in "$kept"/*/; do
+    [ -f "$d/stage1.partial.pt" ] && [ ! -f "$d/stage1.pt" ] || continue
+    mkdir -p "runs/anchors/$(basename "$d")"
+    [ -f "runs/anchors/$(basename "$d")/stage1.pt" ] || cp -n "$d/stage1.partial.pt" "runs/anchors/$(basename "$d")/"
+  done
+}
+persist_anchors() {  # into results/anchors, to be committed
+  local d
+  copy_anchors runs/anchors "$kept"
+  for d in "$kept"/*/; do
+    if [ -f "$d/stage1.pt" ] && [ -f "$d/stage1.partial.pt" ]; then rm "$d/stage1.partial.pt"; fi
+  done
+}
 
 # The stage-1 anchor of task $1, seed $2 on $3 threads, its learning curve at 8 points; its run.json
 # (the training run's, not a later skip's) and its progress lines kept for git.
@@ -78,6 +95,7 @@ anchor_pair() {
 
 mkdir -p runs/anchors
 copy_anchors "$kept" runs/anchors
+restore_partials
 case "${1:-}" in
   anchors)
     anchor_pair det 1 det 2
