@@ -10,7 +10,7 @@
 # results/anchors/ and committed, and every lane first restores the committed ones into runs/anchors.
 #
 #   scripts/benchmark.sh anchors   # det anchors of seeds 0, 1, 2 and the seg anchor of seed 0 (stage 1
-#                                  # only, two at a time on one thread each: 1.5x one on two threads)
+#                                  # only, two workers on one thread each: 1.5x one on two threads)
 #   scripts/benchmark.sh core      # seed by seed: the det anchor (two threads), then sweeps/mjp_core.toml
 #                                  # (Ada3D's recipe, the control, random cells / thinning, geometric, the
 #                                  # paper's MJP at r = 0.5; two runs at a time): issue 14's comparisons first
@@ -69,27 +69,26 @@ anchor() {
   cp "runs/anchor-$1-s$2.log" "results/lanes/anchor-$1-small-s$2.log"
 }
 
-# Whether the stage-1 anchor of task $1, seed $2 is trained (in runs/anchors).
-trained() {
-  .venv/bin/python -c "import sys; from pathlib import Path; from mjpbench.presets import SMALL
-from mjpbench.train.checkpoints import anchor_path
-sys.exit(0 if anchor_path(Path('runs/anchors'), SMALL, '$1', int('$2')).exists() else 1)"
+# One worker: the anchors "task seed task seed ..." one after another on one thread.
+anchor_worker() {
+  local failed=0
+  while [ "$#" -ge 2 ]; do
+    anchor "$1" "$2" 1 || failed=1
+    persist_anchors
+    shift 2
+  done
+  return "$failed"
 }
 
-# Two anchors side by side, one thread each: 1.5x the throughput of one on two threads (2026-12-17,
-# two-sweep det: 0.68 it/s each side by side against 0.85-0.9 it/s alone; results/lanes/README.md).
-# Where one is trained already, the other gets both threads.
-anchor_pair() {
+# Two workers side by side, one thread each: 1.5x the throughput of one anchor on two threads
+# (2026-12-17, two-sweep det: 0.68 it/s each side by side against 0.85-0.9 it/s alone;
+# results/lanes/README.md). An anchor already trained is skipped at once.
+anchor_workers() {
   local failed=0 a b
-  if trained "$1" "$2"; then anchor "$3" "$4" 2 || failed=1
-  elif trained "$3" "$4"; then anchor "$1" "$2" 2 || failed=1
-  else
-    anchor "$1" "$2" 1 & a=$!
-    anchor "$3" "$4" 1 & b=$!
-    wait "$a" || failed=1
-    wait "$b" || failed=1
-  fi
-  persist_anchors
+  anchor_worker $1 & a=$!
+  anchor_worker $2 & b=$!
+  wait "$a" || failed=1
+  wait "$b" || failed=1
   return "$failed"
 }
 
@@ -98,8 +97,7 @@ copy_anchors "$kept" runs/anchors
 restore_partials
 case "${1:-}" in
   anchors)
-    anchor_pair det 1 det 2
-    anchor_pair det 0 seg 0
+    anchor_workers "det 0 det 2" "det 1 seg 0"
     ;;
   core)
     for seed in 0 1 2; do
