@@ -62,8 +62,7 @@ def main() -> None:
     print(f"anchor {path}; {len(val_set)} held-out scenes; yaw error of every true positive at 2 m")
     print(f"{'class':>22} {'TPs':>6} {'mean':>6} {'axis':>6} {'<pi/4':>7} {'flipped':>8} {'other':>6}   AOE (devkit)")
     for name, evidence in report.evidence.classes.items():
-        errors = evidence.errors[orient]
-        errors = errors[np.isfinite(errors)]
+        errors = finite_errors(evidence, orient)
         devkit = report.metrics["per_class"][name]["AOE"]
         if name == "traffic_cone" or len(errors) == 0:  # cones carry no orientation
             print(f"{name:>22} {len(errors):>6}      -      -       -        -      -   {devkit}")
@@ -75,11 +74,10 @@ def main() -> None:
               f"{100 * flipped:>7.1f}% {100 * (1 - close - flipped):>5.1f}%   {devkit:.3f}")
 
     velocity = ERROR_KEYS.index("vel_err")
-    print(f"\nvelocity error (m/s) of every true positive at 2 m (classes with velocity)")
+    print("\nvelocity error (m/s) of every true positive at 2 m (classes with velocity)")
     print(f"{'class':>22} {'TPs':>6} {'mean':>6} {'median':>7} {'<0.5':>7}   AVE, AAE (devkit)")
     for name, evidence in report.evidence.classes.items():
-        errors = evidence.errors[velocity]
-        errors = errors[np.isfinite(errors)]
+        errors = finite_errors(evidence, velocity)
         per_class = report.metrics["per_class"][name]
         if len(errors) == 0:
             continue
@@ -99,6 +97,12 @@ def main() -> None:
         counts = np.bincount(got, minlength=len(names))
         top = [f"{names[k]} {100 * counts[k] / len(got):.0f}%" for k in np.argsort(-counts)[:3] if counts[k]]
         print(f"{name:>22} {len(got):>6}   {', '.join(top)}")
+
+
+def finite_errors(evidence, key: int) -> np.ndarray:
+    """One TP error (index into ERROR_KEYS) of a class's true positives, undefined ones dropped."""
+    errors = evidence.errors[key]
+    return errors[np.isfinite(errors)]
 
 
 def nearest_prediction_class(gt, pred, min_score: float, radius: float = 2.0) -> np.ndarray:
