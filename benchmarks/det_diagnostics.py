@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -35,11 +34,7 @@ def main() -> None:
     from mjpbench.data.classes import DETECTION_CLASSES
     from mjpbench.evaluation import evaluate_model
     from mjpbench.metrics.detection.algo import ERROR_KEYS
-    from mjpbench.presets import get_preset
-    from mjpbench.sweep.runner import datasets
-    from mjpbench.sweep.spec import SweepSpec
-    from mjpbench.train import checkpoints
-    from mjpbench.train.trainer import TrainSpec, build_model, load_anchor
+    from anchor_setup import open_anchor
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--preset", default="small")
@@ -48,15 +43,7 @@ def main() -> None:
     parser.add_argument("--min-score", type=float, default=0.1)
     args = parser.parse_args()
     torch.set_num_threads(1)
-    preset = get_preset(args.preset)
-    path = checkpoints.anchor_path(args.work / "anchors", preset, "det", args.seed)
-    if not path.exists():
-        print(f"error: no anchor at {path}: train it first (mjpbench train --stop-after 1)", file=sys.stderr)
-        sys.exit(2)
-    _, val_set = datasets(SweepSpec(name="diagnostics", preset=args.preset, tasks=("det",), seeds=(args.seed,)),
-                          args.seed, args.work / "cache")
-    model = build_model(TrainSpec(preset, "det", 0.0, 1, args.seed, "topk"))
-    load_anchor(model, path)
+    model, path, _, val_set = open_anchor(args.preset, "det", args.seed, args.work, "diagnostics")
     report = evaluate_model(model, val_set, mode="off")
     orient = ERROR_KEYS.index("orient_err")
     print(f"anchor {path}; {len(val_set)} held-out scenes; yaw error of every true positive at 2 m")

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 from pathlib import Path
 
@@ -37,11 +36,8 @@ ACTIVATIONS = {"relu": nn.ReLU, "leaky": lambda: nn.LeakyReLU(0.1), "linear": nn
 
 
 def main() -> None:
+    from anchor_setup import open_anchor
     from mjpbench.presets import get_preset
-    from mjpbench.sweep.runner import datasets
-    from mjpbench.sweep.spec import SweepSpec
-    from mjpbench.train import checkpoints
-    from mjpbench.train.trainer import TrainSpec, build_model, load_anchor
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--preset", default="small")
@@ -60,14 +56,7 @@ def main() -> None:
     torch.set_num_threads(1)
     torch.manual_seed(0)
     preset = get_preset(args.preset)
-    path = checkpoints.anchor_path(args.work / "anchors", preset, "det", args.seed)
-    if not path.exists():
-        print(f"error: no anchor at {path}: train it first (mjpbench train --stop-after 1)", file=sys.stderr)
-        sys.exit(2)
-    train_set, val_set = datasets(SweepSpec(name="velocity-probe", preset=args.preset, tasks=("det",), seeds=(args.seed,)),
-                                  args.seed, args.work / "cache")
-    model = build_model(TrainSpec(preset, "det", 0.0, 1, args.seed, "topk"))
-    load_anchor(model, path)
+    model, path, train_set, val_set = open_anchor(args.preset, "det", args.seed, args.work, "velocity-probe")
     print(f"anchor {path}", flush=True)
     if args.mode == "finetune":
         run_finetune(model, preset, train_set, val_set, args)
