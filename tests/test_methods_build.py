@@ -9,6 +9,7 @@ import pytest
 import torch
 from _model_fixtures import TINY, synthetic_sample
 
+from mjpbench.errors import InputError
 from mjpbench.methods import METHODS
 from mjpbench.methods import finetune as ft
 from mjpbench.methods.registry import RunContext
@@ -102,3 +103,46 @@ def test_controls_and_variants_build_from_the_anchor(tmp_path):
             assert {k: v for k, v in built.info.items() if k.startswith("design.")} == {
                 "design.predictor_input": "camera", "design.supervision": "cons", "design.cells": "all",
                 "design.predictor_grad": "all"}
+
+
+class _Killed(Exception):
+    """Stands for the process being killed inside a finetuning loop."""
+
+
+def test_a_finetune_killed_midway_resumes_to_the_weights_of_an_uninterrupted_one(tmp_path):
+    # Six steps, a checkpoint after every one (interval 0), the kill on the step-4 log event: the
+    # rerun resumes from step 4 and ends where the uninterrupted loop does, tensor for tensor.
+    from dataclasses import replace
+
+    torch.set_num_threads(1)
+    ctx, _ = _tiny_context(tmp_path, (1, 0, 0, 0))
+    full_ctx = replace(ctx, run_dir=tmp_path / "full", run_id="r")
+    full = ft.finetune(ft.trained_anchor(full_ctx), full_ctx, 6, log_every=2, checkpoint_every_s=0.0)
+    full_model = ft.trained_anchor(full_ctx)
+    ft.finetune(full_model, full_ctx, 6, log_every=2, checkpoint_every_s=0.0)  # a finished loop: taken, not trained
+
+    def kill(event):
+        if event.kind == "step" and event.step == 4:
+            raise _Killed
+
+    run_ctx = replace(ctx, run_dir=tmp_path / "run", run_id="r", on_event=kill)
+    with pytest.raises(_Killed):
+        ft.finetune(ft.trained_anchor(run_ctx), run_ctx, 6, log_every=2, checkpoint_every_s=0.0)
+    checkpoint = ft.finetune_checkpoint(run_ctx, 4, 0)
+    assert torch.load(checkpoint, weights_only=False)["step"] == 3  # saved after step 3; step 4's log raised
+
+    starts = []
+    run_ctx = replace(run_ctx, on_event=lambda e: starts.append(e.step) if e.kind == "start" else None)
+    resumed_model = ft.trained_anchor(run_ctx)
+    resumed = ft.finetune(resumed_model, run_ctx, 6, log_every=2, checkpoint_every_s=0.0)
+    assert starts == [3]
+    assert resumed.history == full.history
+    a, b = resumed_model.state_dict(), full_model.state_dict()
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+    # Another loop's checkpoint in the folder is refused; outside a sweep nothing is written.
+    with pytest.raises(InputError, match="checkpoint of another run or loop"):
+        ft.finetune(ft.trained_anchor(run_ctx), run_ctx, 5, log_every=2, checkpoint_every_s=0.0)
+    lone = replace(ctx, run_dir=tmp_path / "lone")
+    ft.finetune(ft.trained_anchor(lone), lone, 1, checkpoint_every_s=0.0)
+    assert not list((tmp_path / "lone").glob("finetune*"))

@@ -12,18 +12,22 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
+from mjpbench.config_hash import config_hash
+from mjpbench.errors import InputError
 from mjpbench.methods.registry import RunContext
 from mjpbench.model.batch import Batch, collate
 from mjpbench.model.mjp_model import MJPModel, MJPOutput
 from mjpbench.presets import Preset
 from mjpbench.train.data_stream import TrainingStream
+from mjpbench.train import checkpoints
 from mjpbench.train.schedule import make_optimizer, set_lr, stage_lr
-from mjpbench.train.trainer import GRAD_CLIP, StageEvent, TrainSpec, train_mjp
+from mjpbench.train.trainer import CHECKPOINT_EVERY_S, GRAD_CLIP, StageEvent, TrainSpec, train_mjp
 
 ExtraLoss = Callable[[MJPModel, MJPOutput], Tensor]
 AfterBackward = Callable[[MJPModel], None]
@@ -62,6 +66,7 @@ def finetune(
     stage_label: int = 4,
     seed_offset: int = 0,
     log_every: int = 10,
+    checkpoint_every_s: float = CHECKPOINT_EVERY_S,
 ) -> FinetuneLog:
     """Train every parameter but the predictor's for `iters` steps on the task loss.
 
@@ -70,6 +75,15 @@ def finetune(
     `after_backward` runs between backward and the optimizer step (Torch-Pruning's
     `regularize`, which adds sparsity gradients in place). The optimizer is built here, after any
     structural pruning, because pruning replaces parameter tensors.
+
+    Resumable like a training stage (`trainer.train_stage`): every `checkpoint_every_s` seconds the
+    loop's whole state (weights, optimizer moments, step, data order and generators, torch's RNG,
+    the logs) goes atomically to `finetune_checkpoint(ctx, stage_label, seed_offset)`, and at the end
+    the final weights and log (only for a sweep's run, `ctx.run_id` set); a rerun of the same run resumes from it, or, once the loop is done,
+    takes its weights without training (a method with two loops, the sparsity phase and the
+    finetune, keeps the first one's result when killed in the second). The ending weights equal an
+    uninterrupted run's. A checkpoint of another loop (other run, iterations or parameter shapes) is
+    refused.
     """
     started = time.perf_counter()
     history: list[dict[str, float]] = []
@@ -89,9 +103,26 @@ def finetune(
     torch.manual_seed(ctx.seed * 10 + 1000 + seed_offset)
     order: list[int] = []
     running: dict[str, float] = {}
+    path = finetune_checkpoint(ctx, stage_label, seed_offset)
+    owner = _loop_owner(model, ctx, iters, mode, ratio, stage_label, seed_offset)
+    first, seconds_before = 0, 0.0
+    if path is not None and path.exists():
+        state = torch.load(path, map_location="cpu", weights_only=False)
+        if state.get("owner") != owner:
+            raise InputError(f"{path}: a finetuning checkpoint of another run or loop; remove it to train the loop over")
+        model.load_state_dict(state["model"])
+        history, seconds_before = state["history"], state["seconds"]
+        if state["step"] == iters:
+            model.eval()
+            return FinetuneLog(history, seconds_before)
+        optimizer.load_state_dict(state["optimizer"])
+        first, order, running = state["step"], state["order"], state["running"]
+        rng.bit_generator.state = state["data_rng"]
+        torch.set_rng_state(state["torch_rng"])
     stream = TrainingStream(ctx.train_data, cfg, ctx.task)
-    on_event(StageEvent("start", stage_label, 0, iters))
-    for step in range(iters):
+    on_event(StageEvent("start", stage_label, first, iters))
+    last_save = time.perf_counter()
+    for step in range(first, iters):
         if len(order) < cfg.batch_size:
             order.extend(stream.epoch(rng))
         chosen, order = order[: cfg.batch_size], order[cfg.batch_size :]
@@ -118,9 +149,39 @@ def finetune(
             running = {}
             history.append({"step": step + 1, "lr": lr, **mean})
             on_event(StageEvent("step", stage_label, step + 1, iters, mean, lr))
+        if path is not None and step + 1 < iters and time.perf_counter() - last_save >= checkpoint_every_s:
+            checkpoints.atomic_save({
+                "owner": owner, "step": step + 1, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
+                "order": list(order), "data_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+                "running": running, "history": history,
+                "seconds": seconds_before + time.perf_counter() - started,
+            }, path)
+            last_save = time.perf_counter()
     model.eval()
+    seconds = seconds_before + time.perf_counter() - started
+    if path is not None:
+        checkpoints.atomic_save({"owner": owner, "step": iters, "model": model.state_dict(), "history": history,
+                                 "seconds": seconds}, path)
     on_event(StageEvent("done", stage_label))
-    return FinetuneLog(history, time.perf_counter() - started)
+    return FinetuneLog(history, seconds)
+
+
+def finetune_checkpoint(ctx: RunContext, stage_label: int, seed_offset: int) -> Path | None:
+    """Where `finetune`'s loop (`stage_label`, `seed_offset`) of a sweep's run keeps its state; None
+    for a run outside a sweep (no `ctx.run_id`: its folder may be shared by other builds)."""
+    if ctx.run_id is None:
+        return None
+    return ctx.run_dir / f"finetune{stage_label}-{seed_offset}.pt"
+
+
+def _loop_owner(model: nn.Module, ctx: RunContext, iters: int, mode: str, ratio: float, stage_label: int,
+                seed_offset: int) -> str:
+    """What a finetuning loop's checkpoint belongs to: the run's settings, the loop and the shapes
+    of the weights it trains (structural pruning changes them)."""
+    shapes = {name: list(p.shape) for name, p in model.state_dict().items()}
+    return config_hash({"run": ctx.run_id, "preset": ctx.preset, "task": ctx.task, "seed": ctx.seed, "views": ctx.views, "knob": ctx.knob,
+                        "iters": iters, "mode": mode, "ratio": ratio, "loop": [stage_label, seed_offset],
+                        "shapes": shapes})
 
 
 def first_batch(ctx: RunContext, with_targets: bool = False) -> Batch:

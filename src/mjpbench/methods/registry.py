@@ -37,6 +37,9 @@ class RunContext:
     # The method's own setting (channel ratio, token keep ratio, ...); None: the method's default
     # for `ratio` (a matched-GFLOPs comparison sets it from `knob_search`).
     knob: float | None = None
+    # The run's id in its sweep (its folder's name under work/runs): set, a finetuning loop checkpoints
+    # there and resumes (`finetune`); None (a run built outside a sweep), it trains in one go.
+    run_id: str | None = None
 
 
 @dataclass

@@ -145,7 +145,8 @@ def execute_run(spec: SweepSpec, key: RunKey, work: Path, on_train_event: Callab
     train_set, val_set = datasets(spec, key.seed, work / "cache")
     ctx = RunContext(preset=preset, task=key.task, ratio=key.ratio, views=key.views, seed=key.seed,
                      selection=spec.selection, run_dir=work / "runs" / key.run_id, anchors=work / "anchors",
-                     train_data=train_set, val_data=val_set, device=device, on_event=on_train_event, knob=knob)
+                     train_data=train_set, val_data=val_set, device=device, on_event=on_train_event, knob=knob,
+                     run_id=key.run_id)
     pruned = get_method(key.method).build(ctx)
     report = evaluate_model(pruned.model, val_set, ratio=pruned.ratio, mode=pruned.mode,
                             selection=pruned.selection, device=device)
