@@ -17,9 +17,7 @@ totals' ratios (> 1: im2col faster).
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import torch
@@ -58,38 +56,15 @@ class Im2colConv(torch.autograd.Function):
         return grad_in, grad_w, None
 
 
-def _median_ms(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
     args = parser.parse_args()
     torch.set_num_threads(1)
     import mjpbench.model.lidar.sparse_conv as sc
-    from sparse_speed import _encoder_and_input
+    from sparse_speed import _median_ms, captured_conv_calls
 
-    encoder, sparse, _ = _encoder_and_input(2)
-    calls = []
-    plain = sc.gather_gemm_scatter
-
-    def capture(features, weight, kmap):
-        calls.append((features.detach(), weight.detach(), kmap))
-        return plain(features, weight, kmap)
-
-    sc.gather_gemm_scatter = capture
-    try:
-        with torch.no_grad():
-            encoder.eval()(sparse)
-    finally:
-        sc.gather_gemm_scatter = plain
+    calls = captured_conv_calls(2)
 
     print("== submanifold convs of the small preset's sparse encoder, batch 2, one thread, medians (ms) ==")
     print(f"{'C_in->C_out':>12} {'sites':>7} {'nbr/site':>8} {'fwd today':>9} {'fwd im2col':>10} "

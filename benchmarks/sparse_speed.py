@@ -103,8 +103,9 @@ def mm_gmacs(n: int, repeats: int, m: int | None = None, k: int | None = None) -
     return m * k * n / (_median_ms(lambda: a @ b, repeats) / 1e3) / 1e9
 
 
-def per_layer(batch_size: int, repeats: int) -> list[dict[str, float]]:
-    """Each sparse conv's forward on its real kernel map (features captured in one forward)."""
+def captured_conv_calls(batch_size: int) -> list[tuple[torch.Tensor, torch.Tensor, object]]:
+    """(input features, weight, kernel map) of every sparse conv of one encoder forward on the
+    small preset's real input, recorded at `sparse_conv.gather_gemm_scatter`."""
     import mjpbench.model.lidar.sparse_conv as sc
 
     encoder, sparse, _ = _encoder_and_input(batch_size)
@@ -121,6 +122,14 @@ def per_layer(batch_size: int, repeats: int) -> list[dict[str, float]]:
             encoder.eval()(sparse)
     finally:
         sc.gather_gemm_scatter = plain
+    return calls
+
+
+def per_layer(batch_size: int, repeats: int) -> list[dict[str, float]]:
+    """Each sparse conv's forward on its real kernel map (features captured in one forward)."""
+    from mjpbench.model.lidar.sparse_conv import gather_gemm_scatter as plain
+
+    calls = captured_conv_calls(batch_size)
     rows = []
     with torch.no_grad():
         for features, weight, kmap in calls:
