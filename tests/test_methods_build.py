@@ -119,7 +119,9 @@ def test_a_finetune_killed_midway_resumes_to_the_weights_of_an_uninterrupted_one
     full_ctx = replace(ctx, run_dir=tmp_path / "full", run_id="r")
     full = ft.finetune(ft.trained_anchor(full_ctx), full_ctx, 6, log_every=2, checkpoint_every_s=0.0)
     full_model = ft.trained_anchor(full_ctx)
-    ft.finetune(full_model, full_ctx, 6, log_every=2, checkpoint_every_s=0.0)  # a finished loop: taken, not trained
+    events = []
+    again = ft.finetune(full_model, replace(full_ctx, on_event=events.append), 6, log_every=2, checkpoint_every_s=0.0)
+    assert events == [] and again.history == full.history  # a finished loop: its weights taken, not trained
 
     def kill(event):
         if event.kind == "step" and event.step == 4:

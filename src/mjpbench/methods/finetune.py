@@ -24,8 +24,8 @@ from mjpbench.methods.registry import RunContext
 from mjpbench.model.batch import Batch, collate
 from mjpbench.model.mjp_model import MJPModel, MJPOutput
 from mjpbench.presets import Preset
-from mjpbench.train.data_stream import TrainingStream
 from mjpbench.train import checkpoints
+from mjpbench.train.data_stream import TrainingStream
 from mjpbench.train.schedule import make_optimizer, set_lr, stage_lr
 from mjpbench.train.trainer import CHECKPOINT_EVERY_S, GRAD_CLIP, StageEvent, TrainSpec, train_mjp
 
@@ -76,11 +76,11 @@ def finetune(
     `regularize`, which adds sparsity gradients in place). The optimizer is built here, after any
     structural pruning, because pruning replaces parameter tensors.
 
-    Resumable like a training stage (`trainer.train_stage`): every `checkpoint_every_s` seconds the
-    loop's whole state (weights, optimizer moments, step, data order and generators, torch's RNG,
-    the logs) goes atomically to `finetune_checkpoint(ctx, stage_label, seed_offset)`, and at the end
-    the final weights and log (only for a sweep's run, `ctx.run_id` set); a rerun of the same run resumes from it, or, once the loop is done,
-    takes its weights without training (a method with two loops, the sparsity phase and the
+    Resumable like a training stage (`trainer.train_stage`), for a sweep's run (`ctx.run_id` set):
+    every `checkpoint_every_s` seconds the loop's whole state (`checkpoints.loop_state`) goes
+    atomically to `finetune_checkpoint(ctx, stage_label, seed_offset)`, and at the end the final
+    weights and log; a rerun of the same run resumes from it, or, once the loop is done, takes its
+    weights without training (a method with two loops, the sparsity phase and the
     finetune, keeps the first one's result when killed in the second). The ending weights equal an
     uninterrupted run's. A checkpoint of another loop (other run, iterations or parameter shapes) is
     refused.
@@ -110,15 +110,12 @@ def finetune(
         state = torch.load(path, map_location="cpu", weights_only=False)
         if state.get("owner") != owner:
             raise InputError(f"{path}: a finetuning checkpoint of another run or loop; remove it to train the loop over")
-        model.load_state_dict(state["model"])
-        history, seconds_before = state["history"], state["seconds"]
-        if state["step"] == iters:
+        seconds_before = state["seconds"]
+        if state["step"] == iters:  # the loop finished: its weights, no training
+            model.load_state_dict(state["model"])
             model.eval()
-            return FinetuneLog(history, seconds_before)
-        optimizer.load_state_dict(state["optimizer"])
-        first, order, running = state["step"], state["order"], state["running"]
-        rng.bit_generator.state = state["data_rng"]
-        torch.set_rng_state(state["torch_rng"])
+            return FinetuneLog(state["history"], seconds_before)
+        first, order, running, history = checkpoints.restore_loop_state(state, model, optimizer, rng)
     stream = TrainingStream(ctx.train_data, cfg, ctx.task)
     on_event(StageEvent("start", stage_label, first, iters))
     last_save = time.perf_counter()
@@ -150,12 +147,9 @@ def finetune(
             history.append({"step": step + 1, "lr": lr, **mean})
             on_event(StageEvent("step", stage_label, step + 1, iters, mean, lr))
         if path is not None and step + 1 < iters and time.perf_counter() - last_save >= checkpoint_every_s:
-            checkpoints.atomic_save({
-                "owner": owner, "step": step + 1, "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                "order": list(order), "data_rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
-                "running": running, "history": history,
-                "seconds": seconds_before + time.perf_counter() - started,
-            }, path)
+            checkpoints.atomic_save(checkpoints.loop_state(
+                model, optimizer, step + 1, order, rng, running, history,
+                owner=owner, seconds=seconds_before + time.perf_counter() - started), path)
             last_save = time.perf_counter()
     model.eval()
     seconds = seconds_before + time.perf_counter() - started
@@ -179,8 +173,8 @@ def _loop_owner(model: nn.Module, ctx: RunContext, iters: int, mode: str, ratio:
     """What a finetuning loop's checkpoint belongs to: the run's settings, the loop and the shapes
     of the weights it trains (structural pruning changes them)."""
     shapes = {name: list(p.shape) for name, p in model.state_dict().items()}
-    return config_hash({"run": ctx.run_id, "preset": ctx.preset, "task": ctx.task, "seed": ctx.seed, "views": ctx.views, "knob": ctx.knob,
-                        "iters": iters, "mode": mode, "ratio": ratio, "loop": [stage_label, seed_offset],
+    return config_hash({"run": ctx.run_id, "preset": ctx.preset, "task": ctx.task, "seed": ctx.seed,
+                        "views": ctx.views, "knob": ctx.knob, "iters": iters, "mode": mode, "ratio": ratio, "loop": [stage_label, seed_offset],
                         "shapes": shapes})
 
 

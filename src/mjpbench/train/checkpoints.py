@@ -12,12 +12,40 @@ import io
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from mjpbench.config_hash import config_hash
 from mjpbench import synth
 from mjpbench.fileio import atomic_write_bytes
 from mjpbench.presets import Preset
+
+
+def loop_state(model: torch.nn.Module, optimizer: torch.optim.Optimizer, step: int, order: list[int],
+               data_rng: np.random.Generator, running: dict[str, float], history: list[dict[str, float]],
+               **extra: Any) -> dict[str, Any]:
+    """What a training loop killed after `step` needs to go on exactly as if it had not been:
+    weights and BN statistics, optimizer moments, the data order and its generator, torch's RNG
+    (and CUDA's), the logging accumulators and history; `extra` adds the loop's own entries."""
+    return {
+        "step": step, "model": model.state_dict(), "optimizer": optimizer.state_dict(), "order": list(order),
+        "data_rng": data_rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+        "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
+        "running": running, "history": history, **extra,
+    }
+
+
+def restore_loop_state(state: dict[str, Any], model: torch.nn.Module, optimizer: torch.optim.Optimizer,
+                       data_rng: np.random.Generator) -> tuple[int, list[int], dict[str, float], list[dict[str, float]]]:
+    """Put a `loop_state` back into the model, optimizer, data generator and torch's RNG; return
+    (step, order, running, history)."""
+    model.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    data_rng.bit_generator.state = state["data_rng"]
+    torch.set_rng_state(state["torch_rng"])
+    if torch.cuda.is_available() and state.get("cuda_rng") is not None:
+        torch.cuda.set_rng_state_all(state["cuda_rng"])
+    return state["step"], state["order"], state["running"], state["history"]
 
 
 def atomic_save(obj: Any, path: Path) -> None:

@@ -312,13 +312,7 @@ def _run_stage(
         state = torch.load(partial, map_location="cpu", weights_only=False)
         if state.get("owner") != owner or state.get("stage") != stage:
             raise InputError(f"{partial}: a partial checkpoint of another run or stage; remove it to start the stage over")
-        core.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        first, order, history, running = state["step"], state["order"], state["history"], state["running"]
-        rng.bit_generator.state = state["data_rng"]
-        torch.set_rng_state(state["torch_rng"])
-        if torch.cuda.is_available() and state.get("cuda_rng") is not None:
-            torch.cuda.set_rng_state_all(state["cuda_rng"])
+        first, order, running, history = checkpoints.restore_loop_state(state, core, optimizer, rng)
         if curve is not None:
             curve[:] = state["curve"]
     on_event(StageEvent("start", stage, first, iters))
@@ -351,13 +345,9 @@ def _run_stage(
             curve_eval(step + 1)
         if partial is not None and step + 1 < iters and time.perf_counter() - last_save >= checkpoint_every_s:
             if dist.is_main:
-                checkpoints.atomic_save({
-                    "owner": owner, "stage": stage, "step": step + 1, "model": core.state_dict(),
-                    "optimizer": optimizer.state_dict(), "order": list(order), "data_rng": rng.bit_generator.state,
-                    "torch_rng": torch.get_rng_state(),
-                    "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None,
-                    "history": history, "running": running, "curve": list(curve) if curve is not None else [],
-                }, partial)
+                checkpoints.atomic_save(checkpoints.loop_state(
+                    core, optimizer, step + 1, order, rng, running, history,
+                    owner=owner, stage=stage, curve=list(curve) if curve is not None else []), partial)
             barrier(dist)
             last_save = time.perf_counter()
     broadcast_buffers(core, dist)
