@@ -67,6 +67,16 @@ def test_an_event_without_a_rate_gets_one_from_the_clock():
     assert _texts(stream)[-1].endswith("0.50 it/s, stage time 0:00:20, ETA 0:01:00")
 
 
+def test_a_resumed_stage_counts_its_rate_from_the_step_it_resumed_at():
+    clock = Clock()
+    reporter, stream = _plain(clock)
+    reporter.stage_event(StageEvent("start", 4, 1000, 2250))  # 1000 iterations done by an earlier process
+    clock.now += 40
+    reporter.stage_event(StageEvent("step", 4, 1020, 2250, {"task": 2.0}, 1e-4))
+    # 20 iterations in 40 s, not 1020: the ETA is the 1230 left at 0.5 it/s
+    assert _texts(stream)[-1].endswith("0.50 it/s, stage time 0:00:40, ETA 0:41:00")
+
+
 def test_sweep_lines_name_the_point_and_estimate_what_is_left():
     clock = Clock()
     reporter, stream = _plain(clock, stage_bars="current")

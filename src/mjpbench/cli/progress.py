@@ -129,6 +129,7 @@ class Reporter:
         self._t0 = clock() if since is None else since  # the lines' elapsed time counts from here
         self._bars: dict[Any, TaskID] = {}  # (run, stage) or run -> the stage bar
         self._stage_t0: dict[tuple[str, Any], float] = {}
+        self._stage_first: dict[tuple[str, Any], int] = {}
         self._last_step: dict[tuple[str, Any], float] = {}
         # sweeps
         self._grid: TaskID | None = None
@@ -196,12 +197,14 @@ class Reporter:
         terms = " ".join(f"{k}={v:.4g}" for k, v in event.losses.items())
         if event.kind == "start":
             self._stage_t0[key] = now
+            self._stage_first[key] = event.step  # > 0 when the stage resumed from a checkpoint
             self._last_step.pop(key, None)
             self._stage_bar_start(tagged, event)
             self.log(f"{who}stage {event.stage} started: {event.total} iterations")
         elif event.kind == "step":
             elapsed = now - self._stage_t0.get(key, now)
-            rate = event.its_per_s or (event.step / elapsed if elapsed > 0 else 0.0)
+            done_here = event.step - self._stage_first.get(key, 0)
+            rate = event.its_per_s or (done_here / elapsed if elapsed > 0 else 0.0)
             self._stage_bar_step(tagged, event, terms, rate)
             last = self._last_step.get(key)
             if last is None or event.step >= event.total or now - last >= self.every_s:

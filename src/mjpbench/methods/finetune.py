@@ -118,7 +118,7 @@ def finetune(
         first, order, running, history = checkpoints.restore_loop_state(state, model, optimizer, rng)
     stream = TrainingStream(ctx.train_data, cfg, ctx.task)
     on_event(StageEvent("start", stage_label, first, iters))
-    last_save = time.perf_counter()
+    started = last_save = time.perf_counter()
     for step in range(first, iters):
         if len(order) < cfg.batch_size:
             order.extend(stream.epoch(rng))
@@ -145,7 +145,9 @@ def finetune(
             mean = {k: v / count for k, v in running.items()}
             running = {}
             history.append({"step": step + 1, "lr": lr, **mean})
-            on_event(StageEvent("step", stage_label, step + 1, iters, mean, lr))
+            # Iterations of this process only: a resumed loop did the first `first` earlier.
+            rate = (step + 1 - first) / max(time.perf_counter() - started, 1e-9)
+            on_event(StageEvent("step", stage_label, step + 1, iters, mean, lr, rate))
         if path is not None and step + 1 < iters and time.perf_counter() - last_save >= checkpoint_every_s:
             checkpoints.atomic_save(checkpoints.loop_state(
                 model, optimizer, step + 1, order, rng, running, history,
