@@ -156,6 +156,21 @@ def test_the_anchor_curve_table_says_whether_the_last_quarter_gained_under_a_poi
     assert isinstance(curve_table(select(frame_of(make_row("det")), "store")), str)
 
 
+def test_the_anchor_curve_comes_from_any_run_of_the_seed_and_prefers_the_anchors_own_row() -> None:
+    from mjpbench.report.learning_curves import anchor_curves
+
+    own = [{"step": 3000, "mAP": 0.41}, {"step": 6000, "mAP": 0.45}]
+    copied = [{"step": 3000, "mAP": 0.40}, {"step": 6000, "mAP": 0.44}]
+    core = [make_row("det", "mjp_heatmap", 0.5, seed=0, anchor_curve=copied), make_row("det", "anchor_ft", 0.5, seed=0)]
+    # a store of the core sweep alone (no r = 0 row): the curve of the run that carries one
+    (curve,) = anchor_curves(select(frame_of(*core), "store"))
+    assert (curve.task, curve.seed, curve.steps, curve.values) == ("det", 0, (3000, 6000), (40.0, 44.0))
+    # with the anchor's own row (mjp, r = 0) beside it: that one, and still one curve per seed
+    rows = [*core, make_row("det", "mjp", 0.0, seed=0, anchor_curve=own), make_row("det", "mjp", 0.5, seed=1, anchor_curve=own)]
+    curves = anchor_curves(select(frame_of(*rows), "store"))
+    assert [(c.seed, c.values) for c in curves] == [(0, (41.0, 45.0)), (1, (41.0, 45.0))]
+
+
 def test_the_design_table_lists_each_designs_ingredients_beside_the_control() -> None:
     from mjpbench.report import design_table
 

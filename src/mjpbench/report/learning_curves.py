@@ -1,7 +1,7 @@
 """The stage-1 anchors' learning curves: a table that says whether each anchor reached its
 plateau (issue 13: its last quarter gains < 1 point of the task metric), and a figure.
 
-Anchor rows (method mjp, r = 0, top-k) carry `anchor_curve`: the held-out metric at evenly spaced
+Rows of runs that start from an anchor (every MJP design, r = 0 included) carry `anchor_curve`: the held-out metric at evenly spaced
 points of stage 1 (four by default, so the last two points bound the last quarter).
 """
 
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 from matplotlib.figure import Figure
 
-from mjpbench.report.aggregate import MISSING, Selection, Stat, column, subset
+from mjpbench.report.aggregate import MISSING, Selection, Stat, column
 from mjpbench.report.table import Cell, Column, Table
 
 PLATEAU_POINTS = 1.0  # percentage points the last quarter may still gain
@@ -36,17 +36,25 @@ class Curve:
 
 
 def anchor_curves(sel: Selection) -> list[Curve]:
-    rows = subset(sel.ok, method="mjp", ratio=0.0)
+    """One curve per (task, seed): every MJP run of a seed starts from the same anchor and carries
+    its curve, so a store without the ratio sweep's r = 0 row (the anchor's own) still has it;
+    that row is preferred where it exists, else the first run id."""
+    rows = sel.ok
+    if rows.empty or "anchor_curve" not in rows.columns:
+        return []
+    rows = rows[[isinstance(c, list) for c in rows["anchor_curve"]]]
     if rows.empty:
         return []
-    rows = rows[[s != "threshold" for s in column(rows, "selection")]]
+    own = [m == "mjp" and r == 0.0 and s != "threshold"
+           for m, r, s in zip(column(rows, "method"), column(rows, "ratio"), column(rows, "selection"))]
+    rows = rows.assign(_own=own).sort_values(["task", "seed", "_own", "run_id"], ascending=[True, True, False, True],
+                                             kind="stable")
     curves = []
-    for rec in rows.sort_values(["task", "seed"], kind="stable").to_dict("records"):
-        points = rec.get("anchor_curve")
+    for rec in rows.drop_duplicates(["task", "seed"]).to_dict("records"):
         metric = HEADLINE.get(str(rec.get("task")))
-        if not isinstance(points, list) or metric is None:
+        if metric is None:
             continue
-        points = [p for p in points if isinstance(p, dict) and metric in p]
+        points = [p for p in rec["anchor_curve"] if isinstance(p, dict) and metric in p]
         if points:
             curves.append(Curve(str(rec["task"]), int(rec["seed"]), tuple(int(p["step"]) for p in points),
                                 tuple(100.0 * float(p[metric]) for p in points)))
