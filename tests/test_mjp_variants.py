@@ -26,7 +26,7 @@ from mjpbench.model.mjp_model import MJPModel
 from mjpbench.pruning_view import load_checkpoint_model
 from mjpbench.train.foreground import box_heatmap, map_foreground
 from mjpbench.train.losses import consistency_loss, distillation_loss, heatmap_loss, weighted_consistency_loss
-from mjpbench.train.trainer import TrainSpec, build_model, train_mjp
+from mjpbench.train.trainer import TrainSpec, build_model, stage_iterations, train_mjp
 
 PRESET = replace(TINY, train=replace(TINY.train, stage_iters=(1, 1, 1, 1), batch_size=2, train_samples=2, val_samples=1))
 VARIANT_NAMES = tuple(v.name for v in MJP_VARIANTS)
@@ -201,7 +201,8 @@ def test_each_variant_trains_every_stage_on_the_shared_anchor(tmp_path, data, an
     design = mjp_variant(name).design
     spec = TrainSpec(PRESET, "det", 0.5, design=design)
     result = train_mjp(spec, tmp_path / name, root, *data)
-    assert result.anchor == anchor and result.stages_skipped == [1] and result.stages_run == [2, 3, 4]
+    expected = [2, 4] if design.schedule == "ada3d" else [2, 3, 4]  # Ada3D's schedule has no stage 3
+    assert result.anchor == anchor and result.stages_skipped == [1] and result.stages_run == expected
     drop = result.final_eval["drop"]
     assert drop["voxels"] == pytest.approx(0.5, abs=0.01) and drop["tokens"] == pytest.approx(0.5, abs=0.01)
     assert result.model.design == design
@@ -369,3 +370,39 @@ def test_predictor_grad_target_needs_a_target_of_the_predictors_own():
     with pytest.raises(InputError, match="predictor_grad: must be one of all, target"):
         MJPDesign(predictor_grad="some")
     assert "predictor_grad" not in MJPDesign(supervision="heatmap").to_dict()  # "all": earlier runs keep their keys
+
+
+def test_ada3d_schedule_trains_the_predictor_alone_then_the_backbones_for_the_controls_budget(tmp_path, data, anchors):
+    from mjpbench.methods.finetune import finetune_budget
+    from mjpbench.methods.registry import RunContext
+
+    root, _ = anchors
+    preset = replace(PRESET, train=replace(PRESET.train, stage_iters=(1, 2, 3, 4)))
+    design = mjp_variant("mjp_ada3d").design
+    assert (design.predictor_input, design.supervision, design.cells, design.schedule) == ("lidar", "heatmap", "occupied", "ada3d")
+    spec = TrainSpec(preset, "det", 0.5, design=design)
+    assert [stage_iterations(spec, k) for k in (1, 2, 3, 4)] == [1, 2, 0, 9] and finetune_budget(preset) == 9
+    paper = TrainSpec(preset, "det", 0.5, design=mjp_variant("mjp_heatmap").design)
+    assert [stage_iterations(paper, k) for k in (1, 2, 3, 4)] == [1, 2, 3, 4]
+    events = []
+    ctx = RunContext(preset=preset, task="det", ratio=0.5, views=1, seed=0, selection="topk", run_dir=tmp_path / "run",
+                     anchors=root, train_data=data[0], val_data=data[1], on_event=events.append)
+    pruned = METHODS["mjp_ada3d"].build(ctx)
+    # stage 2 (the predictor), then stage 4 for the control's 9 iterations; no stage 3 and no file for it
+    assert [(e.stage, e.total) for e in events if e.kind == "start"] == [(2, 2), (4, 9)]
+    assert not (tmp_path / "run" / "stage3.pt").exists()
+    # the task loss alone in stage 4 (no penalty: no unpruned forward)
+    blob = torch.load(tmp_path / "run" / "stage4.pt", weights_only=False)
+    assert set(blob["history"][-1]) == {"step", "lr", "total", "task"}
+    info = pruned.info
+    assert (info["backbone_iters"], info["predictor_iters"], info["finetune_iters"]) == (9, 2, 11)
+    assert info["design.schedule"] == "ada3d" and pruned.mode == "hard"
+
+
+def test_the_ada3d_schedule_is_a_later_option_and_has_no_stage_3_gradient_choice():
+    assert "schedule" not in MJPDesign().to_dict() and MJPDesign.from_dict({}).schedule == "paper"
+    assert MJPDesign(schedule="ada3d").to_dict()["schedule"] == "ada3d"
+    with pytest.raises(InputError, match="schedule: must be one of paper, ada3d"):
+        MJPDesign(schedule="fast")
+    with pytest.raises(InputError, match="predictor_grad: schedule 'ada3d' has no stage 3"):
+        MJPDesign(supervision="heatmap", predictor_grad="target", schedule="ada3d")

@@ -190,6 +190,8 @@ def test_the_design_table_lists_each_designs_ingredients_beside_the_control() ->
     heat = labels.index("MJP, LiDAR BEV + heatmap + occupied cells (Ada3D)")
     assert [table.text(heat, c) for c in ("input", "supervision", "cells", "grad")] == ["lidar", "heatmap", "occupied", "target"]
     assert [table.text(0, c) for c in ("input", "supervision", "cells", "grad")] == ["?"] * 4
+    # a row that records its design but predates the schedule option ran the paper's schedule
+    assert table.text(heat, "schedule") == "paper" and table.text(0, "schedule") == "?"
     assert table.text(2, "input") == "–"
     # heatmap Δ per seed -2, -2, 0 points: mean -1.33, s = 1.155, half = 4.3027 * 1.155 / sqrt(3) = 2.87
     assert table.text(heat, "d_mAP") == "-1.3 [-4.2, +1.5]"

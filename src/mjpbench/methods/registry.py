@@ -93,7 +93,7 @@ class MJPPruner:
     ablation = False  # True: a design ablation, left out of compare-methods' default set
 
     def build(self, ctx: RunContext) -> PrunedModel:
-        from mjpbench.train.trainer import TrainSpec, train_mjp
+        from mjpbench.train.trainer import TrainSpec, stage_iterations, train_mjp
 
         spec = TrainSpec(ctx.preset, ctx.task, ctx.ratio, ctx.views, ctx.seed, ctx.selection,
                          soft_scores=self.soft_scores, design=self.design)
@@ -104,7 +104,7 @@ class MJPPruner:
         assert result.model is not None
         model = result.model.eval()
         mode = "off" if anchor_only else "hard"
-        _, s2, s3, s4 = (0, 0, 0, 0) if anchor_only else ctx.preset.train.stage_iters
+        s2, s3, s4 = (0, 0, 0) if anchor_only else (stage_iterations(spec, k) for k in (2, 3, 4))
         # Stage 2 trains the predictor alone, stage 3 everything, stage 4 all but the predictor.
         info = {"anchor": str(result.anchor), "finetune_iters": s2 + s3 + s4, "backbone_iters": s3 + s4,
                 "predictor_iters": s2 + s3, "learning_curve": anchor_curve(result.learning_curve),
@@ -142,6 +142,8 @@ MJP_VARIANTS: tuple[MJPVariant, ...] = tuple(
         ("mjp_distill", "MJP whose predictor also keeps the head's outputs: L_cons + KL on the class logits (DynamicViT)"),
         ("mjp_occupied", "MJP whose top-k ranks occupied (non-empty LiDAR) cells only"),
         ("mjp_heatmap", "Ada3D's recipe in MJP: LiDAR BEV predictor, Gaussian heatmap target, top-k among occupied cells"),
+        ("mjp_ada3d", "Ada3D's recipe and schedule: mjp_heatmap's predictor trained alone, then the control's finetuning "
+                      "loop under its hard masks"),
     )
 )
 

@@ -30,6 +30,16 @@ The paper's MJP is one point of this space (`MJPDesign()`, every field at its de
     detector. Measured (det seed 0, r = 0.5, small preset): with "all", stage 3 took Ada3D's
     recipe from 97 % of the object voxels kept after stage 2 to 71 %, and its mAP from 31.4 to
     27.1 (`results/lanes/README.md`).
+* `schedule`: how the stages after the anchor train.
+  - "paper": the paper's stages 2-4 (predictor alone; everything, soft masks; the backbones under
+    hard masks), `stage_iters[1:4]` iterations.
+  - "ada3d": Ada3D's: stage 2 (the predictor alone, on the frozen anchor), then one finetuning
+    loop of the backbones under the predictor's hard masks with the task loss alone, as long as
+    stages 2-4 together: exactly the loop (schedule, budget, losses) of the control and of every
+    input reference, so against them only the keep rule differs. Measured first (det seed 0,
+    r = 0.5, `benchmarks/pruned_modality.py`): the control's weights under the four-stage
+    recipe's masks, never trained with them, scored 46.4 mAP, the recipe's own model 44.6.
+    Stage 3 does not run, so `predictor_grad` stays at its default.
 * `cells`: which cells the keep selection ranks.
   - "all": every cell (the paper).
   - "occupied": Ada3D's top-k among non-empty cells only: cells holding no LiDAR voxel rank
@@ -58,11 +68,12 @@ from mjpbench.errors import InputError
 PREDICTOR_INPUTS: tuple[str, ...] = ("camera", "lidar", "camera+lidar")
 SUPERVISIONS: tuple[str, ...] = ("cons", "cons_fg", "heatmap", "distill")
 CELL_SCOPES: tuple[str, ...] = ("all", "occupied")
+SCHEDULES: tuple[str, ...] = ("paper", "ada3d")
 PREDICTOR_GRADS: tuple[str, ...] = ("all", "target")
 # The options that make one design another (the rest are their hyperparameters).
-DESIGN_INGREDIENTS: tuple[str, ...] = ("predictor_input", "supervision", "cells", "predictor_grad")
+DESIGN_INGREDIENTS: tuple[str, ...] = ("predictor_input", "supervision", "cells", "predictor_grad", "schedule")
 # Options added after runs were made, with their defaults (see `MJPDesign.to_dict`).
-LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0, "predictor_grad": "all"}
+LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0, "predictor_grad": "all", "schedule": "paper"}
 # Predictor inputs that only ground truth provides: refused, with the reason, rather than
 # listed as unknown (they may supervise the predictor; they cannot feed it).
 GROUND_TRUTH_INPUTS: tuple[str, ...] = ("boxes", "gt", "ground_truth", "heatmap", "map", "oracle")
@@ -88,6 +99,7 @@ class MJPDesign:
     supervision: str = "cons"
     cells: str = "all"
     predictor_grad: str = "all"
+    schedule: str = "paper"
     # Gaussian radius multiplier of the foreground heatmap (Ada3D enlarges CenterPoint's radius).
     radius_scale: float = 2.0
     # cons_fg: per-location weight 1 + fg_weight * foreground.
@@ -108,6 +120,9 @@ class MJPDesign:
         _choice("supervision", self.supervision, SUPERVISIONS)
         _choice("cells", self.cells, CELL_SCOPES)
         _choice("predictor_grad", self.predictor_grad, PREDICTOR_GRADS)
+        _choice("schedule", self.schedule, SCHEDULES)
+        if self.schedule == "ada3d" and self.predictor_grad != "all":
+            raise InputError("predictor_grad: schedule 'ada3d' has no stage 3, where it would apply; leave it at 'all'")
         if self.predictor_grad == "target" and self.supervision != "heatmap":
             raise InputError(f"predictor_grad: 'target' needs supervision 'heatmap' (a target of the predictor's own); "
                              f"{self.supervision!r} reaches it only through the backbones")
@@ -173,4 +188,5 @@ NAMED_DESIGNS: dict[str, MJPDesign] = {
     "mjp_distill": MJPDesign(supervision="distill"),
     "mjp_occupied": MJPDesign(cells="occupied"),
     "mjp_heatmap": MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied", predictor_grad="target"),
+    "mjp_ada3d": MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied", schedule="ada3d"),
 }

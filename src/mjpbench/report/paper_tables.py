@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import pandas as pd
 
 from mjpbench.data.classes import MAP_LAYERS
-from mjpbench.model.design import DESIGN_INGREDIENTS, NAMED_DESIGNS
+from mjpbench.model.design import DESIGN_INGREDIENTS, LATER_OPTIONS, NAMED_DESIGNS
 from mjpbench.report import paper_reference as paper
 from mjpbench.report.aggregate import (
     DROP_COLUMNS,
@@ -46,7 +46,7 @@ from mjpbench.report.table import Cell, Column, Table
 
 MAIN_METHOD = "mjp"
 # Table III's order: the paper's four baselines, MJP, then the input-pruning baselines it lacks.
-METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "mjp_lidar", "mjp_fusedin", "mjp_consfg", "mjp_camheat", "mjp_distill", "mjp_occupied", "mjp_heatmap", "random", "random_cells", "geometric", "lidar_density", "feature_magnitude", "oracle", "anchor_ft")
+METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "mjp_lidar", "mjp_fusedin", "mjp_consfg", "mjp_camheat", "mjp_distill", "mjp_occupied", "mjp_heatmap", "mjp_ada3d", "random", "random_cells", "geometric", "lidar_density", "feature_magnitude", "oracle", "anchor_ft")
 METHOD_LABELS: dict[str, str] = {
     "weight": "Weight",
     "filter": "Filter",
@@ -64,6 +64,7 @@ METHOD_LABELS: dict[str, str] = {
     "mjp_distill": "MJP, L_cons + head distillation (DynamicViT)",
     "mjp_occupied": "MJP, top-k among occupied cells",
     "mjp_heatmap": "MJP, LiDAR BEV + heatmap + occupied cells (Ada3D)",
+    "mjp_ada3d": "MJP, Ada3D's recipe and schedule (predictor alone, then hard finetune)",
     "random": "Random drop",
     "random_cells": "Random cells",
     "geometric": "Geometric ROI",
@@ -471,14 +472,26 @@ DESIGN_REFERENCES: tuple[str, ...] = ("anchor_ft", "random", "random_cells", "ge
 DESIGN_NOTE = ("Input: what the predictor reads; Supervision: what trains it (L_cons, L_cons weighted by a "
                "box foreground map, a Gaussian box heatmap, or L_cons + KL to the unpruned head); Cells: which "
                "cells top-k ranks (every cell, or occupied ones only); Pred. grad: what reaches the predictor in "
-               "stage 3 (every loss, or its own target only), as the run recorded it (? where the row predates "
-               "that record). References (–) are rules or the control, no predictor.")
+               "stage 3 (every loss, or its own target only); Schedule: the paper's stages 2-4, or Ada3D's (the "
+               "predictor alone, then the control's finetuning loop under its hard masks); each as the run "
+               "recorded it (? where the row predates that record). References (–) are rules or the control, "
+               "no predictor.")
 
 
 def _recorded(group: pd.DataFrame, name: str) -> str:
-    """The one value of `name` the rows record; "?" where they do not (rows from before it was
-    recorded), "mixed" where they disagree."""
-    values = {str(v) for v in column(group, name) if isinstance(v, str)}
+    """The one value of `name` the rows record; "?" where they do not (rows from before designs
+    were recorded), "mixed" where they disagree. A row that records its design but not an option
+    added later (`LATER_OPTIONS`) was made before that option existed: it had the default."""
+    option = name.removeprefix("info.design.")
+    values = set()
+    for i in range(len(group)):
+        value = group[name].iloc[i] if name in group.columns else None
+        if not isinstance(value, str) and option in LATER_OPTIONS:
+            first = f"info.design.{DESIGN_INGREDIENTS[0]}"
+            if first in group.columns and isinstance(group[first].iloc[i], str):
+                value = str(LATER_OPTIONS[option])
+        if isinstance(value, str):
+            values.add(value)
     return "?" if not values else values.pop() if len(values) == 1 else "mixed"
 
 
@@ -499,7 +512,8 @@ def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tabl
     control = subset(rows, method=CONTROL_METHOD)
     columns = [Column("method", "Method", "Method"), Column("input", "Input", "Input"),
                Column("supervision", "Supervision", "Supervision"), Column("cells", "Cells", "Cells"),
-               Column("grad", "Pred. grad", "Pred.\\ grad"), Column("mAP", "mAP", "mAP", "pct"),
+               Column("grad", "Pred. grad", "Pred.\\ grad"), Column("schedule", "Schedule", "Schedule"),
+               Column("mAP", "mAP", "mAP", "pct"),
                Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta"), Column("NDS", "NDS", "NDS", "pct"),
                *DROP_COLUMNS_OUT[3:], PREDICTOR_COLUMNS[0], ITERS_COLUMN, Column("seeds", "Seeds", "Seeds")]
     body: list[tuple[Cell, ...]] = []

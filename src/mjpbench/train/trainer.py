@@ -168,6 +168,17 @@ def load_anchor(model: MJPModel, path: Path) -> dict[str, Any]:
     return blob
 
 
+def stage_iterations(spec: TrainSpec, stage: int) -> int:
+    """Iterations of `stage` (1-4) under the design's schedule. The paper's: the preset's
+    `stage_iters`. Ada3D's (`MJPDesign.schedule` "ada3d"): stage 3 does not run and stage 4, the
+    backbones under the predictor's hard masks, is as long as stages 2-4 together, the budget of
+    the control's and every input reference's finetuning loop."""
+    iters = spec.preset.train.stage_iters
+    if spec.design.schedule == "ada3d" and stage in (3, 4):
+        return 0 if stage == 3 else int(sum(iters[1:4]))
+    return int(iters[stage - 1])
+
+
 def _set_trainable(model: MJPModel, stage: int) -> None:
     """Which parameters each stage trains, and which modules run in eval mode (frozen BN)."""
     model.train()
@@ -201,6 +212,12 @@ def _stage_losses(
         heat = _heatmap_term(core, spec, chosen.cell_scores, batch)
         sparse = sparsity_loss(chosen.keep, spec.ratio)
         return {"total": heat + w.beta * sparse, "heat": heat, "sparse": sparse}
+    if stage == 4 and spec.design.schedule == "ada3d":
+        # Ada3D's finetuning under hard drop: the task loss alone, as the control's loop, so no
+        # unpruned forward for the paper's penalty.
+        pruned = model(batch, ratio=spec.ratio, mode="hard", selection=spec.selection)
+        task = core.loss(pruned, batch)["loss"]
+        return {"total": task, "task": task}
     with torch.no_grad():
         original = model(batch, mode="off")
         task_original = core.loss(original, batch)["loss"] if stage in (3, 4) else None
@@ -293,7 +310,7 @@ def _run_stage(
     noise), the logging accumulators and history, and the stage-1 learning curve so far; so a
     resumed stage ends with exactly the weights of an uninterrupted one."""
     cfg = spec.preset.train
-    iters = cfg.stage_iters[stage - 1]
+    iters = stage_iterations(spec, stage)
     if cfg.batch_size % dist.world_size:
         raise InputError(f"batch_size: {cfg.batch_size} is not divisible by the {dist.world_size} processes")
     _set_trainable(core, stage)
@@ -458,6 +475,8 @@ def _train_mjp(
         for k in range(2, done + 1):
             on_event(StageEvent("skip", k))
     for stage in range(done + 1, min(stop_after, 4) + 1):
+        if stage_iterations(spec, stage) == 0:
+            continue  # not in this design's schedule (Ada3D's has no stage 3)
         partial = checkpoints.partial_path(checkpoints.stage_path(run_dir, stage))
         history = _run_stage(model, stage, spec, train_data, dist, device, on_event,
                              partial=partial, checkpoint_every_s=checkpoint_every_s, owner=spec.key)
