@@ -156,6 +156,28 @@ def test_the_anchor_curve_table_says_whether_the_last_quarter_gained_under_a_poi
     assert isinstance(curve_table(select(frame_of(make_row("det")), "store")), str)
 
 
+def test_the_design_contrasts_pair_each_design_with_each_reference_by_seed() -> None:
+    from mjpbench.report.paper_tables import design_contrasts_table
+
+    values = {"mjp_ada3d": (0.30, 0.32, 0.34), "anchor_ft": (0.31, 0.31, 0.31), "random": (0.25, 0.25, 0.25),
+              "geometric": (0.28, 0.33, 0.32)}
+    gflops = {"mjp_ada3d": 2.8, "anchor_ft": 4.3, "random": 3.1, "geometric": 2.7}
+    rows = [make_row("det", method, 0.5, seed=seed, sweep="mjp_design", metric__mAP=value, gflops=gflops[method])
+            for method, per_seed in values.items() for seed, value in enumerate(per_seed)]
+    table = design_contrasts_table(select(frame_of(*rows), "store"))
+    assert [c.key for c in table.columns] == ["method", "mAP", "gflops", "vs_anchor_ft", "vs_random", "vs_geometric"]
+    assert table.text(0, "method") == "MJP, Ada3D's recipe and schedule (predictor alone, then hard finetune)"
+    # vs control per seed -1, +1, +3: mean +1, s = 2, half = 4.3027 * 2 / sqrt(3) = 4.97
+    assert table.text(0, "vs_anchor_ft") == "+1.0 [-4.0, +6.0]"
+    # vs random +5, +7, +9: the interval [+2.0, +12.0] excludes 0
+    assert table.text(0, "vs_random") == "+7.0 [+2.0, +12.0] *"
+    # vs geometric +2, -1, +2: mean +1, s = 1.732, half = 4.30
+    assert table.text(0, "vs_geometric") == "+1.0 [-3.3, +5.3]"
+    assert [table.text(1, k) for k in ("method", "vs_anchor_ft", "vs_random", "vs_geometric")] == [
+        "(the reference's GFLOPs)", "4.300 ± 0.000", "3.100 ± 0.000", "2.700 ± 0.000"]  # mean ± half-width over seeds
+    assert "omitted" in design_contrasts_table(select(frame_of(*rows[:3]), "store"))  # no reference rows
+
+
 def test_the_anchor_curve_comes_from_any_run_of_the_seed_and_prefers_the_anchors_own_row() -> None:
     from mjpbench.report.learning_curves import anchor_curves
 

@@ -18,6 +18,7 @@ from mjpbench.report import paper_reference as paper
 from mjpbench.report.aggregate import Selection, base_config, select_rows
 from mjpbench.report.paper_tables import (
     BuildOptions,
+    design_contrasts_table,
     design_table,
     detection_table,
     failed_table,
@@ -68,7 +69,8 @@ def build_report(sel: Selection, with_paper: bool = False) -> Report:
         omitted.append(f"The rows hold {len(parts)} variants (configuration / held-out scenes): "
                        f"{', '.join(label for label, _ in parts)}; each has tables of its own, never averaged together.")
     for label, part in parts:
-        for build in (detection_table, segmentation_table, methods_table, design_table, views_table, curve_table):
+        for build in (detection_table, segmentation_table, methods_table, design_table, design_contrasts_table,
+                      views_table, curve_table):
             result = build(part, options)
             if isinstance(result, str):
                 omitted.append(result if len(parts) == 1 else f"[{label}] {result}")

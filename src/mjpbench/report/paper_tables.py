@@ -42,7 +42,7 @@ from mjpbench.report.aggregate import (
 )
 from mjpbench.report.intervals import paired_seed_delta, scene_delta
 from mjpbench.report.latency_source import LatencySource, latency_source
-from mjpbench.report.table import Cell, Column, Table
+from mjpbench.report.table import Cell, Column, Table, format_cell
 
 MAIN_METHOD = "mjp"
 # Table III's order: the paper's four baselines, MJP, then the input-pruning baselines it lacks.
@@ -495,20 +495,64 @@ def _recorded(group: pd.DataFrame, name: str) -> str:
     return "?" if not values else values.pop() if len(values) == 1 else "mixed"
 
 
-def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
-    """The MJP design ablation (issue 14): every MJP design that ran at the "mjp_design" sweep's ratio
-    (det, its primary view count) with its ingredients, beside the control and the references."""
-    del options  # the paper has no such table
+def _design_rows(sel: Selection) -> tuple[pd.DataFrame, float, int | None] | None:
+    """The design ablation's rows (det, at the "mjp_design" sweep ratio with the most designs and
+    references, its primary view count), that ratio and view count; None without an MJP design."""
     pool = subset(_at_sweep_ratios(sel.ok, "mjp_design"), task="det")
     views = primary_views(pool)
     pool = subset(pool, views=views) if views is not None else pool
     wanted = set(NAMED_DESIGNS) | set(DESIGN_REFERENCES)
     present = {str(m) for m in column(pool, "method")} & wanted
     if not present & set(NAMED_DESIGNS):
-        return "MJP design table omitted: no det rows of an MJP design at an 'mjp_design' sweep ratio."
+        return None
     counts = {r: len({str(m) for m in column(subset(pool, ratio=r), "method")} & wanted) for r in sorted_ratios(pool)}
     ratio = _pick_ratio(counts)
-    rows = _with_predictor_shares(subset(pool, ratio=ratio))
+    return _with_predictor_shares(subset(pool, ratio=ratio)), ratio, views
+
+
+def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
+    """Each MJP design against each reference of the design ablation (issue 14's targets: the
+    control - 2, random and random cells + 5, above the geometric rule): mAP differences with
+    their intervals, and each run's GFLOPs, since the references do not spend MJP's compute."""
+    del options  # the paper has no such table
+    chosen = _design_rows(sel)
+    if chosen is None:
+        return "Design contrasts omitted: no det rows of an MJP design at an 'mjp_design' sweep ratio."
+    rows, ratio, views = chosen
+    methods = {str(m) for m in column(rows, "method")}
+    designs = _method_order(methods & set(NAMED_DESIGNS))
+    references = [m for m in DESIGN_REFERENCES if m in methods]
+    if not references:
+        return "Design contrasts omitted: no reference rows beside the MJP designs."
+    short = {"anchor_ft": "control", "random_cells": "random cells", "lidar_density": "LiDAR density",
+             "feature_magnitude": "feature magnitude"}
+    columns = [Column("method", "Method", "Method"), Column("mAP", "mAP", "mAP", "pct"), GFLOPS_COLUMN,
+               *(Column(f"vs_{ref}", f"Δ vs {short.get(ref, ref)}", rf"$\Delta$ vs {short.get(ref, ref)}", "delta")
+                 for ref in references)]
+    body: list[tuple[Cell, ...]] = [
+        (METHOD_LABELS.get(m, m), _metric(subset(rows, method=m), "metric.mAP", 100.0),
+         _metric(subset(rows, method=m), "gflops"),
+         *(_delta(sel, subset(rows, method=m), subset(rows, method=ref), "metric.mAP") for ref in references))
+        for m in designs]
+    # the references' compute, as text: a delta column would sign it
+    body.append(("(the reference's GFLOPs)", MISSING, MISSING,
+                 *(format_cell(_metric(subset(rows, method=ref), "gflops"), "sig") for ref in references)))
+    caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design's mAP "
+               "minus each reference's, in points, paired as Δ is against the control (over two or more seeds by "
+               "seed, with one seed by the paired scene bootstrap); * where the 95 % interval excludes 0. The "
+               "references drop the same ratio of inputs but not the same compute: the last row gives their GFLOPs.")
+    return Table("design_contrasts", "MJP designs against the references", caption, tuple(columns), tuple(body))
+
+
+def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
+    """The MJP design ablation (issue 14): every MJP design that ran at the "mjp_design" sweep's ratio
+    (det, its primary view count) with its ingredients, beside the control and the references."""
+    del options  # the paper has no such table
+    chosen = _design_rows(sel)
+    if chosen is None:
+        return "MJP design table omitted: no det rows of an MJP design at an 'mjp_design' sweep ratio."
+    rows, ratio, views = chosen
+    wanted = set(NAMED_DESIGNS) | set(DESIGN_REFERENCES)
     control = subset(rows, method=CONTROL_METHOD)
     columns = [Column("method", "Method", "Method"), Column("input", "Input", "Input"),
                Column("supervision", "Supervision", "Supervision"), Column("cells", "Cells", "Cells"),
