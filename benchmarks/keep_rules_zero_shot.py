@@ -25,6 +25,10 @@ from pathlib import Path
 
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from anchor_setup import fail  # noqa: E402
+
 RULES = ("random", "random_cells", "geometric", "lidar_density", "feature_magnitude", "oracle")
 
 
@@ -53,21 +57,21 @@ def main() -> None:
     rules = () if args.rules == "none" else tuple(args.rules.split(","))
     unknown = sorted(set(rules) - set(RULES))
     if unknown:
-        _fail(f"--rules: unknown {', '.join(unknown)} (choose from {', '.join(RULES)}, or none)")
+        fail(f"--rules: unknown {', '.join(unknown)} (choose from {', '.join(RULES)}, or none)")
     # Every run is read before anything is evaluated, so a bad path fails before the table starts.
     learned = {}
     for run in args.runs:
         try:
             learned[str(run)] = load_checkpoint(run)
         except InputError as err:
-            _fail(str(err))
+            fail(str(err))
     torch.set_num_threads(1)
     preset = get_preset(args.preset)
     spec = SweepSpec(name="zero-shot", preset=args.preset, tasks=(args.task,), seeds=(args.seed,))
     train_set, val_set = datasets(spec, args.seed, args.work / "cache")
     path = checkpoints.anchor_path(args.work / "anchors", preset, args.task, args.seed)
     if not path.exists():
-        _fail(f"no anchor at {path}: train it first (mjpbench train --stop-after 1)")
+        fail(f"no anchor at {path}: train it first (mjpbench train --stop-after 1)")
     anchor = build_model(TrainSpec(preset, args.task, 0.0, 1, args.seed, "topk"))
     load_anchor(anchor, path)
     metric = "mAP" if args.task == "det" else "mIoU"
@@ -91,11 +95,6 @@ def main() -> None:
             report = evaluate_model(pruned.model, val_set, ratio=pruned.ratio, mode=pruned.mode, selection=pruned.selection)
         print(f"{name:>18} {100 * report.headline:>6.1f} {100 * report.drop['object_voxels_kept']:>16.1f}% "
               f"{100 * report.drop['object_tokens_kept']:>16.1f}% {time.perf_counter() - t0:>8.0f}", flush=True)
-
-
-def _fail(message: str) -> None:
-    print(f"error: {message}", file=sys.stderr)
-    sys.exit(2)
 
 
 if __name__ == "__main__":

@@ -31,6 +31,8 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from anchor_setup import fail  # noqa: E402
+
 VARIANTS = ("both", "lidar only", "camera only", "none")
 
 
@@ -76,17 +78,17 @@ def main() -> None:
     variants = tuple(v.strip() for v in args.variants.split(","))
     unknown = sorted(set(variants) - set(VARIANTS))
     if unknown:
-        _fail(f"--variants: unknown {', '.join(unknown)} (choose from {', '.join(VARIANTS)})")
+        fail(f"--variants: unknown {', '.join(unknown)} (choose from {', '.join(VARIANTS)})")
     try:
         source = load_final_model(args.masks)
         others = [(path.parent.name, load_final_model(path)) for path in args.weights]
     except InputError as err:
-        _fail(str(err))
+        fail(str(err))
     if source.mode != "hard" or source.data is not None:
-        _fail(f"{args.masks}: not a pruned run on synthetic scenes (mode {source.mode}, data {source.data})")
+        fail(f"{args.masks}: not a pruned run on synthetic scenes (mode {source.mode}, data {source.data})")
     for name, other in others:
         if (other.preset, other.task, other.seed) != (source.preset, source.task, source.seed):
-            _fail(f"{name}: preset/task/seed {other.preset}/{other.task}/{other.seed} differ from the mask run's")
+            fail(f"{name}: preset/task/seed {other.preset}/{other.task}/{other.seed} differ from the mask run's")
     torch.set_num_threads(1)
     models = [(args.masks.parent.name, source.model), *((name, other.model) for name, other in others)]
     if args.anchor:
@@ -121,11 +123,6 @@ def main() -> None:
             print(f"{name[:48]:<48} {variant:<12} {100 * report.headline:>6.1f} {100 * nds:>6.1f} "
                   f"{100 * report.drop['object_voxels_kept']:>8.1f}% {100 * report.drop['object_tokens_kept']:>8.1f}% "
                   f"{time.perf_counter() - t0:>8.0f}", flush=True)
-
-
-def _fail(message: str) -> None:
-    print(f"error: {message}", file=sys.stderr)
-    sys.exit(2)
 
 
 if __name__ == "__main__":
