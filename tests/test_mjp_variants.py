@@ -394,6 +394,10 @@ def test_ada3d_schedule_trains_the_predictor_alone_then_the_backbones_for_the_co
     # the task loss alone in stage 4 (no penalty: no unpruned forward)
     blob = torch.load(tmp_path / "run" / "stage4.pt", weights_only=False)
     assert set(blob["history"][-1]) == {"step", "lr", "total", "task"}
+    # stage 4 trains the backbones only: the predictor (weights and BN statistics) is stage 2's
+    after_2 = torch.load(tmp_path / "run" / "stage2.pt", weights_only=False)["model"]
+    moved = [k for k in after_2 if not torch.equal(after_2[k], blob["model"][k])]
+    assert moved and not any(k.startswith("predictor.") for k in moved)
     info = pruned.info
     assert (info["backbone_iters"], info["predictor_iters"], info["finetune_iters"]) == (9, 2, 11)
     assert info["design.schedule"] == "ada3d" and pruned.mode == "hard"
