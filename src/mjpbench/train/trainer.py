@@ -174,9 +174,17 @@ def stage_iterations(spec: TrainSpec, stage: int) -> int:
     backbones under the predictor's hard masks, is as long as stages 2-4 together, the budget of
     the control's and every input reference's finetuning loop."""
     iters = spec.preset.train.stage_iters
-    if spec.design.schedule == "ada3d" and stage in (3, 4):
-        return 0 if stage == 3 else int(sum(iters[1:4]))
+    if not in_schedule(spec, stage):
+        return 0
+    if spec.design.schedule == "ada3d" and stage == 4:
+        return int(sum(iters[1:4]))
     return int(iters[stage - 1])
+
+
+def in_schedule(spec: TrainSpec, stage: int) -> bool:
+    """Whether the design's schedule runs `stage` at all (Ada3D's skips stage 3; a stage the
+    preset gives 0 iterations still runs, and saves its checkpoint, as before)."""
+    return not (spec.design.schedule == "ada3d" and stage == 3)
 
 
 def _set_trainable(model: MJPModel, stage: int) -> None:
@@ -475,8 +483,8 @@ def _train_mjp(
         for k in range(2, done + 1):
             on_event(StageEvent("skip", k))
     for stage in range(done + 1, min(stop_after, 4) + 1):
-        if stage_iterations(spec, stage) == 0:
-            continue  # not in this design's schedule (Ada3D's has no stage 3)
+        if not in_schedule(spec, stage):
+            continue  # Ada3D's schedule has no stage 3
         partial = checkpoints.partial_path(checkpoints.stage_path(run_dir, stage))
         history = _run_stage(model, stage, spec, train_data, dist, device, on_event,
                              partial=partial, checkpoint_every_s=checkpoint_every_s, owner=spec.key)
