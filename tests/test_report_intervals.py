@@ -174,8 +174,18 @@ def test_the_design_contrasts_pair_each_design_with_each_reference_by_seed() -> 
     # vs geometric +2, -1, +2: mean +1, s = 1.732, half = 4.30
     assert table.text(0, "vs_geometric") == "+1.0 [-3.3, +5.3]"
     assert [table.text(1, k) for k in ("method", "vs_anchor_ft", "vs_random", "vs_geometric")] == [
-        "(the reference's GFLOPs)", "4.300 ± 0.000", "3.100 ± 0.000", "2.700 ± 0.000"]  # mean ± half-width over seeds
+        "(GFLOPs of the column's run)", "4.300 ± 0.000", "3.100 ± 0.000", "2.700 ± 0.000"]  # mean ± half-width over seeds
     assert "omitted" in design_contrasts_table(select(frame_of(*rows[:3]), "store"))  # no reference rows
+    # a second design: each is also contrasted with the other (the ingredient that differs)
+    rows += [make_row("det", "mjp_heatmap", 0.5, seed=seed, sweep="mjp_design", metric__mAP=value, gflops=2.9)
+             for seed, value in enumerate((0.29, 0.30, 0.31))]
+    table = design_contrasts_table(select(frame_of(*rows), "store"))
+    labels = [table.text(i, "method") for i in range(len(table.rows))]
+    heat, ada = labels.index("MJP, LiDAR BEV + heatmap + occupied cells (Ada3D)"), labels.index(
+        "MJP, Ada3D's recipe and schedule (predictor alone, then hard finetune)")
+    # ada3d - heatmap per seed +1, +2, +3: mean +2, s = 1, half = 4.3027 / sqrt(3) = 2.48
+    assert table.text(ada, "vs_mjp_heatmap") == "+2.0 [-0.5, +4.5]" and table.text(heat, "vs_mjp_ada3d") == "-2.0 [-4.5, +0.5]"
+    assert table.text(ada, "vs_mjp_ada3d") == "–" and table.text(len(labels) - 1, "vs_mjp_heatmap") == "2.900 ± 0.000"
 
 
 def test_the_anchor_curve_comes_from_any_run_of_the_seed_and_prefers_the_anchors_own_row() -> None:

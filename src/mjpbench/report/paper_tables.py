@@ -512,7 +512,8 @@ def _design_rows(sel: Selection) -> tuple[pd.DataFrame, float, int | None] | Non
 
 def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
     """Each MJP design against each reference of the design ablation (issue 14's targets: the
-    control - 2, random and random cells + 5, above the geometric rule): mAP differences with
+    control - 2, random and random cells + 5, above the geometric rule) and against each other
+    design (two designs one ingredient apart: what that ingredient buys): mAP differences with
     their intervals, and each run's GFLOPs, since the references do not spend MJP's compute."""
     del options  # the paper has no such table
     chosen = _design_rows(sel)
@@ -524,23 +525,30 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
     references = [m for m in DESIGN_REFERENCES if m in methods]
     if not references:
         return "Design contrasts omitted: no reference rows beside the MJP designs."
+    others = designs if len(designs) > 1 else []
     short = {"anchor_ft": "control", "random_cells": "random cells", "lidar_density": "LiDAR density",
              "feature_magnitude": "feature magnitude"}
     columns = [Column("method", "Method", "Method"), Column("mAP", "mAP", "mAP", "pct"), GFLOPS_COLUMN,
                *(Column(f"vs_{ref}", f"Δ vs {short.get(ref, ref)}", rf"$\Delta$ vs {short.get(ref, ref)}", "delta")
-                 for ref in references)]
+                 for ref in references),
+               *(Column(f"vs_{d}", f"Δ vs {d}", r"$\Delta$ vs \texttt{" + d.replace("_", r"\_") + "}", "delta")
+                 for d in others)]
     body: list[tuple[Cell, ...]] = [
         (METHOD_LABELS.get(m, m), _metric(subset(rows, method=m), "metric.mAP", 100.0),
          _metric(subset(rows, method=m), "gflops"),
-         *(_delta(sel, subset(rows, method=m), subset(rows, method=ref), "metric.mAP") for ref in references))
+         *(_delta(sel, subset(rows, method=m), subset(rows, method=ref), "metric.mAP") for ref in references),
+         *(MISSING if d == m else _delta(sel, subset(rows, method=m), subset(rows, method=d), "metric.mAP")
+           for d in others))
         for m in designs]
     # the references' compute, as text: a delta column would sign it
-    body.append(("(the reference's GFLOPs)", MISSING, MISSING,
-                 *(format_cell(_metric(subset(rows, method=ref), "gflops"), "sig") for ref in references)))
+    body.append(("(GFLOPs of the column's run)", MISSING, MISSING,
+                 *(format_cell(_metric(subset(rows, method=ref), "gflops"), "sig") for ref in references),
+                 *(format_cell(_metric(subset(rows, method=d), "gflops"), "sig") for d in others)))
     caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design's mAP "
-               "minus each reference's, in points, paired as Δ is against the control (over two or more seeds by "
-               "seed, with one seed by the paired scene bootstrap); * where the 95 % interval excludes 0. The "
-               "references drop the same ratio of inputs but not the same compute: the last row gives their GFLOPs.")
+               "minus each reference's and each other design's, in points, paired as Δ is against the control "
+               "(over two or more seeds by seed, with one seed by the paired scene bootstrap); * where the 95 % "
+               "interval excludes 0. The references drop the same ratio of inputs but not the same compute: the "
+               "last row gives the GFLOPs of each column's run.")
     return Table("design_contrasts", "MJP designs against the references", caption, tuple(columns), tuple(body))
 
 
