@@ -188,6 +188,24 @@ def test_the_design_contrasts_pair_each_design_with_each_reference_by_seed() -> 
     assert table.text(ada, "vs_mjp_ada3d") == "–" and table.text(len(labels) - 1, "vs_mjp_heatmap") == "2.900 ± 0.000"
 
 
+def test_tables_i_and_ii_put_each_mjp_design_with_a_ratio_sweep_beside_the_papers() -> None:
+    from mjpbench.report import detection_table
+    from mjpbench.report.figures import ratio_figure
+
+    rows = [make_row("det", "mjp", r, metric__mAP=m) for r, m in ((0.0, 0.45), (0.5, 0.40))]
+    rows += [make_row("det", "mjp_ada3d", r, metric__mAP=m) for r, m in ((0.3, 0.46), (0.5, 0.44))]
+    rows.append(make_row("det", "mjp_heatmap", 0.5, metric__mAP=0.42))  # one ratio: no sweep of its own
+    table = detection_table(select(frame_of(*rows), "store"))
+    assert [table.text(i, "model") for i in range(len(table.rows))] == [
+        "MJP (Anchor)", "MJP (50% Pruned)", "mjp_ada3d (30% Pruned)", "mjp_ada3d (50% Pruned)"]
+    assert table.text(3, "mAP") == "44.0" and "methods mjp, mjp_ada3d" in table.caption
+    fig = ratio_figure(select(frame_of(*rows), "store"))
+    assert [t.get_text() for t in fig.axes[0].get_legend().get_texts()] == ["det: mAP", "det: mAP (mjp_ada3d)"]
+    # the paper's MJP alone: its table as before
+    only = detection_table(select(frame_of(*rows[:2]), "store"))
+    assert len(only.rows) == 2 and "method mjp," in only.caption
+
+
 def test_the_anchor_curve_comes_from_any_run_of_the_seed_and_prefers_the_anchors_own_row() -> None:
     from mjpbench.report.learning_curves import anchor_curves
 

@@ -18,7 +18,7 @@ import pandas as pd
 
 from mjpbench.report.aggregate import Selection, Stat, column, int_values, primary_views, sorted_ratios, stat, subset
 from mjpbench.report.learning_curves import curve_figure
-from mjpbench.report.paper_tables import MAIN_METHOD, METHOD_LABELS, _method_order, views_rows
+from mjpbench.report.paper_tables import MAIN_METHOD, METHOD_LABELS, _method_order, _ratio_blocks, _task_rows, views_rows
 
 DPI = 100
 MARKERS: tuple[str, ...] = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">")
@@ -76,23 +76,23 @@ def ratio_figure(sel: Selection) -> Figure | str:
     """mAP (det) and mIoU (seg) of MJP against the pruning ratio, one line per task."""
     lines = []
     for task, (metric, name) in TASK_METRIC.items():
-        rows = subset(sel.ok, task=task, method=MAIN_METHOD)
-        views = primary_views(rows)
-        if views is None:
-            continue
-        xs, ys = _series(subset(rows, views=views), "ratio", metric, 100.0)
-        if len(xs) >= 2:
-            lines.append((task, name, [x * 100 for x in xs], ys))
+        rows, views = _task_rows(sel, task)
+        # the paper's MJP, then every other MJP design with a ratio sweep of its own (Tables I-II's blocks)
+        for method, frame in _ratio_blocks(sel, task, rows, views):
+            xs, ys = _series(frame, "ratio", metric, 100.0)
+            if len(xs) >= 2:
+                label = f"{task}: {name.split(' ')[0]}" + ("" if method == MAIN_METHOD else f" ({method})")
+                lines.append((label, [x * 100 for x in xs], ys))
     if not lines:
         return "Ratio figure omitted: no task has mjp rows at two or more ratios."
     fig = _new_figure(6.0, 4.0)
     ax = fig.add_subplot()
     bars = False
-    for i, (task, name, xs, ys) in enumerate(lines):
-        bars |= _plot(ax, xs, ys, f"{task}: {name.split(' ')[0]}", MARKERS[i])
+    for i, (label, xs, ys) in enumerate(lines):
+        bars |= _plot(ax, xs, ys, label, MARKERS[i % len(MARKERS)])
     ax.set_xlabel("pruning ratio r (%)")
     ax.set_ylabel("accuracy (%)")
-    ax.set_title(f"Accuracy vs pruning ratio (mjp, preset {sel.preset})" + (f"\n{ERRORBAR_NOTE}" if bars else ""))
+    ax.set_title(f"Accuracy vs pruning ratio (MJP, preset {sel.preset})" + (f"\n{ERRORBAR_NOTE}" if bars else ""))
     ax.grid(True, alpha=0.3)
     ax.legend()
     return fig

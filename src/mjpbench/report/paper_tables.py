@@ -188,6 +188,32 @@ def _task_rows(sel: Selection, task: str) -> tuple[pd.DataFrame, int | None]:
     return subset(rows, views=views), views
 
 
+def _ratio_blocks(sel: Selection, task: str, rows: pd.DataFrame, views: int | None) -> list[tuple[str, pd.DataFrame]]:
+    """Tables I-II's blocks of rows: the paper's MJP, then every other MJP design that ran at two or
+    more ratios (a ratio sweep of its own) at the same predictor views, side by side."""
+    blocks = [(MAIN_METHOD, rows)] if not rows.empty else []
+    for method in _method_order({str(m) for m in column(subset(sel.ok, task=task), "method")} & set(NAMED_DESIGNS)):
+        if method == MAIN_METHOD:
+            continue
+        theirs = subset(sel.ok, task=task, method=method)
+        chosen = views if views is not None else primary_views(theirs)
+        theirs = subset(theirs, views=chosen) if chosen is not None else theirs
+        if len(sorted_ratios(theirs)) >= 2:
+            blocks.append((method, theirs))
+    return blocks
+
+
+def _methods_text(blocks: list[tuple[str, pd.DataFrame]]) -> str:
+    names = [m for m, _ in blocks] or [MAIN_METHOD]
+    return f"method {names[0]}" if len(names) == 1 else f"methods {', '.join(names)}"
+
+
+def _block_label(method: str, ratio: float, group: pd.DataFrame) -> str:
+    if method == MAIN_METHOD:
+        return _ratio_label(ratio, group)
+    return f"{method} (Anchor)" if ratio == 0 else f"{method} ({ratio * 100:g}% Pruned)"
+
+
 def _paper_cells(row: paper.PaperRow, columns: tuple[Column, ...], value_keys: dict[str, str]) -> tuple[Cell, ...]:
     cells: list[Cell] = []
     for i, col in enumerate(columns):
@@ -223,8 +249,10 @@ def _assemble(key: str, title: str, caption: str, columns: list[Column], ours: l
 def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
     """Table I: MJP on the det task at every ratio present, at the primary predictor views."""
     rows, views = _task_rows(sel, "det")
-    if rows.empty and not options.with_paper:
+    blocks = _ratio_blocks(sel, "det", rows, views)
+    if not blocks and not options.with_paper:
         return "Table I (detection) omitted: no successful det rows of method mjp."
+    rows = pd.concat([frame for _, frame in blocks]) if blocks else rows
     lat = latency_source(rows)
     columns = [Column("model", "Model", "Model")]
     if options.with_paper:
@@ -234,17 +262,18 @@ def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> T
                 *(Column(e, e, e, "err") for e in DET_ERRORS), *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
     body: list[tuple[Cell, ...]] = []
     notes: list[str] = list(lat.notes)
-    for ratio in sorted_ratios(rows):
-        group = subset(rows, ratio=ratio)
-        cells: list[Cell] = [_ratio_label(ratio, group)]
-        if options.with_paper:
-            cells.append(_source(sel))
-        cells += [Stat(ratio, None, 1), _metric(group, "gflops"), *_latency_cells(lat, group, _metric),
-                  _metric(group, "metric.mAP", 100.0), _metric(group, "metric.NDS", 100.0),
-                  *(_metric(group, f"metric.{e}") for e in DET_ERRORS), *_drops(group), str(len(group))]
-        body.append(tuple(cells))
-        notes += _mix_notes(f"det r={ratio:.2f}", group)
-    caption = (f"Preset {sel.preset}, method mjp, predictor views {views}. "
+    for method, frame in blocks:
+        for ratio in sorted_ratios(frame):
+            group = subset(frame, ratio=ratio)
+            cells: list[Cell] = [_block_label(method, ratio, group)]
+            if options.with_paper:
+                cells.append(_source(sel))
+            cells += [Stat(ratio, None, 1), _metric(group, "gflops"), *_latency_cells(lat, group, _metric),
+                      _metric(group, "metric.mAP", 100.0), _metric(group, "metric.NDS", 100.0),
+                      *(_metric(group, f"metric.{e}") for e in DET_ERRORS), *_drops(group), str(len(group))]
+            body.append(tuple(cells))
+            notes += _mix_notes(f"{method} det r={ratio:.2f}" if method != MAIN_METHOD else f"det r={ratio:.2f}", group)
+    caption = (f"Preset {sel.preset}, {_methods_text(blocks)}, predictor views {views}. "
                "mAP and NDS in %; mATE..mAAE as the nuScenes devkit reports them. "
                f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}")
     if rows.empty:
@@ -258,8 +287,10 @@ def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> T
 def segmentation_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
     """Table II: MJP on the seg task at every ratio present, mIoU and the six map classes."""
     rows, views = _task_rows(sel, "seg")
-    if rows.empty and not options.with_paper:
+    blocks = _ratio_blocks(sel, "seg", rows, views)
+    if not blocks and not options.with_paper:
         return "Table II (segmentation) omitted: no successful seg rows of method mjp."
+    rows = pd.concat([frame for _, frame in blocks]) if blocks else rows
     lat = latency_source(rows)
     columns = [Column("model", "Model", "Model")]
     if options.with_paper:
@@ -270,17 +301,18 @@ def segmentation_table(sel: Selection, options: BuildOptions = BuildOptions()) -
                 *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
     body: list[tuple[Cell, ...]] = []
     notes: list[str] = list(lat.notes)
-    for ratio in sorted_ratios(rows):
-        group = subset(rows, ratio=ratio)
-        cells: list[Cell] = [_ratio_label(ratio, group)]
-        if options.with_paper:
-            cells.append(_source(sel))
-        cells += [Stat(ratio, None, 1), _metric(group, "gflops"), *_latency_cells(lat, group, _metric),
-                  _metric(group, "metric.mIoU", 100.0),
-                  *(_metric(group, f"metric.iou.{c}", 100.0) for c in MAP_LAYERS), *_drops(group), str(len(group))]
-        body.append(tuple(cells))
-        notes += _mix_notes(f"seg r={ratio:.2f}", group)
-    caption = (f"Preset {sel.preset}, method mjp, predictor views {views}. "
+    for method, frame in blocks:
+        for ratio in sorted_ratios(frame):
+            group = subset(frame, ratio=ratio)
+            cells: list[Cell] = [_block_label(method, ratio, group)]
+            if options.with_paper:
+                cells.append(_source(sel))
+            cells += [Stat(ratio, None, 1), _metric(group, "gflops"), *_latency_cells(lat, group, _metric),
+                      _metric(group, "metric.mIoU", 100.0),
+                      *(_metric(group, f"metric.iou.{c}", 100.0) for c in MAP_LAYERS), *_drops(group), str(len(group))]
+            body.append(tuple(cells))
+            notes += _mix_notes(f"{method} seg r={ratio:.2f}" if method != MAIN_METHOD else f"seg r={ratio:.2f}", group)
+    caption = (f"Preset {sel.preset}, {_methods_text(blocks)}, predictor views {views}. "
                "IoUs in % (BEVFusion's protocol: best over thresholds 0.35..0.65, mean over the six classes). "
                f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}")
     if rows.empty:
