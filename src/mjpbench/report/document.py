@@ -73,7 +73,8 @@ def build_report(sel: Selection, with_paper: bool = False) -> Report:
                       views_table, curve_table):
             result = build(part, options)
             if isinstance(result, str):
-                omitted.append(result if len(parts) == 1 else f"[{label}] {result}")
+                if result:  # empty: another table's omission already gives the reason
+                    omitted.append(result if len(parts) == 1 else f"[{label}] {result}")
             elif len(parts) == 1:
                 tables.append(result)
             else:

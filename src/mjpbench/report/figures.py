@@ -82,17 +82,18 @@ def ratio_figure(sel: Selection) -> Figure | str:
             xs, ys = _series(frame, "ratio", metric, 100.0)
             if len(xs) >= 2:
                 label = f"{task}: {name.split(' ')[0]}" + ("" if method == MAIN_METHOD else f" ({method})")
-                lines.append((label, [x * 100 for x in xs], ys))
+                lines.append((method, label, [x * 100 for x in xs], ys))
     if not lines:
         return "Ratio figure omitted: no task has mjp rows at two or more ratios."
     fig = _new_figure(6.0, 4.0)
     ax = fig.add_subplot()
     bars = False
-    for i, (label, xs, ys) in enumerate(lines):
+    for i, (_, label, xs, ys) in enumerate(lines):
         bars |= _plot(ax, xs, ys, label, MARKERS[i % len(MARKERS)])
     ax.set_xlabel("pruning ratio r (%)")
     ax.set_ylabel("accuracy (%)")
-    ax.set_title(f"Accuracy vs pruning ratio (MJP, preset {sel.preset})" + (f"\n{ERRORBAR_NOTE}" if bars else ""))
+    who = "mjp" if {method for method, *_ in lines} == {MAIN_METHOD} else "MJP designs"
+    ax.set_title(f"Accuracy vs pruning ratio ({who}, preset {sel.preset})" + (f"\n{ERRORBAR_NOTE}" if bars else ""))
     ax.grid(True, alpha=0.3)
     ax.legend()
     return fig

@@ -203,6 +203,26 @@ def _ratio_blocks(sel: Selection, task: str, rows: pd.DataFrame, views: int | No
     return blocks
 
 
+def _ratio_body(sel: Selection, task: str, blocks: list[tuple[str, pd.DataFrame]], lat: LatencySource,
+                options: BuildOptions, task_cells: Callable[[pd.DataFrame], list[Cell]]) -> tuple[list[tuple[Cell, ...]], list[str]]:
+    """Tables I-II's rows, one per (block, ratio): label, source, r, GFLOPs, latency, the task's
+    metric cells, drops and run count; and the notes on mixed configurations."""
+    body: list[tuple[Cell, ...]] = []
+    notes: list[str] = list(lat.notes)
+    for method, frame in blocks:
+        for ratio in sorted_ratios(frame):
+            group = subset(frame, ratio=ratio)
+            cells: list[Cell] = [_block_label(method, ratio, group)]
+            if options.with_paper:
+                cells.append(_source(sel))
+            cells += [Stat(ratio, None, 1), _metric(group, "gflops"), *_latency_cells(lat, group, _metric),
+                      *task_cells(group), *_drops(group), str(len(group))]
+            body.append(tuple(cells))
+            where = f"{task} r={ratio:.2f}"
+            notes += _mix_notes(where if method == MAIN_METHOD else f"{method} {where}", group)
+    return body, notes
+
+
 def _methods_text(blocks: list[tuple[str, pd.DataFrame]]) -> str:
     names = [m for m, _ in blocks] or [MAIN_METHOD]
     return f"method {names[0]}" if len(names) == 1 else f"methods {', '.join(names)}"
@@ -260,19 +280,9 @@ def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> T
     columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, *lat.columns,
                 Column("mAP", "mAP", "mAP", "pct"), Column("NDS", "NDS", "NDS", "pct"),
                 *(Column(e, e, e, "err") for e in DET_ERRORS), *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
-    body: list[tuple[Cell, ...]] = []
-    notes: list[str] = list(lat.notes)
-    for method, frame in blocks:
-        for ratio in sorted_ratios(frame):
-            group = subset(frame, ratio=ratio)
-            cells: list[Cell] = [_block_label(method, ratio, group)]
-            if options.with_paper:
-                cells.append(_source(sel))
-            cells += [Stat(ratio, None, 1), _metric(group, "gflops"), *_latency_cells(lat, group, _metric),
-                      _metric(group, "metric.mAP", 100.0), _metric(group, "metric.NDS", 100.0),
-                      *(_metric(group, f"metric.{e}") for e in DET_ERRORS), *_drops(group), str(len(group))]
-            body.append(tuple(cells))
-            notes += _mix_notes(f"{method} det r={ratio:.2f}" if method != MAIN_METHOD else f"det r={ratio:.2f}", group)
+    body, notes = _ratio_body(sel, "det", blocks, lat, options, lambda group: [
+        _metric(group, "metric.mAP", 100.0), _metric(group, "metric.NDS", 100.0),
+        *(_metric(group, f"metric.{e}") for e in DET_ERRORS)])
     caption = (f"Preset {sel.preset}, {_methods_text(blocks)}, predictor views {views}. "
                "mAP and NDS in %; mATE..mAAE as the nuScenes devkit reports them. "
                f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}")
@@ -299,19 +309,8 @@ def segmentation_table(sel: Selection, options: BuildOptions = BuildOptions()) -
                 Column("mIoU", "mIoU", "mIoU", "pct"),
                 *(Column(f"iou.{c}", MAP_CLASS_HEADERS[c], MAP_CLASS_HEADERS[c], "pct") for c in MAP_LAYERS),
                 *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
-    body: list[tuple[Cell, ...]] = []
-    notes: list[str] = list(lat.notes)
-    for method, frame in blocks:
-        for ratio in sorted_ratios(frame):
-            group = subset(frame, ratio=ratio)
-            cells: list[Cell] = [_block_label(method, ratio, group)]
-            if options.with_paper:
-                cells.append(_source(sel))
-            cells += [Stat(ratio, None, 1), _metric(group, "gflops"), *_latency_cells(lat, group, _metric),
-                      _metric(group, "metric.mIoU", 100.0),
-                      *(_metric(group, f"metric.iou.{c}", 100.0) for c in MAP_LAYERS), *_drops(group), str(len(group))]
-            body.append(tuple(cells))
-            notes += _mix_notes(f"{method} seg r={ratio:.2f}" if method != MAIN_METHOD else f"seg r={ratio:.2f}", group)
+    body, notes = _ratio_body(sel, "seg", blocks, lat, options, lambda group: [
+        _metric(group, "metric.mIoU", 100.0), *(_metric(group, f"metric.iou.{c}", 100.0) for c in MAP_LAYERS)])
     caption = (f"Preset {sel.preset}, {_methods_text(blocks)}, predictor views {views}. "
                "IoUs in % (BEVFusion's protocol: best over thresholds 0.35..0.65, mean over the six classes). "
                f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}")
@@ -546,11 +545,12 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
     """Each MJP design against each reference of the design ablation (issue 14's targets: the
     control - 2, random and random cells + 5, above the geometric rule) and against each other
     design (two designs one ingredient apart: what that ingredient buys): mAP differences with
-    their intervals, and each run's GFLOPs, since the references do not spend MJP's compute."""
+    their intervals, and each run's GFLOPs, since the references do not spend MJP's compute.
+    An empty string where the design table is omitted too (its reason is reported once)."""
     del options  # the paper has no such table
     chosen = _design_rows(sel)
     if chosen is None:
-        return "Design contrasts omitted: no det rows of an MJP design at an 'mjp_design' sweep ratio."
+        return ""  # the design table's own omission says why, once
     rows, ratio, views = chosen
     methods = {str(m) for m in column(rows, "method")}
     designs = _method_order(methods & set(NAMED_DESIGNS))
