@@ -1,0 +1,33 @@
+"""The committed reports are what `mjpbench report` makes of the committed stores (issue 15): the
+tables byte for byte, the figures by name (their PNG bytes depend on the matplotlib release, which
+the project does not pin). A row added to a store without regenerating its report, or a table
+edited by hand, fails here."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from mjpbench.cli import app
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+PAIRS = [("store", "report"), ("store-small", "report-small")]
+
+
+@pytest.mark.parametrize("store, report", PAIRS)
+def test_the_committed_report_is_the_report_of_the_committed_store(tmp_path, store, report):
+    committed = RESULTS / report
+    if not (RESULTS / store).is_dir():
+        pytest.skip(f"results/{store} is not committed")
+    out = tmp_path / report
+    result = CliRunner().invoke(app, ["report", "--store", str(RESULTS / store), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    made = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
+    kept = sorted(p.relative_to(committed) for p in committed.rglob("*") if p.is_file())
+    assert made == kept
+    tables = [p for p in made if p.suffix in (".md", ".tex")]
+    assert tables
+    differ = [str(p) for p in tables if (out / p).read_bytes() != (committed / p).read_bytes()]
+    assert differ == [], f"results/{report} differs from the report of results/{store}: {differ}"
