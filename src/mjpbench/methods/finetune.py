@@ -176,8 +176,8 @@ def _loop_owner(model: nn.Module, ctx: RunContext, iters: int, mode: str, ratio:
     of the weights it trains (structural pruning changes them)."""
     shapes = {name: list(p.shape) for name, p in model.state_dict().items()}
     return config_hash({"run": ctx.run_id, "preset": ctx.preset, "task": ctx.task, "seed": ctx.seed,
-                        "views": ctx.views, "knob": ctx.knob, "iters": iters, "mode": mode, "ratio": ratio, "loop": [stage_label, seed_offset],
-                        "shapes": shapes})
+                        "views": ctx.views, "knob": ctx.knob, "iters": iters, "mode": mode, "ratio": ratio,
+                        "loop": [stage_label, seed_offset], "shapes": shapes})
 
 
 def first_batch(ctx: RunContext, with_targets: bool = False) -> Batch:

@@ -142,8 +142,8 @@ MJP_VARIANTS: tuple[MJPVariant, ...] = tuple(
         ("mjp_distill", "MJP whose predictor also keeps the head's outputs: L_cons + KL on the class logits (DynamicViT)"),
         ("mjp_occupied", "MJP whose top-k ranks occupied (non-empty LiDAR) cells only"),
         ("mjp_heatmap", "Ada3D's recipe in MJP: LiDAR BEV predictor, Gaussian heatmap target, top-k among occupied cells"),
-        ("mjp_ada3d", "Ada3D's recipe and schedule: mjp_heatmap's predictor trained alone, then the control's finetuning "
-                      "loop under its hard masks"),
+        ("mjp_ada3d", "Ada3D's recipe and schedule: mjp_heatmap's predictor trained alone, then the backbones "
+                      "finetuned under its hard masks on the control's budget and schedule"),
     )
 )
 

@@ -35,8 +35,9 @@ The paper's MJP is one point of this space (`MJPDesign()`, every field at its de
     hard masks), `stage_iters[1:4]` iterations.
   - "ada3d": Ada3D's: stage 2 (the predictor alone, on the frozen anchor), then one finetuning
     loop of the backbones under the predictor's hard masks with the task loss alone, as long as
-    stages 2-4 together: exactly the loop (schedule, budget, losses) of the control and of every
-    input reference, so against them only the keep rule differs. Measured first (det seed 0,
+    stages 2-4 together: the budget, learning-rate schedule and loss of the control's and every
+    input reference's finetuning loop (its own data-order and noise seeds), so against them only
+    the keep rule differs. Measured first (det seed 0,
     r = 0.5, `benchmarks/pruned_modality.py`): the control's weights under the four-stage
     recipe's masks, never trained with them, scored 46.4 mAP, the recipe's own model 44.6.
     Stage 3 does not run, so `predictor_grad` stays at its default.

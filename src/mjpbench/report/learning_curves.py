@@ -1,8 +1,9 @@
 """The stage-1 anchors' learning curves: a table that says whether each anchor reached its
 plateau (issue 13: its last quarter gains < 1 point of the task metric), and a figure.
 
-Rows of runs that start from an anchor (every MJP design, r = 0 included) carry `anchor_curve`: the held-out metric at evenly spaced
-points of stage 1 (four by default, so the last two points bound the last quarter).
+Rows of runs that start from an anchor (every MJP design, r = 0 included) carry `anchor_curve`:
+the held-out metric at evenly spaced points of stage 1 (four by default, so the last two points
+bound the last quarter).
 """
 
 from __future__ import annotations

@@ -203,8 +203,10 @@ def _ratio_blocks(sel: Selection, task: str, rows: pd.DataFrame, views: int | No
     return blocks
 
 
-def _ratio_body(sel: Selection, task: str, blocks: list[tuple[str, pd.DataFrame]], lat: LatencySource,
-                options: BuildOptions, task_cells: Callable[[pd.DataFrame], list[Cell]]) -> tuple[list[tuple[Cell, ...]], list[str]]:
+def _ratio_body(
+    sel: Selection, task: str, blocks: list[tuple[str, pd.DataFrame]], lat: LatencySource, options: BuildOptions,
+    task_cells: Callable[[pd.DataFrame], list[Cell]],
+) -> tuple[list[tuple[Cell, ...]], list[str]]:
     """Tables I-II's rows, one per (block, ratio): label, source, r, GFLOPs, latency, the task's
     metric cells, drops and run count; and the notes on mixed configurations."""
     body: list[tuple[Cell, ...]] = []
@@ -504,9 +506,9 @@ DESIGN_NOTE = ("Input: what the predictor reads; Supervision: what trains it (L_
                "box foreground map, a Gaussian box heatmap, or L_cons + KL to the unpruned head); Cells: which "
                "cells top-k ranks (every cell, or occupied ones only); Pred. grad: what reaches the predictor in "
                "stage 3 (every loss, or its own target only); Schedule: the paper's stages 2-4, or Ada3D's (the "
-               "predictor alone, then the control's finetuning loop under its hard masks); each as the run "
-               "recorded it (? where the row predates that record). References (–) are rules or the control, "
-               "no predictor.")
+               "predictor alone, then the backbones under its hard masks on the control's budget and schedule); "
+               "each as the run recorded it (? where the row predates that record). References (–) are rules "
+               "or the control, no predictor.")
 
 
 def _recorded(group: pd.DataFrame, name: str) -> str:
