@@ -188,32 +188,34 @@ class _Killed(Exception):
 
 
 @pytest.mark.parametrize("killed_in, aids", [(1, False), (3, False), (1, True)])
-def test_a_stage_killed_midway_resumes_to_the_weights_of_an_uninterrupted_run(tmp_path, data, killed_in, aids):
-    # The killed stage long enough to be killed inside it: 12 steps, the kill on the step-10 log event,
-    # a partial checkpoint after every step (interval 0), so the run resumes from step 9. With the
-    # training aids on, the resumed stage must also draw the same CBGS epochs and transforms.
-    iters = tuple(12 if stage == killed_in else 1 for stage in (1, 2, 3, 4))
+def test_a_stage_killed_midway_resumes_to_the_weights_of_an_uninterrupted_run(tmp_path, data, killed_in, aids, monkeypatch):
+    # The killed stage long enough to be killed inside it: 7 steps, a log event every 5, the kill on
+    # the step-5 one, a partial checkpoint after every step (interval 0), so the run resumes from
+    # step 4 with four steps of the log window's running loss to restore. With the training aids
+    # on, the resumed stage must also draw the same CBGS epochs and transforms.
+    iters = tuple(7 if stage == killed_in else 1 for stage in (1, 2, 3, 4))
+    monkeypatch.setattr("mjpbench.train.trainer.LOG_EVERY", 5)
     preset = replace(PRESET, train=replace(PRESET.train, stage_iters=iters, augment=aids, class_balanced=aids))
     spec = TrainSpec(preset, ratio=0.5)
     train, val = data
     full = train_mjp(spec, tmp_path / "full", tmp_path / "anchors-full", train, val, checkpoint_every_s=0.0)
 
     def kill(event):
-        if event.kind == "step" and event.stage == killed_in and event.step == 10:
+        if event.kind == "step" and event.stage == killed_in and event.step == 5:
             raise _Killed
 
     with pytest.raises(_Killed):
         train_mjp(spec, tmp_path / "run", tmp_path / "anchors", train, val, on_event=kill, checkpoint_every_s=0.0)
     stage_file = (tmp_path / "anchors").rglob("stage1.pt") if killed_in == 1 else [tmp_path / "run" / f"stage{killed_in}.pt"]
     partial = next((tmp_path / ("anchors" if killed_in == 1 else "run")).rglob(f"stage{killed_in}.partial.pt"))
-    assert torch.load(partial, weights_only=False)["step"] == 9
+    assert torch.load(partial, weights_only=False)["step"] == 4
     assert not any(Path(f).exists() for f in stage_file)
 
     starts = []
     resumed = train_mjp(spec, tmp_path / "run", tmp_path / "anchors", train, val,
                         on_event=lambda e: starts.append((e.stage, e.step)) if e.kind == "start" else None,
                         checkpoint_every_s=0.0)
-    assert (killed_in, 9) in starts  # the killed stage restarted from its partial, not from step 0
+    assert (killed_in, 4) in starts  # the killed stage restarted from its partial, not from step 0
     assert not partial.exists()  # removed once the stage's checkpoint is written
     assert _states_equal(resumed.model.state_dict(), full.model.state_dict())
     a = torch.load(resumed.anchor if killed_in == 1 else tmp_path / "run" / f"stage{killed_in}.pt", weights_only=False)
