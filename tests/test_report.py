@@ -533,8 +533,8 @@ def test_format_selection_flags():
 def test_single_task_rows_get_one_note_per_task_naming_every_row():
     from mjpbench.report.paper_tables import _single_task_notes
 
-    assert _single_task_notes([("Weight", "det"), ("2 views", "seg"), ("Filter", "det")]) == [
-        "Weight, Filter: only det rows, so GFLOPs, latency and drops are the det task's alone.",
+    assert _single_task_notes([("Weight", "det"), ("2 views", "seg"), ("MJP, 6 views", "det")]) == [
+        "Weight; MJP, 6 views: only det rows, so GFLOPs, latency and drops are the det task's alone.",
         "2 views: only seg rows, so GFLOPs, latency and drops are the seg task's alone.",
     ]
     assert _single_task_notes([]) == []

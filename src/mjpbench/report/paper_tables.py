@@ -163,9 +163,10 @@ def _drops(frame: pd.DataFrame) -> list[Stat]:
 
 
 def _single_task_notes(rows: list[tuple[str, str]]) -> list[str]:
-    """One note per task for the rows that ran only that task (the table averages det and seg)."""
+    """One note per task for the rows that ran only that task (the table averages det and seg). The
+    labels are joined by semicolons: an MJP design's label has commas of its own."""
     return [
-        f"{', '.join(label for label, task in rows if task == only)}: only {only} rows, so GFLOPs, latency and "
+        f"{'; '.join(label for label, task in rows if task == only)}: only {only} rows, so GFLOPs, latency and "
         f"drops are the {only} task's alone."
         for only in ("det", "seg")
         if any(task == only for _, task in rows)
