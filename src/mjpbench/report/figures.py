@@ -18,7 +18,7 @@ import pandas as pd
 
 from mjpbench.report.aggregate import Selection, Stat, column, int_values, primary_views, sorted_ratios, stat, subset
 from mjpbench.report.learning_curves import curve_figure
-from mjpbench.report.paper_tables import MAIN_METHOD, METHOD_LABELS, _method_order, _ratio_blocks, _task_rows, views_rows
+from mjpbench.report.paper_tables import MAIN_METHOD, METHOD_LABELS, _method_order, _ratio_blocks, views_rows
 
 DPI = 100
 MARKERS: tuple[str, ...] = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">")
@@ -76,9 +76,8 @@ def ratio_figure(sel: Selection) -> Figure | str:
     """mAP (det) and mIoU (seg) of MJP against the pruning ratio, one line per task."""
     lines = []
     for task, (metric, name) in TASK_METRIC.items():
-        rows, views = _task_rows(sel, task)
         # the paper's MJP, then every other MJP design with a ratio sweep of its own (Tables I-II's blocks)
-        for method, frame in _ratio_blocks(sel, task, rows, views):
+        for method, frame in _ratio_blocks(sel, task)[0]:
             xs, ys = _series(frame, "ratio", metric, 100.0)
             if len(xs) >= 2:
                 label = f"{task}: {name.split(' ')[0]}" + ("" if method == MAIN_METHOD else f" ({method})")

@@ -181,17 +181,14 @@ def _mix_notes(label: str, frame: pd.DataFrame) -> list[str]:
             "select one sweep with --sweep to separate them."]
 
 
-def _task_rows(sel: Selection, task: str) -> tuple[pd.DataFrame, int | None]:
+def _ratio_blocks(sel: Selection, task: str) -> tuple[list[tuple[str, pd.DataFrame]], int | None]:
+    """Tables I-II's blocks of rows: the paper's MJP at its primary predictor views, then every other
+    MJP design that ran at two or more ratios (a ratio sweep of its own) at the same views, side by
+    side; and those views (None without rows of the paper's MJP)."""
     rows = subset(sel.ok, task=task, method=MAIN_METHOD)
     views = primary_views(rows)
-    if views is None:
-        return rows, None
-    return subset(rows, views=views), views
-
-
-def _ratio_blocks(sel: Selection, task: str, rows: pd.DataFrame, views: int | None) -> list[tuple[str, pd.DataFrame]]:
-    """Tables I-II's blocks of rows: the paper's MJP, then every other MJP design that ran at two or
-    more ratios (a ratio sweep of its own) at the same predictor views, side by side."""
+    if views is not None:
+        rows = subset(rows, views=views)
     blocks = [(MAIN_METHOD, rows)] if not rows.empty else []
     for method in _method_order({str(m) for m in column(subset(sel.ok, task=task), "method")} & set(NAMED_DESIGNS)):
         if method == MAIN_METHOD:
@@ -201,7 +198,7 @@ def _ratio_blocks(sel: Selection, task: str, rows: pd.DataFrame, views: int | No
         theirs = subset(theirs, views=chosen) if chosen is not None else theirs
         if len(sorted_ratios(theirs)) >= 2:
             blocks.append((method, theirs))
-    return blocks
+    return blocks, views
 
 
 def _ratio_body(
@@ -271,11 +268,10 @@ def _assemble(key: str, title: str, caption: str, columns: list[Column], ours: l
 
 def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
     """Table I: MJP on the det task at every ratio present, at the primary predictor views."""
-    rows, views = _task_rows(sel, "det")
-    blocks = _ratio_blocks(sel, "det", rows, views)
+    blocks, views = _ratio_blocks(sel, "det")
     if not blocks and not options.with_paper:
         return "Table I (detection) omitted: no successful det rows of method mjp."
-    rows = pd.concat([frame for _, frame in blocks]) if blocks else rows
+    rows = pd.concat([frame for _, frame in blocks]) if blocks else sel.ok.iloc[:0]
     lat = latency_source(rows)
     columns = [Column("model", "Model", "Model")]
     if options.with_paper:
@@ -299,11 +295,10 @@ def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> T
 
 def segmentation_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
     """Table II: MJP on the seg task at every ratio present, mIoU and the six map classes."""
-    rows, views = _task_rows(sel, "seg")
-    blocks = _ratio_blocks(sel, "seg", rows, views)
+    blocks, views = _ratio_blocks(sel, "seg")
     if not blocks and not options.with_paper:
         return "Table II (segmentation) omitted: no successful seg rows of method mjp."
-    rows = pd.concat([frame for _, frame in blocks]) if blocks else rows
+    rows = pd.concat([frame for _, frame in blocks]) if blocks else sel.ok.iloc[:0]
     lat = latency_source(rows)
     columns = [Column("model", "Model", "Model")]
     if options.with_paper:
@@ -560,25 +555,23 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
     references = [m for m in DESIGN_REFERENCES if m in methods]
     if not references:
         return "Design contrasts omitted: no reference rows beside the MJP designs."
-    others = designs if len(designs) > 1 else []
     short = {"anchor_ft": "control", "random_cells": "random cells", "lidar_density": "LiDAR density",
              "feature_magnitude": "feature magnitude"}
+    # Every reference, then every design when there are two or more: (method, header, LaTeX header).
+    against = [(ref, short.get(ref, ref), short.get(ref, ref)) for ref in references]
+    if len(designs) > 1:
+        against += [(d, d, r"\texttt{" + d.replace("_", r"\_") + "}") for d in designs]
     columns = [Column("method", "Method", "Method"), Column("mAP", "mAP", "mAP", "pct"), GFLOPS_COLUMN,
-               *(Column(f"vs_{ref}", f"Δ vs {short.get(ref, ref)}", rf"$\Delta$ vs {short.get(ref, ref)}", "delta")
-                 for ref in references),
-               *(Column(f"vs_{d}", f"Δ vs {d}", r"$\Delta$ vs \texttt{" + d.replace("_", r"\_") + "}", "delta")
-                 for d in others)]
+               *(Column(f"vs_{other}", f"Δ vs {text}", rf"$\Delta$ vs {tex}", "delta") for other, text, tex in against)]
     body: list[tuple[Cell, ...]] = [
         (METHOD_LABELS.get(m, m), _metric(subset(rows, method=m), "metric.mAP", 100.0),
          _metric(subset(rows, method=m), "gflops"),
-         *(_delta(sel, subset(rows, method=m), subset(rows, method=ref), "metric.mAP") for ref in references),
-         *(MISSING if d == m else _delta(sel, subset(rows, method=m), subset(rows, method=d), "metric.mAP")
-           for d in others))
+         *(MISSING if other == m else _delta(sel, subset(rows, method=m), subset(rows, method=other), "metric.mAP")
+           for other, _, _ in against))
         for m in designs]
-    # the references' compute, as text: a delta column would sign it
+    # the columns' compute, as text: a delta column would sign it
     body.append(("(GFLOPs of the column's run)", MISSING, MISSING,
-                 *(format_cell(_metric(subset(rows, method=ref), "gflops"), "sig") for ref in references),
-                 *(format_cell(_metric(subset(rows, method=d), "gflops"), "sig") for d in others)))
+                 *(format_cell(_metric(subset(rows, method=other), "gflops"), "sig") for other, _, _ in against)))
     caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design's mAP "
                "minus each reference's and each other design's, in points, paired as Δ is against the control "
                "(over two or more seeds by seed, with one seed by the paired scene bootstrap); * where the 95 % "
