@@ -13,7 +13,7 @@ from _model_fixtures import TINY, synthetic_sample
 
 from mjpbench.errors import InputError
 from mjpbench.methods import input_refs as refs
-from mjpbench.object_voxels import points_in_boxes
+from mjpbench.object_voxels import points_in_boxes, points_in_each_box
 from mjpbench.model.batch import collate
 from mjpbench.model.keep import keep_count
 from mjpbench.model.mjp_model import MJPModel
@@ -113,6 +113,10 @@ def test_points_in_rotated_boxes_with_margin():
     pts = torch.tensor([[0.0, 1.9, 0.0], [1.9, 0.0, 0.0], [0.9, 0.0, 0.0], [1.4, 0.0, 0.0], [0.0, 0.0, 1.2]], dtype=torch.float64)
     assert points_in_boxes(pts, box, 0.0).tolist() == [True, False, True, False, False]
     assert points_in_boxes(pts, box, 0.5).tolist() == [True, False, True, True, True]
+    # Box by box: a second box 2.5 m along x (x from 1.5 to 3.5) holds the second point only.
+    two = torch.cat([box, box + torch.tensor([[2.5, 0, 0, 0, 0, 0, 0, 0, 0]], dtype=torch.float64)])
+    assert points_in_each_box(pts, two, 0.0).tolist() == [[True, False], [False, True], [True, False], [False, False], [False, False]]
+    assert points_in_each_box(pts, two[:0], 0.0).shape == (5, 0)
     corners = refs.box_corners(box, 0.0)[0]
     assert corners[:, 0].abs().max().item() == pytest.approx(1.0) and corners[:, 1].abs().max().item() == pytest.approx(2.0)
 

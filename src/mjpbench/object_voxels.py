@@ -59,21 +59,26 @@ def voxel_centres(point_range: Sequence[float], voxel_size: Sequence[float], vox
     return torch.stack([x0 + (c[:, 3] + 0.5) * vx, y0 + (c[:, 2] + 0.5) * vy, z0 + (c[:, 1] + 0.5) * vz], 1)
 
 
-def points_in_boxes(points: Tensor, boxes: Tensor, margin: float) -> Tensor:
-    """(N,) bool: the point lies in at least one box (x, y, z, w, l, h, yaw) grown by `margin`.
+def points_in_each_box(points: Tensor, boxes: Tensor, margin: float) -> Tensor:
+    """(N, M) bool: point n lies in box m (x, y, z, w, l, h, yaw) grown by `margin`.
 
     nuScenes sizes are (width, length, height) with the length along the heading.
     """
     if boxes.numel() == 0 or points.numel() == 0:
-        return torch.zeros(points.shape[0], dtype=torch.bool, device=points.device)
+        return torch.zeros(points.shape[0], boxes.shape[0] if boxes.dim() == 2 else 0, dtype=torch.bool,
+                           device=points.device)
     b = boxes.to(points.dtype)
     d = points[:, None, :3] - b[None, :, :3]
     cos, sin = torch.cos(b[:, 6]), torch.sin(b[:, 6])
     along = d[..., 0] * cos + d[..., 1] * sin
     across = -d[..., 0] * sin + d[..., 1] * cos
-    inside = ((along.abs() <= b[:, 4] / 2 + margin) & (across.abs() <= b[:, 3] / 2 + margin)
-              & (d[..., 2].abs() <= b[:, 5] / 2 + margin))
-    return inside.any(dim=1)
+    return ((along.abs() <= b[:, 4] / 2 + margin) & (across.abs() <= b[:, 3] / 2 + margin)
+            & (d[..., 2].abs() <= b[:, 5] / 2 + margin))
+
+
+def points_in_boxes(points: Tensor, boxes: Tensor, margin: float) -> Tensor:
+    """(N,) bool: the point lies in at least one box grown by `margin` (`points_in_each_box`)."""
+    return points_in_each_box(points, boxes, margin).any(dim=1)
 
 
 def points_on_map(points: Tensor, truth: Truth, margin: float) -> Tensor:
