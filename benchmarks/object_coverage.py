@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import sys
 from collections import defaultdict
-from dataclasses import dataclass
 from pathlib import Path
 
 import torch
@@ -32,6 +31,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from anchor_setup import fail  # noqa: E402
+from mask_source import load_masks  # noqa: E402
 
 BANDS = ((0.0, 20.0), (20.0, 35.0), (35.0, float("inf")))
 
@@ -88,40 +88,6 @@ def summarise(rows: list[dict]) -> dict[str, float]:
     }
 
 
-@dataclass
-class Masks:
-    """What chooses one evaluated set of masks."""
-
-    name: str
-    model: object
-    ratio: float
-    mode: str
-    selection: str
-    preset: str
-    seed: int
-
-
-def load_masks(path: Path) -> Masks:
-    """A run's final model, or a stage checkpoint's model at its run's ratio; exit 2 if neither."""
-    from mjpbench.errors import InputError
-    from mjpbench.final_model import load_final_model
-    from mjpbench.pruning_view import load_checkpoint
-
-    try:
-        if path.name == "final_model.pt":
-            f = load_final_model(path)
-            if f.task != "det" or f.data is not None:
-                fail(f"{path}: not a det run on synthetic scenes (task {f.task}, data {f.data})")
-            return Masks(path.parent.name, f.model, f.ratio, f.mode, f.selection, f.preset, f.seed)
-        model, spec = load_checkpoint(path)
-    except InputError as err:
-        fail(str(err))
-    if spec["task"] != "det" or spec.get("data"):
-        fail(f"{path}: not a det run on synthetic scenes")
-    return Masks(f"{path.parent.name}/{path.name}", model, float(spec["ratio"]), "hard", spec.get("selection", "topk"),
-                 spec["preset"]["name"], int(spec["seed"]))
-
-
 def main() -> None:
     from mjpbench.data.classes import DETECTION_CLASSES
     from mjpbench.sweep.runner import datasets
@@ -133,6 +99,9 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=0, help="the first N held-out scenes only (0: all)")
     args = parser.parse_args()
     finals = [load_masks(path) for path in args.runs]  # every file read before the first is evaluated
+    for path, m in zip(args.runs, finals):
+        if m.task != "det":
+            fail(f"{path}: a {m.task} run; object coverage counts boxes (det runs only)")
     torch.set_num_threads(1)
     held_out = {}
     for m in finals:

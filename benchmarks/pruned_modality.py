@@ -1,10 +1,11 @@
 """Benchmark: which modality's pruning costs a finished MJP run its accuracy, and how much of the
 cost its finetuning recovered.
 
-One MJP run (`--masks`, its `final_model.pt`) chooses the keep masks of every held-out scene at
-its own ratio. Those masks are then applied, one modality at a time, to each model of `--weights`
-(final models of other runs, for example the same-budget control `anchor_ft`, and with
-`--anchor` the stage-1 anchor of the run's seed) and to the mask run itself:
+One MJP run (`--masks`, its `final_model.pt`, or a stage 2-4 checkpoint: `mask_source`) chooses
+the keep masks of every held-out scene at its own ratio. Those masks are then applied, one
+modality at a time, to each model of `--weights` (final models of other runs, for example the
+same-budget control `anchor_ft`, and with `--anchor` the stage-1 anchor of the run's seed) and to
+the mask run itself:
 
 * both: the run's voxel and token masks (for the mask run itself, exactly its evaluated forward);
 * lidar only: its voxel mask, every camera token kept;
@@ -32,6 +33,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from anchor_setup import fail  # noqa: E402
+from mask_source import load_masks  # noqa: E402
 
 VARIANTS = ("both", "lidar only", "camera only", "none")
 
@@ -68,7 +70,7 @@ def main() -> None:
     from mjpbench.final_model import load_final_model
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--masks", type=Path, required=True, help="the MJP run's final_model.pt")
+    parser.add_argument("--masks", type=Path, required=True, help="the MJP run's final_model.pt, or a stage 2-4 checkpoint")
     parser.add_argument("--weights", type=Path, nargs="*", default=[], help="other runs' final_model.pt files")
     parser.add_argument("--anchor", action="store_true", help="also the stage-1 anchor of the mask run's seed")
     parser.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, from {', '.join(VARIANTS)}")
@@ -79,18 +81,16 @@ def main() -> None:
     unknown = sorted(set(variants) - set(VARIANTS))
     if unknown:
         fail(f"--variants: unknown {', '.join(unknown)} (choose from {', '.join(VARIANTS)})")
+    source = load_masks(args.masks)
     try:
-        source = load_final_model(args.masks)
         others = [(path.parent.name, load_final_model(path)) for path in args.weights]
     except InputError as err:
         fail(str(err))
-    if source.mode != "hard" or source.data is not None:
-        fail(f"{args.masks}: not a pruned run on synthetic scenes (mode {source.mode}, data {source.data})")
     for name, other in others:
         if (other.preset, other.task, other.seed) != (source.preset, source.task, source.seed):
             fail(f"{name}: preset/task/seed {other.preset}/{other.task}/{other.seed} differ from the mask run's")
     torch.set_num_threads(1)
-    models = [(args.masks.parent.name, source.model), *((name, other.model) for name, other in others)]
+    models = [(source.name, source.model), *((name, other.model) for name, other in others)]
     if args.anchor:
         from anchor_setup import open_anchor
 
@@ -105,7 +105,7 @@ def main() -> None:
     if args.scenes > 0:
         val_set = [val_set[i] for i in range(min(args.scenes, len(val_set)))]
     metric = "mAP" if source.task == "det" else "mIoU"
-    print(f"masks of {args.masks.parent.name} at r = {source.ratio}; {len(val_set)} held-out scenes; one thread")
+    print(f"masks of {source.name} at r = {source.ratio}; {len(val_set)} held-out scenes; one thread")
     print(f"{'weights':<48} {'pruned':<12} {metric:>6} {'NDS':>6} {'obj. vox.':>9} {'obj. tok.':>9} {'seconds':>8}")
     for name, model in models:
         for variant in variants:
@@ -114,7 +114,7 @@ def main() -> None:
             if variant == "none":
                 report = evaluate_model(model, val_set, mode="off")
             else:
-                if not (name == args.masks.parent.name and variant == "both"):
+                if not (name == source.name and variant == "both"):
                     model.keep_policy = BorrowedMasks(source.model, keep_voxels=variant == "camera only",
                                                       keep_tokens=variant == "lidar only")
                 report = evaluate_model(model, val_set, ratio=source.ratio, mode="hard", selection=source.selection)
