@@ -412,17 +412,17 @@ def test_the_ada3d_schedule_is_a_later_option_and_has_no_stage_3_gradient_choice
         MJPDesign(supervision="heatmap", predictor_grad="target", schedule="ada3d")
 
 
-def test_predictor_iters_sets_stage_2_alone_and_is_a_later_option():
+def test_predictor_scale_multiplies_stage_2_alone_and_is_a_later_option():
     preset = replace(PRESET, train=replace(PRESET.train, stage_iters=(1, 2, 3, 4)))
     base = mjp_variant("mjp_ada3d").design
-    longer = replace(base, predictor_iters=7)
-    assert [stage_iterations(TrainSpec(preset, "det", 0.5, design=longer), k) for k in (1, 2, 3, 4)] == [1, 7, 0, 9]
-    paper_longer = MJPDesign(supervision="heatmap", predictor_iters=5)
-    assert [stage_iterations(TrainSpec(preset, "det", 0.5, design=paper_longer), k) for k in (1, 2, 3, 4)] == [1, 5, 3, 4]
-    # 0 (the preset's budget) is not stored, so every earlier run keeps its key
-    assert "predictor_iters" not in base.to_dict() and longer.to_dict()["predictor_iters"] == 7
+    longer = replace(base, predictor_scale=4)
+    assert [stage_iterations(TrainSpec(preset, "det", 0.5, design=longer), k) for k in (1, 2, 3, 4)] == [1, 8, 0, 9]
+    paper_longer = MJPDesign(supervision="heatmap", predictor_scale=3)
+    assert [stage_iterations(TrainSpec(preset, "det", 0.5, design=paper_longer), k) for k in (1, 2, 3, 4)] == [1, 6, 3, 4]
+    # 1 (the preset's budget) is not stored, so every earlier run keeps its key
+    assert "predictor_scale" not in base.to_dict() and longer.to_dict()["predictor_scale"] == 4
     assert TrainSpec(preset, "det", 0.5, design=base).key != TrainSpec(preset, "det", 0.5, design=longer).key
     assert MJPDesign.from_dict(longer.to_dict()) == longer
-    for bad in (-1, 2.5, True, "750"):
-        with pytest.raises(InputError, match="predictor_iters: must be a whole number >= 0"):
-            MJPDesign(predictor_iters=bad)
+    for bad in (0, -1, 2.5, True, "4"):
+        with pytest.raises(InputError, match="predictor_scale: must be a whole number >= 1"):
+            MJPDesign(predictor_scale=bad)

@@ -144,6 +144,8 @@ MJP_VARIANTS: tuple[MJPVariant, ...] = tuple(
         ("mjp_heatmap", "Ada3D's recipe in MJP: LiDAR BEV predictor, Gaussian heatmap target, top-k among occupied cells"),
         ("mjp_ada3d", "Ada3D's recipe and schedule: mjp_heatmap's predictor trained alone, then the backbones "
                       "finetuned under its hard masks on the control's budget and schedule"),
+        ("mjp_ada3d_long", "mjp_ada3d with its predictor trained 4x the preset's stage-2 iterations (to its plateau); "
+                           "the backbones' budget unchanged"),
     )
 )
 

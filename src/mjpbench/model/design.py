@@ -41,8 +41,9 @@ The paper's MJP is one point of this space (`MJPDesign()`, every field at its de
     r = 0.5, `benchmarks/pruned_modality.py`): the control's weights under the four-stage
     recipe's masks, never trained with them, scored 46.4 mAP, the recipe's own model 44.6.
     Stage 3 does not run, so `predictor_grad` stays at its default.
-* `predictor_iters`: stage 2's own budget, the predictor's training on the frozen anchor (0: the
-  preset's stage-2 iterations). A predictor that reads only the LiDAR density map against the
+* `predictor_scale`: stage 2's budget, the predictor's training on the frozen anchor, as a multiple
+  of the preset's stage-2 iterations (a multiple, so that a design means the same at every
+  preset's scale). A predictor that reads only the LiDAR density map against the
   heatmap target runs no backbone in stage 2 (`MJPModel.select_inputs`, ~10x a finetuning step's
   speed), so it can train to its plateau for little; the backbones' budget is unchanged (under
   the "ada3d" schedule, the control's). Measured first (det seed 0, r = 0.5,
@@ -81,7 +82,7 @@ PREDICTOR_GRADS: tuple[str, ...] = ("all", "target")
 # The options that make one design another (the rest are their hyperparameters).
 DESIGN_INGREDIENTS: tuple[str, ...] = ("predictor_input", "supervision", "cells", "predictor_grad", "schedule")
 # Options added after runs were made, with their defaults (see `MJPDesign.to_dict`).
-LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0, "predictor_grad": "all", "schedule": "paper", "predictor_iters": 0}
+LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0, "predictor_grad": "all", "schedule": "paper", "predictor_scale": 1}
 # Predictor inputs that only ground truth provides: refused, with the reason, rather than
 # listed as unknown (they may supervise the predictor; they cannot feed it).
 GROUND_TRUTH_INPUTS: tuple[str, ...] = ("boxes", "gt", "ground_truth", "heatmap", "map", "oracle")
@@ -117,8 +118,8 @@ class MJPDesign:
     # distill: weight of the KL term beside L_cons (DynamicViT's distill_weight is 0.5 on top of
     # its task loss; here the KL is the predictor's only view of the head, so it counts fully).
     distill_weight: float = 1.0
-    # Stage 2's iterations (0: the preset's `stage_iters[1]`).
-    predictor_iters: int = 0
+    # Stage 2's iterations, in multiples of the preset's `stage_iters[1]`.
+    predictor_scale: int = 1
 
     def __post_init__(self) -> None:
         if self.predictor_input in GROUND_TRUTH_INPUTS:
@@ -141,9 +142,9 @@ class MJPDesign:
         _positive("distill_weight", self.distill_weight)
         if isinstance(self.lidar_channels, bool) or not isinstance(self.lidar_channels, int) or self.lidar_channels < 1:
             raise InputError(f"lidar_channels: must be a positive integer, got {self.lidar_channels!r}")
-        if isinstance(self.predictor_iters, bool) or not isinstance(self.predictor_iters, int) or self.predictor_iters < 0:
-            raise InputError(f"predictor_iters: must be a whole number >= 0 (0: the preset's stage-2 budget), "
-                             f"got {self.predictor_iters!r}")
+        if isinstance(self.predictor_scale, bool) or not isinstance(self.predictor_scale, int) or self.predictor_scale < 1:
+            raise InputError(f"predictor_scale: must be a whole number >= 1 (stage 2 in multiples of the preset's "
+                             f"budget), got {self.predictor_scale!r}")
 
     @property
     def is_paper(self) -> bool:
@@ -202,4 +203,9 @@ NAMED_DESIGNS: dict[str, MJPDesign] = {
     "mjp_occupied": MJPDesign(cells="occupied"),
     "mjp_heatmap": MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied", predictor_grad="target"),
     "mjp_ada3d": MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied", schedule="ada3d"),
+    # mjp_ada3d with its predictor trained to its plateau: on `small` the heatmap loss stops falling
+    # after ~2000 stage-2 iterations (750 the preset's), and the masks at 3000 leave no voxel of
+    # 0.6 % of the objects against 5.0 % at 750 (`benchmarks/object_coverage.py`, det seed 0).
+    "mjp_ada3d_long": MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied", schedule="ada3d",
+                                predictor_scale=4),
 }

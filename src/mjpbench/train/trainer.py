@@ -172,15 +172,15 @@ def stage_iterations(spec: TrainSpec, stage: int) -> int:
     """Iterations of `stage` (1-4) under the design's schedule. The paper's: the preset's
     `stage_iters`. Ada3D's (`MJPDesign.schedule` "ada3d"): stage 3 does not run and stage 4, the
     backbones under the predictor's hard masks, is as long as stages 2-4 together, the budget of
-    the control's and every input reference's finetuning loop. `MJPDesign.predictor_iters`, when
-    set, is stage 2's own budget and changes no other stage's."""
+    the control's and every input reference's finetuning loop. `MJPDesign.predictor_scale`
+    multiplies stage 2's budget alone."""
     iters = spec.preset.train.stage_iters
     if not in_schedule(spec, stage):
         return 0
     if spec.design.schedule == "ada3d" and stage == 4:
         return int(sum(iters[1:4]))
-    if stage == 2 and spec.design.predictor_iters:
-        return int(spec.design.predictor_iters)
+    if stage == 2:
+        return int(iters[1]) * spec.design.predictor_scale
     return int(iters[stage - 1])
 
 
