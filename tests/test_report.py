@@ -179,12 +179,13 @@ def test_mixed_configurations_are_flagged():
 
 
 def test_a_report_never_averages_rows_of_different_configurations_or_scenes():
-    rows = [make_row("det", config="aaaa0000", metric__mAP=0.2), make_row("det", seed=1, config="bbbb1111", metric__mAP=0.4),
-            make_row("det", seed=2, config="bbbb1111", metric__mAP=0.6, eval_scenes="s200")]
+    rows = [make_row("det", config="aaaa0000", metric__mAP=0.2, eval_samples=50, eval_scenes="a0"),
+            make_row("det", seed=1, config="bbbb1111", metric__mAP=0.4, eval_samples=50, eval_scenes="b1"),
+            make_row("det", seed=2, config="bbbb1111", metric__mAP=0.6, eval_samples=200, eval_scenes="s200")]
     report = build_report(select(frame_of(*rows), "store"))
     titles = [t.title for t in report.tables]
-    assert titles == ["Table I: 3D detection [config aaaa0000]", "Table I: 3D detection [config bbbb1111]",
-                      "Table I: 3D detection [config bbbb1111, scenes s200]"]
+    assert titles == ["Table I: 3D detection [config aaaa0000]", "Table I: 3D detection [config bbbb1111, 50 held-out scenes]",
+                      "Table I: 3D detection [config bbbb1111, 200 held-out scenes]"]
     assert [t.text(0, "mAP") for t in report.tables] == ["20.0", "40.0", "60.0"]  # one run each, never a mean
     assert any("3 variants" in n and "never averaged together" in n for n in report.omitted)
     assert len({t.key for t in report.tables}) == 3
@@ -193,6 +194,21 @@ def test_a_report_never_averages_rows_of_different_configurations_or_scenes():
     assert not any("variants" in n for n in build_report(select(frame_of(*same), "store")).omitted)
     out = report_outputs(frame_of(*rows), "store", markdown=False, latex=False)
     assert any(name.startswith("ratio-config-aaaa0000") for name in out.files) or any("[config aaaa0000]" in n for n in out.notes)
+
+
+def test_seeds_average_over_their_own_held_out_scenes_but_one_seed_never_over_two_sets():
+    # Each seed draws its own world, so its held-out scenes (and their hash) differ from every other seed's.
+    seeds = [make_row("det", seed=s, metric__mAP=m, eval_samples=200, eval_scenes=f"w{s}") for s, m in ((0, 0.2), (1, 0.4))]
+    report = build_report(select(frame_of(*seeds), "store"))
+    assert [t.title for t in report.tables if t.title.startswith("Table I")] == ["Table I: 3D detection"]
+    table = next(t for t in report.tables if t.title.startswith("Table I"))
+    assert table.text(0, "mAP").startswith("30.0") and not any("variants" in n for n in report.omitted)
+    # seed 0 evaluated on a second set of the same size: that recipe's rows split by their scenes
+    again = make_row("det", seed=0, method="mjp", ratio=0.3, metric__mAP=0.8, eval_samples=200, eval_scenes="other")
+    report = build_report(select(frame_of(*seeds, again), "store"))
+    titles = sorted(t.title for t in report.tables if t.title.startswith("Table I"))
+    assert titles == ["Table I: 3D detection [config c0ffee00, scenes other]", "Table I: 3D detection [config c0ffee00, scenes w0]",
+                      "Table I: 3D detection [config c0ffee00, scenes w1]"]
 
 
 # --- Table III and views ----------------------------------------------------------------------

@@ -140,6 +140,24 @@ def test_table_iii_shows_each_methods_training_budget_and_flags_unequal_backbone
                      "the Δ columns compare unequal backbone budgets."]
 
 
+def test_a_method_with_seeds_the_control_lacks_averages_them_but_its_delta_pairs_only_the_shared() -> None:
+    # the control at seeds 0 and 1 only; mjp and random at 0, 1, 2
+    rows = [r for r in three_seed_rows() if not (r["method"] == "anchor_ft" and r["seed"] == 2)]
+    table = methods_table(select(frame_of(*rows), "store"))
+    labels = [table.text(i, "method") for i in range(len(table.rows))]
+    i = labels.index("MJP")
+    mean = (0.33 + 0.36 + 0.34) / 3
+    assert table.text(i, "mAP").startswith(f"{100 * mean:.1f}")  # all three seeds
+    d = [0.33 - 0.30, 0.36 - 0.32]  # seeds 0 and 1
+    half = 12.706204736174707 * np.std(d, ddof=1) / math.sqrt(2) * 100
+    m = 100 * np.mean(d)
+    assert table.text(i, "d_mAP") == f"+{m:.1f} [{m - half:+.1f}, {m + half:+.1f}]"
+    pairing = [n for n in table.notes if "without a control row" in n]
+    assert pairing == ["MJP: seed 2 without a control row yet; its cells average seeds 0, 1, 2, its Δ pairs seeds 0, 1.",
+                       "Random drop: seed 2 without a control row yet; its cells average seeds 0, 1, 2, its Δ pairs seeds 0, 1."]
+    assert not [n for n in methods_table(select(frame_of(*three_seed_rows()), "store")).notes if "without a control" in n]
+
+
 def test_the_anchor_curve_table_says_whether_the_last_quarter_gained_under_a_point() -> None:
     from mjpbench.report.learning_curves import curve_figure, curve_table
 

@@ -84,19 +84,44 @@ def build_report(sel: Selection, with_paper: bool = False) -> Report:
 
 
 def variants(sel: Selection) -> list[tuple[str, Selection]]:
-    """The successful rows split by (config_hash, eval_scenes), labelled, in label order."""
+    """The successful rows split by configuration (`config_hash`) and held-out set, labelled, in
+    label order.
+
+    A seed draws its own world, so every seed's held-out scenes, and their hash `eval_scenes`, are
+    its own: rows of different seeds belong together when their held-out sets come from one recipe
+    (the configuration and the number of held-out scenes, `eval_samples`). What never mixes is two
+    recipes, or two held-out sets within one seed of a recipe (then that recipe's rows split by
+    `eval_scenes`, so no seed's runs are compared across sets)."""
     def value(rec: dict, name: str) -> str | None:
         v = rec.get(name)
         return None if v is None or v != v else str(v)
 
     records = sel.ok.to_dict("records")
-    keys = [(base_config(value(r, "config_hash")), value(r, "eval_scenes")) for r in records]
-    distinct = sorted(set(keys), key=lambda k: (k[0] or "", k[1] or ""))
+    recipes = [(base_config(value(r, "config_hash")), value(r, "eval_samples")) for r in records]
+    scenes = [value(r, "eval_scenes") for r in records]
+    sets: dict[tuple, set] = {}
+    for recipe, scene, r in zip(recipes, scenes, records):
+        sets.setdefault((recipe, value(r, "seed")), set()).add(scene)
+    clashing = {recipe for (recipe, _), found in sets.items() if len(found) > 1}
+    keys = [(recipe, scene if recipe in clashing else None) for recipe, scene in zip(recipes, scenes)]
+    def order(key: tuple) -> tuple:
+        (config, samples), scene = key
+        return config or "", float(samples) if samples else -1.0, scene or ""
+
+    distinct = sorted(set(keys), key=order)
     if len(distinct) <= 1:
         return [("", sel)]
+    counts_per_config: dict[str | None, set] = {}
+    for (config, samples), _ in distinct:
+        counts_per_config.setdefault(config, set()).add(samples)
     out = []
     for key in distinct:
-        label = f"config {key[0] or 'unknown'}" + (f", scenes {key[1]}" if key[1] else "")
+        (config, samples), scene = key
+        label = f"config {config or 'unknown'}"
+        if len(counts_per_config[config]) > 1:
+            label += f", {samples or '?'} held-out scenes"
+        if scene:
+            label += f", scenes {scene}"
         mask = [k == key for k in keys]
         out.append((label, Selection(sel.preset, sel.ok[mask].reset_index(drop=True), sel.failed, sel.source,
                                      sel.bootstraps)))

@@ -111,7 +111,8 @@ DELTA_NOTE = ("Δ: the difference from the same-budget control (Anchor + finetun
               "Over two or more seeds: the mean of the per-seed differences (paired by seed) with its 95 % "
               "interval as for cells; with one seed: [low, high] from the paired scene bootstrap over the held-out "
               "scenes (1000 replicates, one fixed RNG seed, the same resamplings for every run), which shows the "
-              "evaluation set's noise but not training's. * marks an interval that excludes 0.")
+              "evaluation set's noise but not training's. Only the seeds both rows have are paired (a note names "
+              "a row with seeds the control lacks). * marks an interval that excludes 0.")
 GFLOPS_NOTE = ("GFLOPs (MACs): one multiply-accumulate counted as one FLOP (the fvcore/mmcv convention), "
                "averaged over the measured evaluation samples.")
 DROP_NOTE = ("Drop: the realized fraction of non-empty LiDAR voxels, LiDAR points and camera tokens removed; "
@@ -406,6 +407,19 @@ def _iters_text(frame: pd.DataFrame) -> str:
     return f"{total}/{backbone}"
 
 
+def _pairing_note(label: str, runs: pd.DataFrame, control: pd.DataFrame) -> list[str]:
+    """A note when a method has seeds the control lacks: its cells average every seed of its own,
+    its Δ only the seeds it shares with the control."""
+    mine, theirs = set(int_values(runs, "seed")), set(int_values(control, "seed"))
+    extra = sorted(mine - theirs)
+    if not extra or not theirs:
+        return []
+    shared = sorted(mine & theirs)
+    paired = f"seed{'s' if len(shared) != 1 else ''} {', '.join(map(str, shared))}" if shared else "no seed"
+    return [f"{label}: seed{'s' if len(extra) > 1 else ''} {', '.join(map(str, extra))} without a control row yet; "
+            f"its cells average seeds {', '.join(map(str, sorted(mine)))}, its Δ pairs {paired}."]
+
+
 def _budget_note(label: str, runs: pd.DataFrame, control: pd.DataFrame) -> list[str]:
     """A note when a method's backbones saw another number of iterations than the control's."""
     mine, theirs = _budgets(runs), _budgets(control)
@@ -477,6 +491,7 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
         if det.empty or seg.empty:
             single_task.append((METHOD_LABELS.get(method, method), "det" if seg.empty else "seg"))
         if with_delta and not is_control:
+            budget_notes += _pairing_note(METHOD_LABELS.get(method, method), group, control)
             budget_notes += _budget_note(METHOD_LABELS.get(method, method), group, control)
         notes += _mix_notes(f"{method} r={ratio:.2f}" if ratio is not None else method, group)
     notes = _single_task_notes(single_task) + list(lat.notes) + budget_notes + notes
@@ -610,7 +625,7 @@ def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tabl
                      _metric(group, PREDICTOR_COLUMNS[0].key, 100.0), _iters_text(group),
                      ", ".join(str(s) for s in int_values(group, "seed"))))
         if method != CONTROL_METHOD:
-            notes += _budget_note(label, group, control)
+            notes += _pairing_note(label, group, control) + _budget_note(label, group, control)
         notes += _mix_notes(f"{method} r={ratio:.2f}", group)
     caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design "
                "changes one ingredient of the paper's (Ada3D, Focal Sparse Conv, DynamicViT), then Ada3D's recipe "
