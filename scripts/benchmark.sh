@@ -16,7 +16,7 @@
 #                                  # paper's MJP at r = 0.5; two runs at a time): issue 14's comparisons first
 #   scripts/benchmark.sh finetune-lr  # the control and Ada3D's recipe with finetuning at a tenth of
 #                                  # the schedule's learning rates (sweeps/mjp_finetune_lr.toml), seed by seed
-#   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2, the paper's MJP and mjp_ada3d
+#   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2, the paper's MJP and mjp_ada3d_long
 #   scripts/benchmark.sh seg       # Table II: seg r = 0 ... 0.6, seed 0
 #   scripts/benchmark.sh views     # views 1, 2, 4, 6 at r = 0.5, seed 0
 #   scripts/benchmark.sh methods   # Table III at matched GFLOPs, det, seeds 0-2
@@ -108,7 +108,7 @@ case "${1:-}" in
     ;;
   finetune-lr) OMP_NUM_THREADS=2 $mjp run sweeps/mjp_finetune_lr.toml --jobs 2 --store "$store" --work runs ;;
   ratio)   # the paper's MJP, then the best design (issue 14: side by side in Table I and the ratio figure)
-    for method in mjp mjp_ada3d; do
+    for method in mjp mjp_ada3d_long; do
       $mjp sweep ratio --task det --method "$method" --from 0 --to 0.6 --seeds 0,1,2 --store "$store"
     done
     ;;
