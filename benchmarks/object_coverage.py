@@ -45,7 +45,7 @@ def coverage(model, ratio: float, mode: str, selection: str, samples) -> list[di
     the masks `model` selects at (ratio, mode, selection)."""
     from mjpbench.data.classes import DETECTION_CLASSES
     from mjpbench.model.batch import box_targets, collate
-    from mjpbench.object_tokens import box_tokens
+    from mjpbench.object_tokens import tokens_of_each_box
     from mjpbench.object_voxels import points_in_each_box, voxel_centres
 
     cfg = model.cfg
@@ -62,17 +62,18 @@ def coverage(model, ratio: float, mode: str, selection: str, samples) -> list[di
             keep = chosen.keep
             voxel_keep = torch.ones(len(chosen.voxels), dtype=torch.bool) if keep is None or keep.voxels is None \
                 else keep.voxels.bool()
-            token_keep = None if keep is None or keep.tokens is None else keep.tokens[0].bool()
+            tokens = tokens_of_each_box(boxes, batch.intrinsics[0], batch.img_aug[0], batch.camera_to_lidar[0],
+                                        backbone.token_grid, backbone.patch_size)  # (M, cameras, tokens)
+            if keep is not None and keep.tokens is not None:
+                tokens = tokens & keep.tokens[0].bool()
+            any_token = tokens.flatten(1).any(1)
             for m in range(len(boxes)):
-                tokens = box_tokens(boxes[m : m + 1], batch.intrinsics[0], batch.img_aug[0], batch.camera_to_lidar[0],
-                                    backbone.token_grid, backbone.patch_size)
-                any_token = bool(tokens.any()) if token_keep is None else bool((tokens & token_keep).any())
                 rows.append({
                     "class": DETECTION_CLASSES[int(labels[m])],
                     "range": float(torch.hypot(boxes[m, 0], boxes[m, 1])),
                     "voxels": int(inside[:, m].sum()),
                     "kept": int((inside[:, m] & voxel_keep).sum()),
-                    "token": any_token,
+                    "token": bool(any_token[m]),
                 })
     return rows
 
@@ -94,7 +95,7 @@ def main() -> None:
     from mjpbench.sweep.spec import SweepSpec
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("runs", type=Path, nargs="+", help="final_model.pt files of det runs on synthetic scenes")
+    parser.add_argument("runs", type=Path, nargs="+", help="final_model.pt files of det runs on synthetic scenes, or stage 2-4 checkpoints")
     parser.add_argument("--work", type=Path, default=Path("runs"))
     parser.add_argument("--scenes", type=int, default=0, help="the first N held-out scenes only (0: all)")
     args = parser.parse_args()

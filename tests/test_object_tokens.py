@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from mjpbench.object_tokens import box_tokens, convex_hull, map_tokens, patches_overlapping
+from mjpbench.object_tokens import box_tokens, convex_hull, map_tokens, patches_overlapping, tokens_of_each_box
 from mjpbench.object_voxels import Truth
 
 # One 16 x 16 px camera at the LiDAR origin looking along +x (camera z = LiDAR x, camera x =
@@ -41,6 +41,16 @@ def test_a_box_ahead_marks_the_patches_its_image_covers():
     grown = box_tokens(_box(10.0, 0.0, 0.0, 2.0, 2.0, 2.0), K[None], torch.eye(3)[None], CAM_TO_LIDAR[None], GRID, PATCH,
                        margin=3.0)
     assert grown.all()
+
+
+def test_tokens_of_each_box_are_each_box_alone_and_their_union_is_box_tokens():
+    ahead, right, behind = _box(10.0, 0.0, 0.0, 2.0, 2.0, 2.0), _box(10.0, -2.5, 0.0, 1.0, 1.0, 1.0), _box(-10.0, 0.0, 0.0, 2.0, 2.0, 2.0)
+    boxes = torch.cat([ahead, right, behind])
+    per = tokens_of_each_box(boxes, K[None], torch.eye(3)[None], CAM_TO_LIDAR[None], GRID, PATCH)
+    assert per.shape == (3, 1, 16)
+    assert [per[m, 0].reshape(4, 4).int().tolist() for m in range(3)] == [_tokens(ahead), _tokens(right), _tokens(behind)]
+    assert torch.equal(per.any(0), box_tokens(boxes, K[None], torch.eye(3)[None], CAM_TO_LIDAR[None], GRID, PATCH))
+    assert tokens_of_each_box(boxes[:0], K[None], torch.eye(3)[None], CAM_TO_LIDAR[None], GRID, PATCH).shape == (0, 1, 16)
 
 
 def test_a_box_around_the_camera_plane_is_clipped_not_dropped():

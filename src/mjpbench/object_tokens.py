@@ -147,6 +147,33 @@ def patches_overlapping(polygon: Tensor, token_grid: tuple[int, int], patch_size
     return out
 
 
+def tokens_of_each_box(
+    boxes: Tensor,
+    intrinsics: Tensor,
+    img_aug: Tensor,
+    camera_to_lidar: Tensor,
+    token_grid: tuple[int, int],
+    patch_size: int,
+    margin: float = 0.0,
+) -> Tensor:
+    """(M, N, T) bool for one sample's N cameras: the token's frustum meets box m of the (M, 9)
+    boxes (LiDAR frame) grown by `margin`. Calibration tensors are (N, ...)."""
+    f_h, f_w = token_grid
+    n_cam = intrinsics.shape[0]
+    out = torch.zeros(boxes.shape[0], n_cam, f_h, f_w, dtype=torch.bool)
+    if boxes.numel() == 0:
+        return out.reshape(boxes.shape[0], n_cam, f_h * f_w)
+    corners = box_corners(boxes.detach().cpu().to(torch.float64), margin)
+    for c in range(n_cam):
+        intr, aug, c2l = intrinsics[c].cpu(), img_aug[c].cpu(), camera_to_lidar[c].cpu()
+        cam = lidar_to_camera(corners, c2l)  # (M, 8, 3)
+        for k in torch.nonzero((cam[:, :, 2] >= NEAR).any(1)).squeeze(1).tolist():
+            vertices = clipped_box_vertices(cam[k])
+            hull = convex_hull(camera_to_pixels(vertices, intr, aug))
+            out[k, c] = patches_overlapping(hull, token_grid, patch_size)
+    return out.reshape(boxes.shape[0], n_cam, f_h * f_w)
+
+
 def box_tokens(
     boxes: Tensor,
     intrinsics: Tensor,
@@ -157,21 +184,11 @@ def box_tokens(
     margin: float = 0.0,
 ) -> Tensor:
     """(N, T) bool for one sample's N cameras: the token's frustum meets one of the (M, 9) boxes
-    (LiDAR frame) grown by `margin` (module docstring, det). Calibration tensors are (N, ...)."""
+    (LiDAR frame) grown by `margin` (module docstring, det; `tokens_of_each_box`, any box)."""
     f_h, f_w = token_grid
-    n_cam = intrinsics.shape[0]
-    out = torch.zeros(n_cam, f_h, f_w, dtype=torch.bool)
     if boxes.numel() == 0:
-        return out.reshape(n_cam, f_h * f_w)
-    corners = box_corners(boxes.detach().cpu().to(torch.float64), margin)
-    for c in range(n_cam):
-        intr, aug, c2l = intrinsics[c].cpu(), img_aug[c].cpu(), camera_to_lidar[c].cpu()
-        cam = lidar_to_camera(corners, c2l)  # (M, 8, 3)
-        for k in torch.nonzero((cam[:, :, 2] >= NEAR).any(1)).squeeze(1).tolist():
-            vertices = clipped_box_vertices(cam[k])
-            hull = convex_hull(camera_to_pixels(vertices, intr, aug))
-            out[c] |= patches_overlapping(hull, token_grid, patch_size)
-    return out.reshape(n_cam, f_h * f_w)
+        return torch.zeros(intrinsics.shape[0], f_h * f_w, dtype=torch.bool)
+    return tokens_of_each_box(boxes, intrinsics, img_aug, camera_to_lidar, token_grid, patch_size, margin).any(0)
 
 
 def ground_plane(lidar_to_ego: Tensor) -> tuple[Tensor, float]:

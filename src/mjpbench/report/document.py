@@ -104,6 +104,7 @@ def variants(sel: Selection) -> list[tuple[str, Selection]]:
         sets.setdefault((recipe, value(r, "seed")), set()).add(scene)
     clashing = {recipe for (recipe, _), found in sets.items() if len(found) > 1}
     keys = [(recipe, scene if recipe in clashing else None) for recipe, scene in zip(recipes, scenes)]
+
     def order(key: tuple) -> tuple:
         (config, samples), scene = key
         return config or "", float(samples) if samples else -1.0, scene or ""
