@@ -246,6 +246,7 @@ def test_the_design_table_lists_each_designs_ingredients_beside_the_control() ->
     recorded = {"mjp_heatmap": ("lidar", "heatmap", "occupied", "target")}  # mjp's rows predate the record
     rows = [make_row("det", method, 0.5, seed=seed, sweep="mjp_design", metric__mAP=value,
                      object_voxels_kept=kept[method][0], object_tokens_kept=kept[method][1],
+                     **({"budget__predictor_iters": 750} if method == "mjp_heatmap" else {}),
                      **{f"info__design__{k}": v for k, v in zip(("predictor_input", "supervision", "cells",
                                                                   "predictor_grad"), recorded.get(method, ()))})
             for method, values in {**MAP, "mjp_heatmap": (0.28, 0.30, 0.31), "random_cells": (0.1, 0.1, 0.1)}.items()
@@ -266,5 +267,7 @@ def test_the_design_table_lists_each_designs_ingredients_beside_the_control() ->
     assert table.text(heat, "object_kept") == "97.0 ± 0.0" and table.text(heat, "object_tokens_kept") == "89.0 ± 0.0"
     assert table.text(heat, "seeds") == "0, 1, 2"
     assert table.text(3, "d_mAP") == "(control)"
+    # the predictor's iterations as the rows record them; a reference has no predictor
+    assert table.text(heat, "predictor_iters") == "750" and table.text(3, "predictor_iters") == "–"
     # no design sweep: omitted, with the reason
     assert "omitted" in design_table(select(frame_of(*three_seed_rows()), "store"))

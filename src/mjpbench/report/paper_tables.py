@@ -407,6 +407,12 @@ def _iters_text(frame: pd.DataFrame) -> str:
     return f"{total}/{backbone}"
 
 
+def _predictor_iters_text(frame: pd.DataFrame) -> str:
+    """The predictor's training iterations the rows record (MJP's stages 2 and 3), one value or "varies"."""
+    values = {int(v) for v in column(frame, "budget.predictor_iters") if is_number(v)}
+    return "–" if not values else str(values.pop()) if len(values) == 1 else "varies"
+
+
 def _pairing_note(label: str, runs: pd.DataFrame, control: pd.DataFrame) -> list[str]:
     """A note when a method has seeds the control lacks: its cells average every seed of its own,
     its Δ only the seeds it shares with the control."""
@@ -519,8 +525,9 @@ DESIGN_NOTE = ("Input: what the predictor reads; Supervision: what trains it (L_
                "cells top-k ranks (every cell, or occupied ones only); Pred. grad: what reaches the predictor in "
                "stage 3 (every loss, or its own target only); Schedule: the paper's stages 2-4, or Ada3D's (the "
                "predictor alone, then the backbones under its hard masks on the control's budget and schedule); "
-               "each as the run recorded it (? where the row predates that record). References (–) are rules "
-               "or the control, no predictor.")
+               "each as the run recorded it (? where the row predates that record); Pred. iters: the iterations "
+               "that trained the predictor (stages 2 and 3), where a longer stage 2 shows. References (–) are "
+               "rules or the control, no predictor.")
 
 
 def _recorded(group: pd.DataFrame, name: str) -> str:
@@ -611,7 +618,8 @@ def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tabl
                Column("grad", "Pred. grad", "Pred.\\ grad"), Column("schedule", "Schedule", "Schedule"),
                Column("mAP", "mAP", "mAP", "pct"),
                Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta"), Column("NDS", "NDS", "NDS", "pct"),
-               *DROP_COLUMNS_OUT[3:], PREDICTOR_COLUMNS[0], ITERS_COLUMN, Column("seeds", "Seeds", "Seeds")]
+               *DROP_COLUMNS_OUT[3:], PREDICTOR_COLUMNS[0], ITERS_COLUMN,
+               Column("predictor_iters", "Pred. iters", "Pred.\\ iters"), Column("seeds", "Seeds", "Seeds")]
     body: list[tuple[Cell, ...]] = []
     notes: list[str] = []
     for method in _method_order({str(m) for m in column(rows, "method")} & wanted):
@@ -623,6 +631,7 @@ def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tabl
         body.append((label, *ingredients, _metric(group, "metric.mAP", 100.0), delta, _metric(group, "metric.NDS", 100.0),
                      _metric(group, "object_voxels_kept", 100.0), _metric(group, "object_tokens_kept", 100.0),
                      _metric(group, PREDICTOR_COLUMNS[0].key, 100.0), _iters_text(group),
+                     _predictor_iters_text(group) if method in NAMED_DESIGNS else "–",
                      ", ".join(str(s) for s in int_values(group, "seed"))))
         if method != CONTROL_METHOD:
             notes += _pairing_note(label, group, control) + _budget_note(label, group, control)
