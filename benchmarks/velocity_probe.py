@@ -15,9 +15,13 @@ split into moving objects (speed > 0.5 m/s) and static ones, beside the error of
   hidden activation is `--activation` (relu, leaky: LeakyReLU 0.1, linear: none), the velocity code
   weight `--velocity-weight` (the head's: 0.2), evaluated every 100 iterations on 40 held-out
   scenes. Does end-to-end training teach the features motion within a few hundred iterations?
+  `--lag-scale K` multiplies the voxels' mean time lag (their fifth feature) by K before the
+  sparse encoder: the lag is 0-0.45 s beside coordinates of tens of metres, so its first-layer
+  weights learn slowly; K asks whether that scale is what keeps motion out of the features.
 
     .venv/bin/python benchmarks/velocity_probe.py [--work runs --seed 0] frozen --train 400 --val 100 --epochs 30
     .venv/bin/python benchmarks/velocity_probe.py finetune --activation leaky --velocity-weight 1.0 --iters 300
+    .venv/bin/python benchmarks/velocity_probe.py finetune --activation leaky --velocity-weight 1.0 --lag-scale 20
 """
 
 from __future__ import annotations
@@ -52,6 +56,7 @@ def main() -> None:
     finetune.add_argument("--activation", choices=sorted(ACTIVATIONS), default="leaky")
     finetune.add_argument("--velocity-weight", type=float, default=0.2)
     finetune.add_argument("--iters", type=int, default=300)
+    finetune.add_argument("--lag-scale", type=float, default=1.0)
     args = parser.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -166,9 +171,19 @@ def run_finetune(model, preset, train_set, val_set, args) -> None:
         task.branches["vel"] = nn.Sequential(
             nn.Conv2d(old.in_channels, old.out_channels, 3, padding=1, bias=False), nn.BatchNorm2d(old.out_channels),
             ACTIVATIONS[args.activation](), nn.Conv2d(old.out_channels, 2, 3, padding=1))
+    if args.lag_scale != 1.0:
+        scale = torch.ones(model.voxel_encoder.out_channels)
+        scale[4] = args.lag_scale
+
+        def scale_lag(_module, _inputs, out):
+            out.features = out.features * scale
+            return out
+
+        model.voxel_encoder.register_forward_hook(scale_lag)
     groups = group_index()
     val_batches = [collate([val_set[i]], preset) for i in range(40)]
-    label = f"{args.activation}, velocity weight {args.velocity_weight:g}"
+    label = f"{args.activation}, velocity weight {args.velocity_weight:g}" + (
+        f", lag x{args.lag_scale:g}" if args.lag_scale != 1.0 else "")
 
     def evaluate(step: int) -> None:
         model.eval()
