@@ -271,3 +271,25 @@ def test_the_design_table_lists_each_designs_ingredients_beside_the_control() ->
     assert table.text(heat, "predictor_iters") == "750" and table.text(3, "predictor_iters") == "–"
     # no design sweep: omitted, with the reason
     assert "omitted" in design_table(select(frame_of(*three_seed_rows()), "store"))
+
+
+def test_the_class_by_class_table_gives_each_design_run_its_per_class_ap_over_seeds() -> None:
+    from mjpbench.data.classes import DETECTION_CLASSES
+    from mjpbench.report.paper_tables import design_classes_table
+
+    # motorcycle AP per seed: the design 0, 0, 0.3; the control 0.2, 0.1, 0.3
+    motorcycle = {"mjp_ada3d_long": (0.0, 0.0, 0.3), "anchor_ft": (0.2, 0.1, 0.3)}
+    rows = [make_row("det", method, 0.5, seed=seed, sweep="mjp_design", metric__mAP=0.4,
+                     **{f"metric__AP__{c}": values[seed] if c == "motorcycle" else 0.5 for c in DETECTION_CLASSES})
+            for method, values in motorcycle.items() for seed in range(3)]
+    table = design_classes_table(select(frame_of(*rows), "store"))
+    assert [c.header for c in table.columns][:5] == ["Method", "mAP", "Car", "Truck", "Constr. veh."]
+    assert [c.header for c in table.columns][-3:] == ["Pedestrian", "Traffic cone", "Seeds"]
+    labels = [table.text(i, "method") for i in range(len(table.rows))]
+    assert labels == ["MJP, Ada3D's recipe and schedule, predictor to its plateau (4x stage 2)",
+                      "Anchor + finetune (control, nothing pruned)"]
+    # design: mean 10, s = 17.32, half = 4.3027 * 17.32 / sqrt(3) = 43.0; control: mean 20, s = 10, half = 24.8
+    assert table.text(0, "AP.motorcycle") == "10.0 ± 43.0" and table.text(1, "AP.motorcycle") == "20.0 ± 24.8"
+    assert table.text(0, "AP.car") == "50.0 ± 0.0" and table.text(1, "seeds") == "0, 1, 2"
+    # without a design sweep there is no such table, and its omission is the design table's to say
+    assert design_classes_table(select(frame_of(*three_seed_rows()), "store")) == ""

@@ -18,6 +18,7 @@ from mjpbench.report import paper_reference as paper
 from mjpbench.report.aggregate import Selection, base_config, select_rows
 from mjpbench.report.paper_tables import (
     BuildOptions,
+    design_classes_table,
     design_contrasts_table,
     design_table,
     detection_table,
@@ -70,7 +71,7 @@ def build_report(sel: Selection, with_paper: bool = False) -> Report:
                        f"{', '.join(label for label, _ in parts)}; each has tables of its own, never averaged together.")
     for label, part in parts:
         for build in (detection_table, segmentation_table, methods_table, design_table, design_contrasts_table,
-                      views_table, curve_table):
+                      design_classes_table, views_table, curve_table):
             result = build(part, options)
             if isinstance(result, str):
                 if result:  # empty: another table's omission already gives the reason

@@ -7,7 +7,8 @@
   rows, GFLOPs / latency averaged over the two tasks (see `_task_mean`).
 - Views: MJP at the views-ablation ratio for each predictor view count.
 - MJP design ablation: each MJP design of the "mjp_design" sweep with its ingredients, beside the
-  control and the zero-cost references, and what each keeps of the objects.
+  control and the zero-cost references, and what each keeps of the objects; its contrasts (each
+  design against each reference and each other design) and its runs class by class (AP per class).
 - Failed runs: listed, never averaged.
 
 Every builder returns a `Table`, or a `str` saying why the table is omitted (missing data is a
@@ -22,7 +23,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from mjpbench.data.classes import MAP_LAYERS
+from mjpbench.data.classes import DETECTION_CLASSES, MAP_LAYERS
 from mjpbench.model.design import DESIGN_INGREDIENTS, LATER_OPTIONS, NAMED_DESIGNS
 from mjpbench.report import paper_reference as paper
 from mjpbench.report.aggregate import (
@@ -641,6 +642,34 @@ def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tabl
                f"combines them. {DESIGN_NOTE} {DROP_NOTE} {PREDICTOR_NOTE} {STATS_NOTE} {ITERS_NOTE}"
                + (f" {DELTA_NOTE}" if not control.empty else " No control rows here, so no Δ."))
     return Table("design", "MJP design ablation", caption, tuple(columns), tuple(body), (), tuple(notes))
+
+
+CLASS_HEADERS: dict[str, str] = {"construction_vehicle": "Constr. veh.", "traffic_cone": "Traffic cone"}
+
+
+def design_classes_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
+    """The design ablation's runs class by class: each detection class's AP, so that a gap in mAP
+    can be traced to the classes it comes from (one class the finetune finds on some seeds and not
+    on others moves mAP by a tenth of its AP). An empty string where the design table is omitted."""
+    del options  # the paper has no such table
+    chosen = _design_rows(sel)
+    if chosen is None:
+        return ""  # the design table's own omission says why, once
+    rows, ratio, views = chosen
+    wanted = set(NAMED_DESIGNS) | set(DESIGN_REFERENCES)
+    columns = [Column("method", "Method", "Method"), Column("mAP", "mAP", "mAP", "pct"),
+               *(Column(f"AP.{c}", CLASS_HEADERS.get(c, c.replace("_", " ").capitalize()),
+                        CLASS_HEADERS.get(c, c.replace("_", " ").capitalize()), "pct") for c in DETECTION_CLASSES),
+               Column("seeds", "Seeds", "Seeds")]
+    body = [(METHOD_LABELS.get(m, m), _metric(group, "metric.mAP", 100.0),
+             *(_metric(group, f"metric.AP.{c}", 100.0) for c in DETECTION_CLASSES),
+             ", ".join(str(s) for s in int_values(group, "seed")))
+            for m in _method_order({str(m) for m in column(rows, "method")} & wanted)
+            for group in [subset(rows, method=m)]]
+    caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): the average "
+               "precision of each class (%, nuScenes matching by centre distance, averaged over 0.5, 1, 2 and "
+               f"4 m) for the design ablation's runs; mAP is their mean. {STATS_NOTE}")
+    return Table("design_classes", "MJP design ablation, class by class", caption, tuple(columns), tuple(body))
 
 
 def views_rows(sel: Selection) -> tuple[pd.DataFrame, float | None]:
