@@ -184,10 +184,8 @@ def box_tokens(
     margin: float = 0.0,
 ) -> Tensor:
     """(N, T) bool for one sample's N cameras: the token's frustum meets one of the (M, 9) boxes
-    (LiDAR frame) grown by `margin` (module docstring, det; `tokens_of_each_box`, any box)."""
-    f_h, f_w = token_grid
-    if boxes.numel() == 0:
-        return torch.zeros(intrinsics.shape[0], f_h * f_w, dtype=torch.bool)
+    (LiDAR frame) grown by `margin` (module docstring, det; `tokens_of_each_box`, any box; none
+    where there are no boxes)."""
     return tokens_of_each_box(boxes, intrinsics, img_aug, camera_to_lidar, token_grid, patch_size, margin).any(0)
 
 

@@ -414,6 +414,10 @@ def _predictor_iters_text(frame: pd.DataFrame) -> str:
     return "–" if not values else str(values.pop()) if len(values) == 1 else "varies"
 
 
+def _seeds_text(frame: pd.DataFrame) -> str:
+    return ", ".join(str(s) for s in int_values(frame, "seed"))
+
+
 def _pairing_note(label: str, runs: pd.DataFrame, control: pd.DataFrame) -> list[str]:
     """A note when a method has seeds the control lacks: its cells average every seed of its own,
     its Δ only the seeds it shares with the control."""
@@ -549,8 +553,9 @@ def _recorded(group: pd.DataFrame, name: str) -> str:
 
 
 def _design_rows(sel: Selection) -> tuple[pd.DataFrame, float, int | None] | None:
-    """The design ablation's rows (det, at the "mjp_design" sweep ratio with the most designs and
-    references, its primary view count), that ratio and view count; None without an MJP design."""
+    """The design ablation's rows (det, the MJP designs and `DESIGN_REFERENCES` only, at the
+    "mjp_design" sweep ratio with the most of them, its primary view count), that ratio and view
+    count; None without an MJP design."""
     pool = subset(_at_sweep_ratios(sel.ok, "mjp_design"), task="det")
     views = primary_views(pool)
     pool = subset(pool, views=views) if views is not None else pool
@@ -560,7 +565,9 @@ def _design_rows(sel: Selection) -> tuple[pd.DataFrame, float, int | None] | Non
         return None
     counts = {r: len({str(m) for m in column(subset(pool, ratio=r), "method")} & wanted) for r in sorted_ratios(pool)}
     ratio = _pick_ratio(counts)
-    return _with_predictor_shares(subset(pool, ratio=ratio)), ratio, views
+    rows = subset(pool, ratio=ratio)
+    rows = rows[[str(m) in wanted for m in column(rows, "method")]].reset_index(drop=True)
+    return _with_predictor_shares(rows), ratio, views
 
 
 def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
@@ -612,7 +619,6 @@ def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tabl
     if chosen is None:
         return "MJP design table omitted: no det rows of an MJP design at an 'mjp_design' sweep ratio."
     rows, ratio, views = chosen
-    wanted = set(NAMED_DESIGNS) | set(DESIGN_REFERENCES)
     control = subset(rows, method=CONTROL_METHOD)
     columns = [Column("method", "Method", "Method"), Column("input", "Input", "Input"),
                Column("supervision", "Supervision", "Supervision"), Column("cells", "Cells", "Cells"),
@@ -623,7 +629,7 @@ def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tabl
                Column("predictor_iters", "Pred. iters", "Pred.\\ iters"), Column("seeds", "Seeds", "Seeds")]
     body: list[tuple[Cell, ...]] = []
     notes: list[str] = []
-    for method in _method_order({str(m) for m in column(rows, "method")} & wanted):
+    for method in _method_order({str(m) for m in column(rows, "method")}):
         group = subset(rows, method=method)
         ingredients = ["–"] * len(DESIGN_INGREDIENTS) if method not in NAMED_DESIGNS else [
             _recorded(group, f"info.design.{k}") for k in DESIGN_INGREDIENTS]
@@ -632,8 +638,7 @@ def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tabl
         body.append((label, *ingredients, _metric(group, "metric.mAP", 100.0), delta, _metric(group, "metric.NDS", 100.0),
                      _metric(group, "object_voxels_kept", 100.0), _metric(group, "object_tokens_kept", 100.0),
                      _metric(group, PREDICTOR_COLUMNS[0].key, 100.0), _iters_text(group),
-                     _predictor_iters_text(group) if method in NAMED_DESIGNS else "–",
-                     ", ".join(str(s) for s in int_values(group, "seed"))))
+                     _predictor_iters_text(group) if method in NAMED_DESIGNS else "–", _seeds_text(group)))
         if method != CONTROL_METHOD:
             notes += _pairing_note(label, group, control) + _budget_note(label, group, control)
         notes += _mix_notes(f"{method} r={ratio:.2f}", group)
@@ -656,15 +661,13 @@ def design_classes_table(sel: Selection, options: BuildOptions = BuildOptions())
     if chosen is None:
         return ""  # the design table's own omission says why, once
     rows, ratio, views = chosen
-    wanted = set(NAMED_DESIGNS) | set(DESIGN_REFERENCES)
+    headers = {c: CLASS_HEADERS.get(c, c.replace("_", " ").capitalize()) for c in DETECTION_CLASSES}
     columns = [Column("method", "Method", "Method"), Column("mAP", "mAP", "mAP", "pct"),
-               *(Column(f"AP.{c}", CLASS_HEADERS.get(c, c.replace("_", " ").capitalize()),
-                        CLASS_HEADERS.get(c, c.replace("_", " ").capitalize()), "pct") for c in DETECTION_CLASSES),
+               *(Column(f"AP.{c}", headers[c], headers[c], "pct") for c in DETECTION_CLASSES),
                Column("seeds", "Seeds", "Seeds")]
     body = [(METHOD_LABELS.get(m, m), _metric(group, "metric.mAP", 100.0),
-             *(_metric(group, f"metric.AP.{c}", 100.0) for c in DETECTION_CLASSES),
-             ", ".join(str(s) for s in int_values(group, "seed")))
-            for m in _method_order({str(m) for m in column(rows, "method")} & wanted)
+             *(_metric(group, f"metric.AP.{c}", 100.0) for c in DETECTION_CLASSES), _seeds_text(group))
+            for m in _method_order({str(m) for m in column(rows, "method")})
             for group in [subset(rows, method=m)]]
     caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): the average "
                "precision of each class (%, nuScenes matching by centre distance, averaged over 0.5, 1, 2 and "
