@@ -209,3 +209,8 @@ NAMED_DESIGNS: dict[str, MJPDesign] = {
     "mjp_ada3d_long": MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied", schedule="ada3d",
                                 predictor_scale=4),
 }
+
+# The best MJP design so far, the one the README names (issue 14): the views ablation shows it beside
+# the paper's MJP. Measured over det seeds 0-1 at r = 0.5 (`results/report-small`): the closest to the
+# same-budget control and the furthest above random thinning of the designs that ran.
+BEST_DESIGN = "mjp_ada3d_long"

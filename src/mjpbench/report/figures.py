@@ -16,9 +16,17 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 import pandas as pd
 
+from mjpbench.model.design import BEST_DESIGN
 from mjpbench.report.aggregate import Selection, Stat, column, int_values, primary_views, sorted_ratios, stat, subset
 from mjpbench.report.learning_curves import curve_figure
-from mjpbench.report.paper_tables import MAIN_METHOD, METHOD_LABELS, _method_order, _ratio_blocks, views_rows
+from mjpbench.report.paper_tables import (
+    MAIN_METHOD,
+    METHOD_LABELS,
+    _method_order,
+    _ratio_blocks,
+    best_design_rows,
+    views_rows,
+)
 
 DPI = 100
 MARKERS: tuple[str, ...] = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">")
@@ -99,10 +107,12 @@ def ratio_figure(sel: Selection) -> Figure | str:
 
 
 def views_figure(sel: Selection) -> Figure | str:
-    """Four panels against the predictor's view count: mAP, mIoU, GFLOPs and latency."""
+    """Four panels against the predictor's view count: mAP, mIoU, GFLOPs and latency; the best MJP
+    design at the same ratio as a dashed level per task (the views table's reference row)."""
     rows, ratio = views_rows(sel)
     if rows.empty:
         return "Views figure omitted: no mjp rows with two or more predictor view counts at one ratio."
+    best = best_design_rows(sel, ratio)
     fig = _new_figure(9.0, 6.5)
     axes = fig.subplots(2, 2)
     panels = [
@@ -119,9 +129,15 @@ def views_figure(sel: Selection) -> Figure | str:
             if xs:
                 bars |= _plot(ax, xs, ys, task, MARKERS[i])
                 drawn += 1
+        levels = 0
+        for i, task in enumerate(tasks):
+            level = stat(column(subset(best, task=task), metric)).scaled(scale)
+            if drawn and level.mean is not None:
+                ax.axhline(level.mean, linestyle="--", color=f"C{i}", label=f"{task}: {BEST_DESIGN}")
+                levels += 1
         if not drawn:
             _empty(ax, f"no {'/'.join(tasks)} rows")
-        elif len(tasks) > 1:
+        elif len(tasks) > 1 or levels:
             ax.legend()
         ax.set_xlabel("predictor views")
         ax.set_ylabel(name)

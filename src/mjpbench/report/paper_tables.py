@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import pandas as pd
 
 from mjpbench.data.classes import DETECTION_CLASSES, MAP_LAYERS
-from mjpbench.model.design import DESIGN_INGREDIENTS, LATER_OPTIONS, NAMED_DESIGNS
+from mjpbench.model.design import BEST_DESIGN, DESIGN_INGREDIENTS, LATER_OPTIONS, NAMED_DESIGNS
 from mjpbench.report import paper_reference as paper
 from mjpbench.report.aggregate import (
     DROP_COLUMNS,
@@ -690,12 +690,29 @@ def views_rows(sel: Selection) -> tuple[pd.DataFrame, float | None]:
     return subset(pool, ratio=ratio), ratio
 
 
+def best_design_rows(sel: Selection, ratio: float | None) -> pd.DataFrame:
+    """The best MJP design's rows at the views ablation's ratio, at its primary view count: shown
+    beside the paper's view counts as one reference level (its predictor may read no camera)."""
+    theirs = subset(sel.ok, method=BEST_DESIGN, ratio=ratio) if ratio is not None else sel.ok.iloc[0:0]
+    views = primary_views(theirs)
+    return subset(theirs, views=views) if views is not None else theirs
+
+
+def best_design_label(views: int | None) -> str:
+    """The best design's label where view counts are the rows: its predictor input when it reads no camera."""
+    if NAMED_DESIGNS[BEST_DESIGN].uses_camera:
+        return f"{views} ({BEST_DESIGN})"
+    return f"– ({BEST_DESIGN}, {NAMED_DESIGNS[BEST_DESIGN].predictor_input} BEV)"
+
+
 def views_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
-    """The views ablation as a table: mAP, mIoU, GFLOPs and latency per predictor view count."""
+    """The views ablation as a table: mAP, mIoU, GFLOPs and latency per predictor view count, then
+    the best MJP design at the same ratio as a reference row."""
     rows, ratio = views_rows(sel)
     if rows.empty and not options.with_paper:
         return "Views table omitted: no mjp rows with two or more predictor view counts at one ratio."
-    lat = latency_source(rows)
+    best = best_design_rows(sel, ratio)
+    lat = latency_source(pd.concat([rows, best]))
     columns = [Column("views", "Views", "Views")]
     if options.with_paper:
         columns.append(SOURCE_COLUMN)
@@ -705,10 +722,10 @@ def views_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table
     body: list[tuple[Cell, ...]] = []
     notes: list[str] = []
     single_task: list[tuple[str, str]] = []
-    for views in int_values(rows, "views"):
-        group = subset(rows, views=views)
+
+    def add(label: str, group: pd.DataFrame, where: str, mix_label: str) -> None:
         det, seg = subset(group, task="det"), subset(group, task="seg")
-        cells: list[Cell] = [str(views)]
+        cells: list[Cell] = [label]
         if options.with_paper:
             cells.append(_source(sel))
         cells += [Stat(float(ratio), None, 1) if ratio is not None else MISSING,
@@ -717,17 +734,28 @@ def views_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table
                   *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS), f"{len(det)}/{len(seg)}"]
         body.append(tuple(cells))
         if det.empty or seg.empty:
-            single_task.append((f"{views} views", "det" if seg.empty else "seg"))
-        notes += _mix_notes(f"views={views}", group)
+            single_task.append((where, "det" if seg.empty else "seg"))
+        notes.extend(_mix_notes(mix_label, group))
+
+    for views in int_values(rows, "views"):
+        add(str(views), subset(rows, views=views), f"{views} views", f"views={views}")
+    blocks: tuple[int, ...] = ()
+    if not rows.empty and not best.empty:
+        blocks = (len(body),)
+        add(best_design_label(primary_views(best)), best, BEST_DESIGN, BEST_DESIGN)
     notes = _single_task_notes(single_task) + list(lat.notes) + notes
     caption = (f"Preset {sel.preset}, method mjp"
                f"{f', r = {ratio:.2f}' if ratio is not None else ''}. mAP (%) from det rows, mIoU (%) from seg "
                "rows; GFLOPs, latency and drops averaged over the two tasks as in Table III. "
                f"{GFLOPS_NOTE} {lat.caption} {STATS_NOTE}")
+    if len(body) > len(int_values(rows, "views")):
+        caption += (f" Below the rule: the best MJP design, {BEST_DESIGN} ({METHOD_LABELS[BEST_DESIGN]}), at the "
+                    "same ratio" + ("; its predictor reads no camera view, so it is one level, not a curve."
+                                    if not NAMED_DESIGNS[BEST_DESIGN].uses_camera else "."))
     if rows.empty:
         caption = ("No mjp rows with two or more view counts at one ratio here; "
                    "only the paper's reported end points.")
-    table = Table("views", "Predictor views ablation", caption, tuple(columns), tuple(body), (), tuple(notes))
+    table = Table("views", "Predictor views ablation", caption, tuple(columns), tuple(body), blocks, tuple(notes))
     if not options.with_paper:
         return table
     v = paper.VIEWS
@@ -747,7 +775,7 @@ def views_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table
             else:
                 cells.append(MISSING)
         paper_rows.append(tuple(cells))
-    blocks = (len(body),) if body else ()
+    blocks = (*blocks, len(body)) if body else ()
     notes.append(f"Rows marked '{paper.PAPER_SOURCE}': the end points the paper's text quotes "
                  f"(§Views): {v.statement}")
     return Table("views", table.title, caption, tuple(columns), tuple(body) + tuple(paper_rows), blocks, tuple(notes))
