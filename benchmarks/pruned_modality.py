@@ -76,8 +76,10 @@ def main() -> None:
     parser.add_argument("--variants", default=",".join(VARIANTS), help=f"comma-separated, from {', '.join(VARIANTS)}")
     parser.add_argument("--work", type=Path, default=Path("runs"))
     parser.add_argument("--scenes", type=int, default=0, help="the first N held-out scenes only (0: all)")
+    parser.add_argument("--classes", default="", help="det: comma-separated classes whose AP gets a column each")
     args = parser.parse_args()
     variants = tuple(v.strip() for v in args.variants.split(","))
+    classes = tuple(c.strip() for c in args.classes.split(",") if c.strip())
     unknown = sorted(set(variants) - set(VARIANTS))
     if unknown:
         fail(f"--variants: unknown {', '.join(unknown)} (choose from {', '.join(VARIANTS)})")
@@ -105,8 +107,16 @@ def main() -> None:
     if args.scenes > 0:
         val_set = [val_set[i] for i in range(min(args.scenes, len(val_set)))]
     metric = "mAP" if source.task == "det" else "mIoU"
+    if classes:
+        from mjpbench.data.classes import DETECTION_CLASSES
+
+        wrong = sorted(set(classes) - set(DETECTION_CLASSES)) if source.task == "det" else list(classes)
+        if wrong:
+            fail(f"--classes: {', '.join(wrong)} is not a detection class of a det run "
+                 f"(choose from {', '.join(DETECTION_CLASSES)})")
     print(f"masks of {source.name} at r = {source.ratio}; {len(val_set)} held-out scenes; one thread")
-    print(f"{'weights':<48} {'pruned':<12} {metric:>6} {'NDS':>6} {'obj. vox.':>9} {'obj. tok.':>9} {'seconds':>8}")
+    print(f"{'weights':<48} {'pruned':<12} {metric:>6} {'NDS':>6} {'obj. vox.':>9} {'obj. tok.':>9} {'seconds':>8}"
+          + "".join(f" {c[:12]:>12}" for c in classes))
     for name, model in models:
         for variant in variants:
             t0 = time.perf_counter()
@@ -122,7 +132,8 @@ def main() -> None:
             nds = float(report.metrics.get("NDS", float("nan")))
             print(f"{name[:48]:<48} {variant:<12} {100 * report.headline:>6.1f} {100 * nds:>6.1f} "
                   f"{100 * report.drop['object_voxels_kept']:>8.1f}% {100 * report.drop['object_tokens_kept']:>8.1f}% "
-                  f"{time.perf_counter() - t0:>8.0f}", flush=True)
+                  f"{time.perf_counter() - t0:>8.0f}"
+                  + "".join(f" {100 * float(report.metrics['per_class'][c]['AP']):>12.1f}" for c in classes), flush=True)
 
 
 if __name__ == "__main__":
