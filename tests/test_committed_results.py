@@ -17,12 +17,13 @@ PAIRS = [("store", "report"), ("store-small", "report-small")]
 
 
 @pytest.mark.parametrize("store, report", PAIRS)
-def test_the_committed_report_is_the_report_of_the_committed_store(tmp_path, store, report):
+def test_the_committed_report_is_the_report_of_the_committed_store(tmp_path, monkeypatch, store, report):
     committed = RESULTS / report
     if not (RESULTS / store).is_dir():
         pytest.skip(f"results/{store} is not committed")
     out = tmp_path / report
-    result = CliRunner().invoke(app, ["report", "--store", str(RESULTS / store), "--out", str(out)])
+    monkeypatch.chdir(RESULTS.parent)  # headline.md names the store as the command was given it
+    result = CliRunner().invoke(app, ["report", "--store", f"results/{store}", "--out", str(out)])
     assert result.exit_code == 0, result.output
     made = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
     kept = sorted(p.relative_to(committed) for p in committed.rglob("*") if p.is_file())

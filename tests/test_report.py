@@ -551,7 +551,7 @@ def test_outputs_are_byte_identical_for_equal_rows_in_any_order(tmp_path):
     shuffled = frame.sample(frac=1.0, random_state=3)
     shuffled = shuffled[list(reversed(shuffled.columns))]
     third = report_outputs(shuffled, "store", with_paper=True)
-    assert set(first.files) == {"tables.md", "tables.tex", "main.tex", "ratio.png", "views.png", "pareto.png"}
+    assert set(first.files) == {"tables.md", "headline.md", "tables.tex", "main.tex", "ratio.png", "views.png", "pareto.png"}
     assert first.files == again.files == third.files
     assert first.files["ratio.png"].startswith(b"\x89PNG\r\n\x1a\n")
     assert b"Software" not in first.files["ratio.png"]
@@ -567,7 +567,7 @@ def test_outputs_are_byte_identical_for_equal_rows_in_any_order(tmp_path):
 
 def test_format_selection_flags():
     frame = frame_of(*ratio_store_rows())
-    assert set(report_outputs(frame, "s", latex=False, figures=False).files) == {"tables.md"}
+    assert set(report_outputs(frame, "s", latex=False, figures=False).files) == {"tables.md", "headline.md"}
     assert set(report_outputs(frame, "s", markdown=False, figures=False).files) == {"tables.tex", "main.tex"}
     out = report_outputs(frame, "s", markdown=False, latex=False)
     assert set(out.files) == {"ratio.png", "pareto.png"}  # views omitted: one view count per ratio

@@ -13,7 +13,7 @@ from mjpbench.store import write_row
 from test_report import make_row, methods_rows, ratio_store_rows
 
 runner = CliRunner()
-ALL_FILES = {"tables.md", "tables.tex", "main.tex", "ratio.png", "pareto.png"}
+ALL_FILES = {"tables.md", "headline.md", "tables.tex", "main.tex", "ratio.png", "pareto.png"}
 
 
 @pytest.fixture
@@ -46,12 +46,12 @@ def test_writes_every_format_by_default_and_prints_a_summary(store, tmp_path):
 def test_format_flags_pick_files_and_reruns_are_byte_identical(store, tmp_path):
     out = tmp_path / "md"
     assert runner.invoke(app, ["report", "--store", str(store), "--out", str(out), "--markdown"]).exit_code == 0
-    assert set(_files(out)) == {"tables.md"}
+    assert set(_files(out)) == {"tables.md", "headline.md"}
     figs = tmp_path / "figs"
     args = ["report", "--store", str(store), "--out", str(figs), "--figures", "--latex", "--with-paper"]
     assert runner.invoke(app, args).exit_code == 0
     first = _files(figs)
-    assert set(first) == ALL_FILES - {"tables.md"}
+    assert set(first) == ALL_FILES - {"tables.md", "headline.md"}
     assert "paper (nuScenes val, reported)" in first["tables.tex"].decode()
     assert runner.invoke(app, args).exit_code == 0
     assert _files(figs) == first

@@ -39,11 +39,14 @@ def report_cli(
     with_paper: bool = typer.Option(False, "--with-paper", help="Add the paper's reported rows (nuScenes val), labelled."),
     preset: str | None = typer.Option(None, "--preset", "-p", help="Preset to report (default: the store's only preset)."),
     sweep: str | None = typer.Option(None, "--sweep", help="Only rows of this sweep (e.g. ratio, views, methods)."),
+    readme: Path | None = typer.Option(None, "--readme", help="Also paste headline.md (Table III's det columns) "
+                                       "between the headline marker lines of this file (the README)."),
 ) -> None:
     """Tables I-III, the views table, the ratio / views / Pareto figures; all three formats unless
     --latex, --markdown or --figures picks some."""
     from mjpbench.fileio import atomic_write_bytes
     from mjpbench.report import report_outputs
+    from mjpbench.report.headline import HEADLINE_FILE, paste_headline
     from mjpbench.store import load_bootstraps, load_rows
 
     if not (latex or markdown or figures):
@@ -52,6 +55,16 @@ def report_cli(
     ok_ids = [str(r) for r, s in zip(rows.get("run_id", []), rows.get("status", [])) if s == "ok"]
     result = report_outputs(rows, str(store), preset=preset, sweep=sweep, with_paper=with_paper,
                             markdown=markdown, latex=latex, figures=figures, bootstraps=load_bootstraps(store, ok_ids))
+    pasted = None
+    if readme is not None:  # checked before anything is written
+        if HEADLINE_FILE not in result.files:
+            raise InputError("--readme: the report has no Table III with det runs to paste"
+                             + ("" if markdown else " (it is written with the Markdown tables: add --markdown)"))
+        try:
+            text = readme.read_text(encoding="utf-8")
+        except OSError as err:
+            raise InputError(f"--readme: cannot read {readme} ({err.strerror or err})") from None
+        pasted = paste_headline(text, result.files[HEADLINE_FILE].decode(), f"--readme {readme}")
     _check_out(out)
     for name, data in result.files.items():
         try:
@@ -59,6 +72,11 @@ def report_cli(
         except OSError as err:
             raise InputError(f"--out: cannot write {out / name} ({err.strerror or err})") from None
 
+    if readme is not None and pasted is not None:
+        try:
+            atomic_write_bytes(readme, pasted.encode())
+        except OSError as err:
+            raise InputError(f"--readme: cannot write {readme} ({err.strerror or err})") from None
     report = result.report
     console = _console()
     console.print(f"report: preset {report.preset}, {report.rows_ok} successful runs, {report.rows_failed} failed"
@@ -74,3 +92,5 @@ def report_cli(
     for note in result.notes:
         console.print(f"[yellow]note[/yellow]: {note}")
     console.print(f"wrote {len(result.files)} files to {out}: {', '.join(result.files)}")
+    if readme is not None:
+        console.print(f"pasted {HEADLINE_FILE} into {readme}")

@@ -13,14 +13,18 @@ def _escape(text: str) -> str:
     return " ".join(text.replace("|", r"\|").split())
 
 
+def markdown_rows(table: Table) -> list[str]:
+    """The table's lines as a GitHub pipe table: header, alignment, one line per row."""
+    header = "| " + " | ".join(_escape(c.header) for c in table.columns) + " |"
+    align = "| " + " | ".join("---" if c.kind == "text" else "---:" for c in table.columns) + " |"
+    return [header, align, *("| " + " | ".join(_escape(cell) for cell in row) + " |" for row in table.formatted())]
+
+
 def markdown_table(table: Table) -> str:
     """A table as a GitHub pipe table with its caption and notes.
 
     Paper rows are separated from ours by their Source column (pipe tables have no rules)."""
-    header = "| " + " | ".join(_escape(c.header) for c in table.columns) + " |"
-    align = "| " + " | ".join("---" if c.kind == "text" else "---:" for c in table.columns) + " |"
-    body = ["| " + " | ".join(_escape(cell) for cell in row) + " |" for row in table.formatted()]
-    lines = [f"## {table.title}", "", _escape(table.caption), "", header, align, *body]
+    lines = [f"## {table.title}", "", _escape(table.caption), "", *markdown_rows(table)]
     if table.notes:
         lines += ["", *(f"- {_escape(n)}" for n in table.notes)]
     return "\n".join(lines) + "\n"

@@ -15,6 +15,7 @@ from mjpbench.metrics.evidence import Bootstrap
 
 from mjpbench.report.document import Report, build_report, select, variant_slug, variants
 from mjpbench.report.figures import FIGURES, png_bytes
+from mjpbench.report.headline import HEADLINE_FILE, headline_markdown
 from mjpbench.report.latex import render_latex, render_main
 from mjpbench.report.markdown import render_markdown
 
@@ -52,6 +53,9 @@ def report_outputs(
     notes = list(report.omitted)
     if markdown:
         files[MARKDOWN_FILE] = render_markdown(report).encode()
+        headline = headline_markdown(report, source)
+        if headline is not None:
+            files[HEADLINE_FILE] = headline.encode()
     if latex:
         files[LATEX_FILE] = render_latex(report).encode()
         files[LATEX_MAIN_FILE] = render_main(LATEX_FILE.removesuffix(".tex")).encode()

@@ -114,6 +114,9 @@ DELTA_NOTE = ("Δ: the difference from the same-budget control (Anchor + finetun
               "scenes (1000 replicates, one fixed RNG seed, the same resamplings for every run), which shows the "
               "evaluation set's noise but not training's. Only the seeds both rows have are paired (a note names "
               "a row with seeds the control lacks). * marks an interval that excludes 0.")
+GFLOPS_FRACTION_NOTE = ("GFLOPs / control: each seed's GFLOPs over the same seed's control's (every seed has a "
+                        "world of its own, so absolute GFLOPs vary between seeds more than between methods), then "
+                        "averaged as the other cells.")
 GFLOPS_NOTE = ("GFLOPs (MACs): one multiply-accumulate counted as one FLOP (the fvcore/mmcv convention), "
                "averaged over the measured evaluation samples.")
 DROP_NOTE = ("Drop: the realized fraction of non-empty LiDAR voxels, LiDAR points and camera tokens removed; "
@@ -365,6 +368,22 @@ def _task_mean(frame: pd.DataFrame, name: str, scale: float = 1.0) -> Stat:
     return stat(sum(v) / len(v) for v in per_seed.values()).scaled(scale)
 
 
+def _task_fraction(frame: pd.DataFrame, control: pd.DataFrame, name: str) -> Stat:
+    """`name` as a fraction of the same seed's control, averaged over tasks and seeds as
+    `_task_mean` averages: a seed's worlds differ, so its GFLOPs are compared within the seed."""
+    per_seed: list[float] = []
+    for seed in int_values(frame, "seed"):
+        values: list[float] = []
+        for task in ("det", "seg"):
+            mine = stat(column(subset(frame, seed=seed, task=task), name)).mean
+            theirs = stat(column(subset(control, seed=seed, task=task), name)).mean
+            if mine is not None and theirs:
+                values.append(mine / theirs)
+        if values:
+            per_seed.append(sum(values) / len(values))
+    return stat(per_seed)
+
+
 def _per_seed(frame: pd.DataFrame, name: str) -> dict[int, float]:
     """Seed -> the mean of `name` over that seed's rows."""
     out = {}
@@ -473,10 +492,13 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
     columns += [Column("ratio", "r", "$r$", "ratio"), Column("mAP", "mAP", "mAP", "pct")]
     if with_delta:
         columns.append(Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta"))
-    columns.append(Column("mIoU", "mIoU", "mIoU", "pct"))
+    columns += [Column("NDS", "NDS", "NDS", "pct"), Column("mIoU", "mIoU", "mIoU", "pct")]
     if with_delta:
         columns.append(Column("d_mIoU", "Δ mIoU", r"$\Delta$ mIoU", "delta"))
-    columns += [GFLOPS_COLUMN, *lat.columns, *DROP_COLUMNS_OUT, *PREDICTOR_COLUMNS, ITERS_COLUMN,
+    columns.append(GFLOPS_COLUMN)
+    if with_delta:
+        columns.append(Column("gflops_vs_control", "GFLOPs / control", "GFLOPs / control", "frac"))
+    columns += [*lat.columns, *DROP_COLUMNS_OUT, *PREDICTOR_COLUMNS, ITERS_COLUMN,
                 Column("runs", "Runs (det/seg)", "Runs (det/seg)")]
     body: list[tuple[Cell, ...]] = []
     notes: list[str] = []
@@ -492,10 +514,13 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
         is_control = method == CONTROL_METHOD
         if with_delta:
             cells.append("(control)" if is_control else _delta(sel, det, subset(control, task="det"), "metric.mAP"))
-        cells.append(_metric(seg, "metric.mIoU", 100.0))
+        cells += [_metric(det, "metric.NDS", 100.0), _metric(seg, "metric.mIoU", 100.0)]
         if with_delta:
             cells.append("(control)" if is_control else _delta(sel, seg, subset(control, task="seg"), "metric.mIoU"))
-        cells += [_task_mean(group, "gflops"), *_latency_cells(lat, group, _task_mean),
+        cells.append(_task_mean(group, "gflops"))
+        if with_delta:
+            cells.append(_task_fraction(group, control, "gflops"))
+        cells += [*_latency_cells(lat, group, _task_mean),
                   *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS),
                   *(_task_mean(group, c.key, 100.0) for c in PREDICTOR_COLUMNS), _iters_text(group), f"{len(det)}/{len(seg)}"]
         body.append(tuple(cells))
@@ -509,11 +534,11 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
     where = "the 'methods' sweep" if from_sweep else "the ratio at which the most methods ran"
     ratio_text = f"r = {ratio:.2f}" if ratio is not None else "no ratio"
     caption = (f"Methods at {ratio_text} (preset {sel.preset}, predictor views {views}; rows from {where}). "
-               "mAP (%) from det rows, mIoU (%) from seg rows. GFLOPs, latency and drops average the two tasks "
+               "mAP and NDS (%) from det rows, mIoU (%) from seg rows. GFLOPs, latency and drops average the two tasks "
                "as the paper reports the average performance across them: for each seed the mean of its det and "
                "seg runs, then the mean over seeds. "
                f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {PREDICTOR_NOTE} {STATS_NOTE}"
-               + f" {ITERS_NOTE}" + (f" {DELTA_NOTE}" if with_delta else ""))
+               + f" {ITERS_NOTE}" + (f" {DELTA_NOTE} {GFLOPS_FRACTION_NOTE}" if with_delta else ""))
     if not counts:
         caption = ("No 'methods' sweep rows and no ratio with two or more methods here; "
                    "only the paper's reported rows.")

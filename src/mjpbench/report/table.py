@@ -18,9 +18,10 @@ from mjpbench.report.aggregate import Stat
 #   err   - nuScenes true-positive errors, 3 decimals as the paper prints them
 #   ms    - milliseconds, 1 decimal
 #   sig   - GFLOPs: at least 4 significant digits and at least 1 decimal (652.4, 0.1745)
+#   frac  - a fraction of a reference (GFLOPs over the control's), 3 decimals
 #   delta - a difference in percentage points, signed, with its interval and "*" when the
 #           interval excludes 0
-KINDS: tuple[str, ...] = ("text", "ratio", "pct", "err", "ms", "sig", "delta")
+KINDS: tuple[str, ...] = ("text", "ratio", "pct", "err", "ms", "sig", "frac", "delta")
 
 Cell = str | Stat
 
@@ -80,7 +81,7 @@ def format_number(value: float, kind: str) -> str:
         return f"{value:+.1f}"
     if kind in ("pct", "ms"):
         return f"{value:.1f}"
-    if kind == "err":
+    if kind in ("err", "frac"):
         return f"{value:.3f}"
     if kind == "sig":
         return f"{value:.{sig_decimals(value)}f}"
