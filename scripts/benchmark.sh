@@ -23,7 +23,7 @@
 #   scripts/benchmark.sh design    # the MJP design ablation (sweeps/mjp_design.toml), seeds 0-2
 #   scripts/benchmark.sh probe     # each MJP design's predictor after stage 2 only (on the det seed-0
 #                                  # anchor, r = 0.5): object voxels / tokens kept before stages 3-4
-#   scripts/benchmark.sh finish    # one interleaved latency pass, then the report
+#   scripts/benchmark.sh finish    # one interleaved latency pass, then the report and the README's headline
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
@@ -126,7 +126,7 @@ case "${1:-}" in
     ;;
   finish)
     $mjp latency --store "$store" --work runs
-    $mjp report --store "$store" --out results/report-small
+    $mjp report --store "$store" --out results/report-small --readme README.md
     ;;
   *)
     echo "usage: $0 anchors|core|finetune-lr|ratio|seg|views|methods|design|probe|finish" >&2
