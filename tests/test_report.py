@@ -320,6 +320,28 @@ def test_views_table_rows_per_view_count():
                                                             "are the det task's alone.",)
 
 
+def test_ratio_tables_give_delta_against_the_one_same_budget_control():
+    """The control prunes nothing, so its one run (at r = 0.5) is the reference of every ratio of the
+    sweep: Δ per ratio, paired by seed; a task without control rows has no Δ column."""
+    rows = []
+    for seed in (0, 1):
+        rows += [make_row("det", ratio=0.0, seed=seed, metric__mAP=0.40 + 0.01 * seed),
+                 make_row("det", ratio=0.3, seed=seed, metric__mAP=0.47 + 0.01 * seed),
+                 make_row("det", ratio=0.5, seed=seed, metric__mAP=0.44 + 0.03 * seed),
+                 make_row("det", "anchor_ft", 0.5, seed=seed, sweep="methods", metric__mAP=0.48 + 0.01 * seed)]
+    rows += [make_row("seg", ratio=0.0), make_row("seg", ratio=0.5, metric__mIoU=0.3)]
+    sel = select(frame_of(*rows), "store")
+    det = detection_table(sel)
+    assert [det.text(i, "model") for i in range(len(det.rows))] == ["MJP (Anchor)", "MJP (30% Pruned)", "MJP (50% Pruned)"]
+    # per seed: r=0 -8, -8; r=0.3 -1, -1; r=0.5 -4, -2 -> mean -3, t(1) x s.e. 1 = 12.7
+    assert [det.text(i, "d_mAP") for i in range(3)] == ["-8.0 [-8.0, -8.0] *", "-1.0 [-1.0, -1.0] *", "-3.0 [-15.7, +9.7]"]
+    assert "one control serves" not in det.caption and "the same-budget control" in det.caption
+    seg = segmentation_table(sel)
+    assert all(col.key != "d_mIoU" for col in seg.columns) and "Δ:" not in seg.caption
+    one_seed = detection_table(select(frame_of(*rows[:4]), "store"))  # one seed, no scene bootstraps stored
+    assert all(col.key != "d_mAP" for col in one_seed.columns) and "Δ:" not in one_seed.caption
+
+
 def test_views_table_shows_the_best_design_below_a_rule_at_the_views_ratio():
     """The best MJP design (`BEST_DESIGN`, a LiDAR BEV predictor) reads no camera view: one reference
     row at the views ablation's ratio, under its own rule, not a point of the view-count curve."""

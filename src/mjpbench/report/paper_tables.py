@@ -207,6 +207,40 @@ def _ratio_blocks(sel: Selection, task: str) -> tuple[list[tuple[str, pd.DataFra
     return blocks, views
 
 
+def _control_at(sel: Selection, task: str, views: int | None, ratio: float) -> pd.DataFrame:
+    """The same-budget control's rows for a comparison at `ratio`: its rows at that ratio, else those
+    at the ratio where it has the most seeds (ties: the smallest). It prunes nothing, so its ratio
+    only names the comparison it was run for; one control serves a whole ratio sweep."""
+    rows = subset(sel.ok, task=task, method=CONTROL_METHOD)
+    rows = subset(rows, views=views) if views is not None else rows
+    if rows.empty or not subset(rows, ratio=ratio).empty:
+        return subset(rows, ratio=ratio)
+    seeds = {r: len(int_values(subset(rows, ratio=r), "seed")) for r in sorted_ratios(rows)}
+    return subset(rows, ratio=min(r for r, n in seeds.items() if n == max(seeds.values())))
+
+
+def _ratio_delta(sel: Selection, task: str, views: int | None, group: pd.DataFrame, name: str) -> Stat:
+    """Tables I-II's Δ cell: `name` of one ratio's rows minus the same-budget control's."""
+    return _delta(sel, group, _control_at(sel, task, views, sorted_ratios(group)[0]), name)
+
+
+def _without_empty(columns: list[Column], body: list[tuple[Cell, ...]], key: str) -> tuple[list[Column], list[tuple[Cell, ...]], bool]:
+    """`columns` and `body` less the column `key` when none of its cells has a value (a Δ over one seed
+    of rows stored without their scene bootstrap), and whether it was kept."""
+    keys = [c.key for c in columns]
+    if key not in keys:
+        return columns, body, False
+    i = keys.index(key)
+    if any(not isinstance(row[i], Stat) or row[i].mean is not None for row in body):
+        return columns, body, True
+    return columns[:i] + columns[i + 1:], [row[:i] + row[i + 1:] for row in body], False
+
+
+RATIO_DELTA_NOTE = ("Δ: the difference from the same-budget control (Anchor + finetune, nothing pruned; its row at "
+                    "the same ratio, else its one run, since it prunes nothing), paired as in Table III; the "
+                    "anchor row (r = 0) has only the anchor's training, so its Δ is what finetuning adds.")
+
+
 def _ratio_body(
     sel: Selection, task: str, blocks: list[tuple[str, pd.DataFrame]], lat: LatencySource, options: BuildOptions,
     task_cells: Callable[[pd.DataFrame], list[Cell]],
@@ -282,15 +316,19 @@ def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> T
     columns = [Column("model", "Model", "Model")]
     if options.with_paper:
         columns.append(SOURCE_COLUMN)
-    columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, *lat.columns,
-                Column("mAP", "mAP", "mAP", "pct"), Column("NDS", "NDS", "NDS", "pct"),
+    with_delta = not rows.empty and not _control_at(sel, "det", views, PAPER_COMPARISON_RATIO).empty
+    columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, *lat.columns, Column("mAP", "mAP", "mAP", "pct"),
+                *([Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta")] if with_delta else []),
+                Column("NDS", "NDS", "NDS", "pct"),
                 *(Column(e, e, e, "err") for e in DET_ERRORS), *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
     body, notes = _ratio_body(sel, "det", blocks, lat, options, lambda group: [
-        _metric(group, "metric.mAP", 100.0), _metric(group, "metric.NDS", 100.0),
-        *(_metric(group, f"metric.{e}") for e in DET_ERRORS)])
+        _metric(group, "metric.mAP", 100.0),
+        *([_ratio_delta(sel, "det", views, group, "metric.mAP")] if with_delta else []),
+        _metric(group, "metric.NDS", 100.0), *(_metric(group, f"metric.{e}") for e in DET_ERRORS)])
+    columns, body, with_delta = _without_empty(columns, body, "d_mAP")
     caption = (f"Preset {sel.preset}, {_methods_text(blocks)}, predictor views {views}. "
                "mAP and NDS in %; mATE..mAAE as the nuScenes devkit reports them. "
-               f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}")
+               f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}" + (f" {RATIO_DELTA_NOTE}" if with_delta else ""))
     if rows.empty:
         caption = "No successful det rows of method mjp here; only the paper's reported rows."
     value_keys = {"gflops": "gflops", "latency": "latency_ms_median", "mAP": "mAP", "NDS": "NDS",
@@ -309,15 +347,20 @@ def segmentation_table(sel: Selection, options: BuildOptions = BuildOptions()) -
     columns = [Column("model", "Model", "Model")]
     if options.with_paper:
         columns.append(SOURCE_COLUMN)
+    with_delta = not rows.empty and not _control_at(sel, "seg", views, PAPER_COMPARISON_RATIO).empty
     columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, *lat.columns,
                 Column("mIoU", "mIoU", "mIoU", "pct"),
+                *([Column("d_mIoU", "Δ mIoU", r"$\Delta$ mIoU", "delta")] if with_delta else []),
                 *(Column(f"iou.{c}", MAP_CLASS_HEADERS[c], MAP_CLASS_HEADERS[c], "pct") for c in MAP_LAYERS),
                 *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
     body, notes = _ratio_body(sel, "seg", blocks, lat, options, lambda group: [
-        _metric(group, "metric.mIoU", 100.0), *(_metric(group, f"metric.iou.{c}", 100.0) for c in MAP_LAYERS)])
+        _metric(group, "metric.mIoU", 100.0),
+        *([_ratio_delta(sel, "seg", views, group, "metric.mIoU")] if with_delta else []),
+        *(_metric(group, f"metric.iou.{c}", 100.0) for c in MAP_LAYERS)])
+    columns, body, with_delta = _without_empty(columns, body, "d_mIoU")
     caption = (f"Preset {sel.preset}, {_methods_text(blocks)}, predictor views {views}. "
                "IoUs in % (BEVFusion's protocol: best over thresholds 0.35..0.65, mean over the six classes). "
-               f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}")
+               f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}" + (f" {RATIO_DELTA_NOTE}" if with_delta else ""))
     if rows.empty:
         caption = "No successful seg rows of method mjp here; only the paper's reported rows."
     value_keys = {"gflops": "gflops", "latency": "latency_ms_median", "mIoU": "mIoU",
