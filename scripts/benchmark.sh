@@ -14,6 +14,9 @@
 #   scripts/benchmark.sh core      # seed by seed: the det anchor (two threads), then sweeps/mjp_core.toml
 #                                  # (Ada3D's recipe, the control, random cells / thinning, geometric, the
 #                                  # paper's MJP at r = 0.5; two runs at a time): issue 14's comparisons first
+#   scripts/benchmark.sh seg-core  # the seg anchor of seed 0 (two threads), then sweeps/seg_core.toml: the
+#                                  # control, the best design and the paper's MJP at r = 0.3 and 0.5
+#                                  # (issue 14's segmentation targets; Table II's r = 0.3 / 0.5 rows)
 #   scripts/benchmark.sh finetune-lr  # the control and Ada3D's recipe with finetuning at a tenth of
 #                                  # the schedule's learning rates (sweeps/mjp_finetune_lr.toml), seed by seed
 #   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2, the paper's MJP and mjp_ada3d_long
@@ -106,6 +109,11 @@ case "${1:-}" in
       OMP_NUM_THREADS=2 $mjp run sweeps/mjp_core.toml --seeds "$seed" --jobs 2 --store "$store" --work runs
     done
     ;;
+  seg-core)
+    anchor seg 0 2
+    persist_anchors
+    OMP_NUM_THREADS=2 $mjp run sweeps/seg_core.toml --jobs 2 --store "$store" --work runs
+    ;;
   finetune-lr) OMP_NUM_THREADS=2 $mjp run sweeps/mjp_finetune_lr.toml --jobs 2 --store "$store" --work runs ;;
   ratio)   # the paper's MJP, then the best design (issue 14: side by side in Table I and the ratio figure)
     for method in mjp mjp_ada3d_long; do
@@ -129,7 +137,7 @@ case "${1:-}" in
     $mjp report --store "$store" --out results/report-small --readme README.md
     ;;
   *)
-    echo "usage: $0 anchors|core|finetune-lr|ratio|seg|views|methods|design|probe|finish" >&2
+    echo "usage: $0 anchors|core|seg-core|finetune-lr|ratio|seg|views|methods|design|probe|finish" >&2
     exit 2
     ;;
 esac

@@ -212,10 +212,12 @@ def test_each_variant_trains_every_stage_on_the_shared_anchor(tmp_path, data, an
     assert load_checkpoint_model(tmp_path / name).design == design
 
 
-def test_heatmap_variant_trains_for_segmentation_on_the_map_foreground(tmp_path, data):
-    spec = TrainSpec(PRESET, "seg", 0.3, design=mjp_variant("mjp_heatmap").design)
+@pytest.mark.parametrize("name, stages", [("mjp_heatmap", [1, 2, 3, 4]), ("mjp_ada3d_long", [1, 2, 4])])
+def test_heatmap_variants_train_for_segmentation_on_the_map_foreground(tmp_path, data, name, stages):
+    spec = TrainSpec(PRESET, "seg", 0.3, design=mjp_variant(name).design)
     result = train_mjp(spec, tmp_path / "run", tmp_path / "anchors", *data)
-    assert result.stages_run == [1, 2, 3, 4] and "mIoU" in result.final_eval["metrics"]
+    assert result.stages_run == stages and "mIoU" in result.final_eval["metrics"]
+    assert result.final_eval["drop"]["voxels"] == pytest.approx(0.3, abs=0.05)
 
 
 def test_design_enters_the_run_key_but_not_the_anchor():
