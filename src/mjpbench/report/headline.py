@@ -8,9 +8,10 @@ test can check that they still are (no number in the README is typed by hand).
 from __future__ import annotations
 
 from mjpbench.errors import InputError
+from mjpbench.report.aggregate import Stat
 from mjpbench.report.document import Report
 from mjpbench.report.markdown import markdown_rows
-from mjpbench.report.table import Table
+from mjpbench.report.table import Cell, Table
 
 HEADLINE_FILE = "headline.md"
 # The columns the headline keeps, in Table III's order; a column the table lacks (Δ without a
@@ -29,10 +30,13 @@ def headline_table(report: Report) -> Table | None:
         return None
     table = methods[0]
     keys = [key for key in HEADLINE_COLUMNS if any(col.key == key for col in table.columns)]
-    runs = table.index("runs")
     rows = tuple(tuple(row[table.index(key)] for key in keys) for row in table.rows
-                 if not str(row[runs]).startswith("0/"))  # det runs / seg runs
+                 if _has_value(row[table.index("mAP")]))  # a method with det runs
     return Table("headline", table.title, table.caption, tuple(table.columns[table.index(k)] for k in keys), rows)
+
+
+def _has_value(cell: Cell) -> bool:
+    return isinstance(cell, Stat) and cell.mean is not None
 
 
 def headline_markdown(report: Report, store: str) -> str | None:
