@@ -75,13 +75,20 @@ def stubbed_training(monkeypatch):
     monkeypatch.setattr("mjpbench.cli.sweep.QUICK_BUDGET", dict(iters=(1, 1, 1, 1), train_samples=2, val_samples=1))
 
 
-def test_compare_methods_matches_gflops_and_reports_the_search(tmp_path, stubbed_training):
+def _compare_twice(tmp_path, methods: str):
+    """`compare-methods --methods METHODS` on the tiny preset, then the same again: the first result,
+    the store's rows by method and the rerun's result."""
     store = tmp_path / "store"
-    args = ["compare-methods", "--methods", "filter", "--task", "det", "--preset", "tiny", "--quick",
+    args = ["compare-methods", "--methods", methods, "--task", "det", "--preset", "tiny", "--quick",
             "--store", str(store), "--work", str(tmp_path / "work")]
     result = runner.invoke(app, args, env={"COLUMNS": "200"})
     assert result.exit_code == 0, result.output
     rows = load_rows(store).set_index("method")
+    return result, rows, runner.invoke(app, args, env={"COLUMNS": "200"})
+
+
+def test_compare_methods_matches_gflops_and_reports_the_search(tmp_path, stubbed_training):
+    result, rows, again = _compare_twice(tmp_path, "filter")
     assert set(rows.index) == {"mjp", "filter"}
     target = rows.loc["mjp", "gflops"]
     assert rows.loc["filter", "match.target_gflops"] == target
@@ -92,8 +99,17 @@ def test_compare_methods_matches_gflops_and_reports_the_search(tmp_path, stubbed
     assert 0 < rows.loc["filter", "knob"] < 0.9
     assert rows.loc["filter", "run_id"].endswith("-matched")
     assert "knob" in result.output and "filter" in result.output
-    # Rerun: everything is skipped.
-    again = runner.invoke(app, args, env={"COLUMNS": "200"})
+    assert again.exit_code == 0 and "0 run, 2 already done" in again.output  # rerun: everything is skipped
+
+
+def test_compare_methods_reuses_the_plain_run_of_a_method_with_no_knob(tmp_path, stubbed_training):
+    """The same-budget control has no knob to match: compare-methods makes (or skips) the same run
+    any other sweep makes, never a second "-matched" copy that the report would count twice."""
+    result, rows, again = _compare_twice(tmp_path, "anchor_ft")
+    assert set(rows.index) == {"mjp", "anchor_ft"}
+    assert rows.loc["anchor_ft", "run_id"] == rows.loc["mjp", "run_id"].replace("-mjp-", "-anchor_ft-")
+    assert "match.target_gflops" not in rows.columns or rows["match.target_gflops"].isna().all()
+    assert "anchor_ft" in result.output  # the summary lists the plain run's row
     assert again.exit_code == 0 and "0 run, 2 already done" in again.output
 
 

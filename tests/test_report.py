@@ -35,7 +35,8 @@ from mjpbench.report import (
 )
 from mjpbench.report import paper_reference as paper
 from mjpbench.report.figures import pareto_figure
-from mjpbench.report.paper_tables import METHOD_LABELS, BuildOptions, _pick_ratio
+from mjpbench.report.aggregate import comparison
+from mjpbench.report.paper_tables import METHOD_LABELS, BuildOptions, _pick_ratio, design_contrasts_table
 from mjpbench.report.table import Table
 from mjpbench.store import rows_frame, write_row, load_rows
 
@@ -340,6 +341,32 @@ def test_ratio_tables_give_delta_against_the_one_same_budget_control():
     assert all(col.key != "d_mIoU" for col in seg.columns) and "Δ:" not in seg.caption
     one_seed = detection_table(select(frame_of(*rows[:4]), "store"))  # one seed, no scene bootstraps stored
     assert all(col.key != "d_mAP" for col in one_seed.columns) and "Δ:" not in one_seed.caption
+
+
+def test_matched_and_knob_rows_are_never_averaged_with_a_methods_plain_rows():
+    """Random thinning run at r = 0.5 (the design sweep) and again at MJP's GFLOPs (compare-methods):
+    Table III shows the matched run, the design tables the plain one, and a knob-curve point
+    appears in no table; a method with matched rows only keeps them in Table III."""
+    rows = [make_row("det", "mjp", 0.5, sweep="mjp_design", metric__mAP=0.30),
+            make_row("det", "anchor_ft", 0.5, sweep="mjp_design", metric__mAP=0.50),
+            make_row("det", "random", 0.5, sweep="mjp_design", metric__mAP=0.40, gflops=8.0),
+            make_row("det", "random", 0.5, sweep="methods", config="c0ffee00-matched", metric__mAP=0.20, gflops=6.0),
+            make_row("det", "random", 0.5, sweep="methods", config="c0ffee00-k0.300", metric__mAP=0.90, gflops=9.0),
+            make_row("det", "filter", 0.5, sweep="methods", config="c0ffee00-matched", metric__mAP=0.45)]
+    sel = select(frame_of(*rows), "store")
+    table = methods_table(sel)
+    cells = {table.text(i, "method"): table.text(i, "mAP") for i in range(len(table.rows))}
+    assert cells == {"Filter": "45.0", "MJP": "30.0", "Random drop": "20.0",
+                     "Anchor + finetune (control, nothing pruned)": "50.0"}
+    assert table.text([*cells].index("Random drop"), "runs") == "1/0"
+    assert ("Random drop: run both at r = 0.50 and at MJP's GFLOPs (compare-methods); shown here at MJP's GFLOPs, "
+            "in the design tables at the same r.") in table.notes
+    contrasts = design_contrasts_table(sel)  # the GFLOPs of each reference's run: the plain random's
+    assert [contrasts.text(1, key) for key in ("vs_anchor_ft", "vs_random")] == ["10.00", "8.000"]
+    report = build_report(sel)
+    assert any(n.startswith("1 knob-curve rows (compare-methods --knobs) are in no table") for n in report.omitted)
+    assert [comparison(h) for h in ("70e43de9", "70e43de9-matched", "70e43de9-k0.300", None)] == [
+        "plain", "matched", "knob", "plain"]
 
 
 def test_views_table_shows_the_best_design_below_a_rule_at_the_views_ratio():

@@ -118,9 +118,9 @@ def _print_summary(spec, store: Path, summary, matched: bool = False, knobs: tup
     frame = load_rows(store)
     ids = {k.run_id for k in spec.runs()}
     if matched:
-        from mjpbench.sweep.matched import matched_key
+        from mjpbench.sweep.matched import comparison_key
 
-        ids |= {matched_key(k).run_id for k in spec.runs() if k.method != "mjp"}
+        ids |= {comparison_key(k).run_id for k in spec.runs() if k.method != "mjp"}
     if knobs:
         from mjpbench.sweep.matched import knob_key
 

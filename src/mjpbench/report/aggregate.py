@@ -177,6 +177,34 @@ def base_config(config_hash: str | None) -> str | None:
     return None if config_hash is None else config_hash.split("-", 1)[0]
 
 
+def comparison(config_hash: object) -> str:
+    """How a run was compared, from the suffix its run adds to the configuration hash:
+    "matched" (`compare-methods`: at MJP's GFLOPs), "knob" (a point of `compare-methods --knobs`'
+    curves, "-k0.300") or "plain" (at the sweep's ratio and the method's own knob)."""
+    text = str(config_hash) if config_hash is not None and config_hash == config_hash else ""
+    suffix = text.split("-", 1)[1] if "-" in text else ""
+    if suffix == "matched":
+        return "matched"
+    return "knob" if suffix.startswith("k") else "plain"
+
+
+def compared(frame: pd.DataFrame, kind: str) -> pd.DataFrame:
+    """The rows of one comparison kind (see `comparison`)."""
+    return frame[[comparison(h) == kind for h in column(frame, "config_hash")]].reset_index(drop=True)
+
+
+def preferring(frame: pd.DataFrame, kinds: tuple[str, ...]) -> pd.DataFrame:
+    """For each method, its rows of the first comparison kind in `kinds` it has: a method run both at
+    the comparison ratio and at MJP's GFLOPs is never averaged across the two."""
+    kinds_of = [comparison(h) for h in column(frame, "config_hash")]
+    chosen: dict[str, str] = {}
+    for method in {str(m) for m in column(frame, "method")}:
+        have = {k for k, m in zip(kinds_of, column(frame, "method")) if str(m) == method}
+        chosen[method] = next((k for k in kinds if k in have), "")
+    mask = [k == chosen[str(m)] for k, m in zip(kinds_of, column(frame, "method"))]
+    return frame[mask].reset_index(drop=True)
+
+
 def mixed_configs(frame: pd.DataFrame) -> list[str]:
     """The distinct configurations of a group's rows, when there are several (a warning: rows of
     different budgets or options are being averaged together)."""

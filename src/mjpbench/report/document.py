@@ -15,7 +15,7 @@ from mjpbench.fileio import dumps
 from mjpbench.metrics.evidence import Bootstrap
 
 from mjpbench.report import paper_reference as paper
-from mjpbench.report.aggregate import Selection, base_config, select_rows
+from mjpbench.report.aggregate import Selection, base_config, compared, select_rows
 from mjpbench.report.paper_tables import (
     BuildOptions,
     design_classes_table,
@@ -65,6 +65,10 @@ def build_report(sel: Selection, with_paper: bool = False) -> Report:
     options = BuildOptions(with_paper=with_paper)
     tables: list[Table] = []
     omitted: list[str] = []
+    knob_points = len(compared(sel.ok, "knob"))
+    if knob_points:
+        omitted.append(f"{knob_points} knob-curve rows (compare-methods --knobs) are in no table: each is one point "
+                       "of a method's accuracy-against-GFLOPs curve, not a run at the comparison ratio.")
     parts = variants(sel)
     if len(parts) > 1:
         omitted.append(f"The rows hold {len(parts)} variants (configuration / held-out scenes): "

@@ -17,7 +17,17 @@ from matplotlib.figure import Figure
 import pandas as pd
 
 from mjpbench.model.design import BEST_DESIGN
-from mjpbench.report.aggregate import Selection, Stat, column, int_values, primary_views, sorted_ratios, stat, subset
+from mjpbench.report.aggregate import (
+    Selection,
+    Stat,
+    column,
+    int_values,
+    preferring,
+    primary_views,
+    sorted_ratios,
+    stat,
+    subset,
+)
 from mjpbench.report.learning_curves import curve_figure
 from mjpbench.report.paper_tables import (
     MAIN_METHOD,
@@ -148,8 +158,10 @@ def views_figure(sel: Selection) -> Figure | str:
 
 def pareto_figure(sel: Selection) -> Figure | str:
     """Accuracy against GFLOPs, one marker and line per method over its ratios; det and seg panels."""
-    views = primary_views(sel.ok)
-    rows = subset(sel.ok, views=views) if views is not None else sel.ok
+    # A method run both at a ratio and at MJP's GFLOPs: its plain rows (one point per ratio).
+    pool = preferring(sel.ok, ("plain", "matched"))
+    views = primary_views(pool)
+    rows = subset(pool, views=views) if views is not None else pool
     if rows.empty:
         return "Pareto figure omitted: no successful rows."
     fig = _new_figure(10.0, 6.0)

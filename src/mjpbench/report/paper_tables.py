@@ -32,9 +32,11 @@ from mjpbench.report.aggregate import (
     Selection,
     Stat,
     column,
+    compared,
     int_values,
     is_number,
     mixed_configs,
+    preferring,
     primary_views,
     sorted_ratios,
     delta_stat,
@@ -191,15 +193,16 @@ def _ratio_blocks(sel: Selection, task: str) -> tuple[list[tuple[str, pd.DataFra
     """Tables I-II's blocks of rows: the paper's MJP at its primary predictor views, then every other
     MJP design that ran at two or more ratios (a ratio sweep of its own) at the same views, side by
     side; and those views (None without rows of the paper's MJP)."""
-    rows = subset(sel.ok, task=task, method=MAIN_METHOD)
+    plain = compared(sel.ok, "plain")
+    rows = subset(plain, task=task, method=MAIN_METHOD)
     views = primary_views(rows)
     if views is not None:
         rows = subset(rows, views=views)
     blocks = [(MAIN_METHOD, rows)] if not rows.empty else []
-    for method in _method_order({str(m) for m in column(subset(sel.ok, task=task), "method")} & set(NAMED_DESIGNS)):
+    for method in _method_order({str(m) for m in column(subset(plain, task=task), "method")} & set(NAMED_DESIGNS)):
         if method == MAIN_METHOD:
             continue
-        theirs = subset(sel.ok, task=task, method=method)
+        theirs = subset(plain, task=task, method=method)
         chosen = views if views is not None else primary_views(theirs)
         theirs = subset(theirs, views=chosen) if chosen is not None else theirs
         if len(sorted_ratios(theirs)) >= 2:
@@ -211,7 +214,7 @@ def _control_at(sel: Selection, task: str, views: int | None, ratio: float) -> p
     """The same-budget control's rows for a comparison at `ratio`: its rows at that ratio, else those
     at the ratio where it has the most seeds (ties: the smallest). It prunes nothing, so its ratio
     only names the comparison it was run for; one control serves a whole ratio sweep."""
-    rows = subset(sel.ok, task=task, method=CONTROL_METHOD)
+    rows = subset(compared(sel.ok, "plain"), task=task, method=CONTROL_METHOD)
     rows = subset(rows, views=views) if views is not None else rows
     if rows.empty or not subset(rows, ratio=ratio).empty:
         return subset(rows, ratio=ratio)
@@ -525,7 +528,13 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
     if not counts and not options.with_paper:
         return "Table III (methods) omitted: no 'methods' sweep rows and no ratio with two or more methods."
     ratio = _pick_ratio(counts) if counts else None
-    rows = _with_predictor_shares(subset(pool, ratio=ratio) if ratio is not None else pool.iloc[0:0])
+    twice = sorted({str(m) for m in column(subset(compared(pool, "matched"), ratio=ratio), "method")}
+                   & {str(m) for m in column(subset(compared(pool, "plain"), ratio=ratio), "method")}
+                   ) if ratio is not None else []
+    # A method run at the comparison ratio and again at MJP's GFLOPs appears here at MJP's GFLOPs
+    # (the table's question), never as the average of the two.
+    rows = preferring(subset(pool, ratio=ratio), ("matched", "plain")) if ratio is not None else pool.iloc[0:0]
+    rows = _with_predictor_shares(rows)
     lat = latency_source(rows)
     control = subset(rows, method=CONTROL_METHOD)
     with_delta = not control.empty
@@ -574,6 +583,10 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
             budget_notes += _budget_note(METHOD_LABELS.get(method, method), group, control)
         notes += _mix_notes(f"{method} r={ratio:.2f}" if ratio is not None else method, group)
     notes = _single_task_notes(single_task) + list(lat.notes) + budget_notes + notes
+    if twice:
+        notes.append(f"{'; '.join(METHOD_LABELS.get(m, m) for m in _method_order(set(twice)))}: run both at r = "
+                     f"{ratio:.2f} and at MJP's GFLOPs (compare-methods); shown here at MJP's GFLOPs, in the design "
+                     "tables at the same r.")
     where = "the 'methods' sweep" if from_sweep else "the ratio at which the most methods ran"
     ratio_text = f"r = {ratio:.2f}" if ratio is not None else "no ratio"
     caption = (f"Methods at {ratio_text} (preset {sel.preset}, predictor views {views}; rows from {where}). "
@@ -624,7 +637,7 @@ def _design_rows(sel: Selection) -> tuple[pd.DataFrame, float, int | None] | Non
     """The design ablation's rows (det, the MJP designs and `DESIGN_REFERENCES` only, at the
     "mjp_design" sweep ratio with the most of them, its primary view count), that ratio and view
     count; None without an MJP design."""
-    pool = subset(_at_sweep_ratios(sel.ok, "mjp_design"), task="det")
+    pool = subset(_at_sweep_ratios(compared(sel.ok, "plain"), "mjp_design"), task="det")
     views = primary_views(pool)
     pool = subset(pool, views=views) if views is not None else pool
     wanted = set(NAMED_DESIGNS) | set(DESIGN_REFERENCES)
@@ -746,9 +759,10 @@ def design_classes_table(sel: Selection, options: BuildOptions = BuildOptions())
 def views_rows(sel: Selection) -> tuple[pd.DataFrame, float | None]:
     """MJP rows of the views ablation: at the "views" sweep's ratio if it ran, else the ratio at
     which the most predictor view counts ran (at least two)."""
-    pool = _at_sweep_ratios(sel.ok, "views")
+    plain = compared(sel.ok, "plain")
+    pool = _at_sweep_ratios(plain, "views")
     if pool.empty:
-        pool = sel.ok
+        pool = plain
     pool = subset(pool, method=MAIN_METHOD)
     counts = {r: len(int_values(subset(pool, ratio=r), "views")) for r in sorted_ratios(pool)}
     counts = {r: n for r, n in counts.items() if n >= 2}
@@ -761,7 +775,8 @@ def views_rows(sel: Selection) -> tuple[pd.DataFrame, float | None]:
 def best_design_rows(sel: Selection, ratio: float | None) -> pd.DataFrame:
     """The best MJP design's rows at the views ablation's ratio, at its primary view count: shown
     beside the paper's view counts as one reference level (its predictor may read no camera)."""
-    theirs = subset(sel.ok, method=BEST_DESIGN, ratio=ratio) if ratio is not None else sel.ok.iloc[0:0]
+    plain = compared(sel.ok, "plain")
+    theirs = subset(plain, method=BEST_DESIGN, ratio=ratio) if ratio is not None else plain.iloc[0:0]
     views = primary_views(theirs)
     return subset(theirs, views=views) if views is not None else theirs
 

@@ -43,6 +43,13 @@ def matched_key(key: RunKey) -> RunKey:
     return replace(key, variant=f"{key.variant}-{MATCHED_SUFFIX}" if key.variant else MATCHED_SUFFIX)
 
 
+def comparison_key(key: RunKey) -> RunKey:
+    """The run a matched comparison makes for `key`: a method with a knob to search gets its own
+    "-matched" run; one without (the same-budget control, the MJP designs) is the same run as in any
+    other sweep, so its finished row is reused rather than trained again under another id."""
+    return matched_key(key) if hasattr(get_method(key.method), "apply_knob") else key
+
+
 def _mjp_gflops(store: Path, key: RunKey) -> float:
     """MJP's measured GFLOPs for the run that `key` is compared with."""
     mjp = replace(key, method="mjp")
@@ -122,6 +129,8 @@ def run_matched(
     store = Path(store)
 
     def matched_row(key: RunKey) -> dict[str, Any]:
+        if comparison_key(key) == key:  # nothing to match: the plain run, as any sweep makes it
+            return execute_run(spec, key, work, on_train_event)
         target = _mjp_gflops(store, key)
         found = search(spec, key, work, target, tol)
         row = execute_run(spec, matched_key(key), work, on_train_event, knob=None if found is None else found.knob)
@@ -137,7 +146,7 @@ def run_matched(
             row["match.evaluations"] = ";".join(f"{k:.4f}:{g:.6f}" for k, g in found.evaluations)
         return row
 
-    points = [(matched_key(k), partial(matched_row, k)) for k in spec.runs() if k.method != "mjp"]
+    points = [(comparison_key(k), partial(matched_row, k)) for k in spec.runs() if k.method != "mjp"]
     return _mjp_then(spec, store, work, points, True, on_event, on_train_event)
 
 
