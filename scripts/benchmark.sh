@@ -22,7 +22,8 @@
 #   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2, the paper's MJP and mjp_ada3d_long
 #   scripts/benchmark.sh seg       # Table II: seg r = 0 ... 0.6, seed 0
 #   scripts/benchmark.sh views     # views 1, 2, 4, 6 at r = 0.5, seed 0
-#   scripts/benchmark.sh methods   # Table III at matched GFLOPs, det, seeds 0-2
+#   scripts/benchmark.sh methods   # Table III at matched GFLOPs, det, seeds 0-2 (two processes; the control
+#                                  # and the MJP designs' rows are the core sweep's, reused)
 #   scripts/benchmark.sh design    # the MJP design ablation (sweeps/mjp_design.toml), seeds 0-2
 #   scripts/benchmark.sh probe     # each MJP design's predictor after stage 2 only (on the det seed-0
 #                                  # anchor, r = 0.5): object voxels / tokens kept before stages 3-4
@@ -122,7 +123,13 @@ case "${1:-}" in
     ;;
   seg)     $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --store "$store" ;;
   views)   $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --store "$store" ;;
-  methods) $mjp compare-methods --task det --seeds 0,1,2 --store "$store" ;;
+  methods)  # a matched comparison runs in one process: two of them, on disjoint methods, use both cores
+    $mjp compare-methods --task det --seeds 0,1,2 --store "$store" \
+      --methods weight,filter,structural,learned,magnitude,mjp_std & a=$!
+    $mjp compare-methods --task det --seeds 0,1,2 --store "$store" \
+      --methods random,random_cells,geometric,lidar_density,feature_magnitude,oracle,anchor_ft & b=$!
+    failed=0; wait "$a" || failed=1; wait "$b" || failed=1; exit "$failed"
+    ;;
   design)  $mjp run sweeps/mjp_design.toml --store "$store" ;;
   probe)
     designs=(mjp_heatmap mjp_camheat mjp mjp_lidar mjp_occupied mjp_consfg mjp_distill mjp_fusedin mjp_std)
