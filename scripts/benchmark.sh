@@ -117,12 +117,12 @@ case "${1:-}" in
     ;;
   finetune-lr) OMP_NUM_THREADS=2 $mjp run sweeps/mjp_finetune_lr.toml --jobs 2 --store "$store" --work runs ;;
   ratio)   # the paper's MJP, then the best design (issue 14: side by side in Table I and the ratio figure)
-    for method in mjp mjp_ada3d_long; do
-      $mjp sweep ratio --task det --method "$method" --from 0 --to 0.6 --seeds 0,1,2 --store "$store"
-    done
+    # (the best design from r = 0.1: at r = 0 it prunes nothing, so it would be the control again)
+    $mjp sweep ratio --task det --method mjp --from 0 --to 0.6 --seeds 0,1,2 --jobs 2 --store "$store"
+    $mjp sweep ratio --task det --method mjp_ada3d_long --from 0.1 --to 0.6 --seeds 0,1,2 --jobs 2 --store "$store"
     ;;
-  seg)     $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --store "$store" ;;
-  views)   $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --store "$store" ;;
+  seg)     $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --jobs 2 --store "$store" ;;
+  views)   $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --jobs 2 --store "$store" ;;
   methods)  # a matched comparison runs in one process: two of them, on disjoint methods, use both cores
     $mjp compare-methods --task det --seeds 0,1,2 --store "$store" \
       --methods weight,filter,structural,learned,magnitude,mjp_std & a=$!
@@ -130,7 +130,7 @@ case "${1:-}" in
       --methods random,random_cells,geometric,lidar_density,feature_magnitude,oracle,anchor_ft & b=$!
     failed=0; wait "$a" || failed=1; wait "$b" || failed=1; exit "$failed"
     ;;
-  design)  $mjp run sweeps/mjp_design.toml --store "$store" ;;
+  design)  $mjp run sweeps/mjp_design.toml --jobs 2 --store "$store" ;;
   probe)
     designs=(mjp_heatmap mjp_camheat mjp mjp_lidar mjp_occupied mjp_consfg mjp_distill mjp_fusedin mjp_std)
     for m in "${designs[@]}"; do
