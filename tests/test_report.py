@@ -365,6 +365,7 @@ def test_matched_and_knob_rows_are_never_averaged_with_a_methods_plain_rows():
     assert [contrasts.text(1, key) for key in ("vs_anchor_ft", "vs_random")] == ["10.00", "8.000"]
     report = build_report(sel)
     assert any(n.startswith("1 knob-curve rows (compare-methods --knobs) are in no table") for n in report.omitted)
+    assert any("the Pareto figure's dashed lines" in n for n in report.omitted)
     assert [comparison(h) for h in ("70e43de9", "70e43de9-matched", "70e43de9-k0.300", None)] == [
         "plain", "matched", "knob", "plain"]
 
@@ -588,6 +589,26 @@ def test_pareto_figure_one_line_per_method_per_task():
     assert list(det["MJP"].get_xdata()) == [6.5, 10.0]  # sorted by GFLOPs
     assert list(det["MJP"].get_ydata()) == pytest.approx([55.0, 61.0])
     assert [ln.get_label() for ln in seg_ax.get_lines()] == ["MJP"]
+
+
+def test_pareto_figure_draws_knob_curves_dashed_beside_the_methods_ratio_points():
+    """`compare-methods --knobs` rows (config "-k…") of one method: a dashed line over its knobs, by
+    GFLOPs, means over seeds; never averaged into the method's point at the comparison ratio."""
+    rows = ratio_store_rows()
+    for seed in (0, 1):
+        for knob, g, acc in ((0.2, 8.0, 0.50), (0.4, 6.0, 0.40)):
+            rows.append(make_row("det", "structural", 0.5, seed=seed, sweep="methods", config=f"c0ffee00-k{knob:.3f}",
+                                 knob=knob, gflops=g + seed, metric__mAP=acc + 0.02 * seed))
+    rows.append(make_row("det", "structural", 0.5, sweep="methods", config="c0ffee00-matched", knob=0.3, gflops=7.0,
+                         metric__mAP=0.45))
+    fig = pareto_figure(select(frame_of(*rows), "store"))
+    det = {ln.get_label(): ln for ln in fig.axes[0].get_lines()}
+    assert {"MJP", "Random drop", "Structural", "Structural (knobs)"} <= set(det)
+    curve = det["Structural (knobs)"]
+    assert curve.get_linestyle() == "--"
+    assert list(curve.get_xdata()) == [6.5, 8.5] and list(curve.get_ydata()) == pytest.approx([41.0, 51.0])
+    assert list(det["Structural"].get_xdata()) == [7.0]  # the matched run alone
+    assert det["Structural"].get_color() == curve.get_color()
 
 
 # --- purity: the same rows give the same bytes ---------------------------------------------------

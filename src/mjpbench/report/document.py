@@ -68,7 +68,8 @@ def build_report(sel: Selection, with_paper: bool = False) -> Report:
     knob_points = len(compared(sel.ok, "knob"))
     if knob_points:
         omitted.append(f"{knob_points} knob-curve rows (compare-methods --knobs) are in no table: each is one point "
-                       "of a method's accuracy-against-GFLOPs curve, not a run at the comparison ratio.")
+                       "of a method's accuracy-against-GFLOPs curve (the Pareto figure's dashed lines), not a run "
+                       "at the comparison ratio.")
     parts = variants(sel)
     if len(parts) > 1:
         omitted.append(f"The rows hold {len(parts)} variants (configuration / held-out scenes): "

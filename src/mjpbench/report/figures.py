@@ -21,6 +21,7 @@ from mjpbench.report.aggregate import (
     Selection,
     Stat,
     column,
+    compared,
     int_values,
     preferring,
     primary_views,
@@ -156,36 +157,51 @@ def views_figure(sel: Selection) -> Figure | str:
     return fig
 
 
+def _mean_points(group: pd.DataFrame, by: str, metric: str) -> list[tuple[float, float, float]]:
+    """(mean GFLOPs, mean accuracy in %, value) for each distinct value of `by` ("ratio" or "knob"),
+    by GFLOPs."""
+    values = sorted_ratios(group) if by == "ratio" else sorted({float(k) for k in column(group, by) if k == k})
+    points = []
+    for value in values:
+        at = subset(group, ratio=value) if by == "ratio" else group[[k == value for k in column(group, by)]]
+        g, acc = stat(column(at, "gflops")), stat(column(at, metric)).scaled(100.0)
+        if g.mean is not None and acc.mean is not None:
+            points.append((g.mean, acc.mean, value))
+    return sorted(points)
+
+
 def pareto_figure(sel: Selection) -> Figure | str:
-    """Accuracy against GFLOPs, one marker and line per method over its ratios; det and seg panels."""
+    """Accuracy against GFLOPs, one marker and line per method over its ratios, and a dashed line
+    over its knobs where `compare-methods --knobs` ran it at several; det and seg panels."""
     # A method run both at a ratio and at MJP's GFLOPs: its plain rows (one point per ratio).
     pool = preferring(sel.ok, ("plain", "matched"))
     views = primary_views(pool)
     rows = subset(pool, views=views) if views is not None else pool
+    knob_rows = compared(sel.ok, "knob")
+    knob_rows = subset(knob_rows, views=views) if views is not None else knob_rows
     if rows.empty:
         return "Pareto figure omitted: no successful rows."
     fig = _new_figure(10.0, 6.0)
     axes = fig.subplots(1, 2)
-    methods = _method_order({str(m) for m in column(rows, "method")})
+    methods = _method_order({str(m) for m in column(rows, "method")} | {str(m) for m in column(knob_rows, "method")})
     for ax, (task, (metric, name)) in zip(axes, TASK_METRIC.items()):
         drawn = 0
         for i, method in enumerate(methods):
-            group = subset(rows, task=task, method=method)
-            points = []
-            for ratio in sorted_ratios(group):
-                at = subset(group, ratio=ratio)
-                g, acc = stat(column(at, "gflops")), stat(column(at, metric)).scaled(100.0)
-                if g.mean is not None and acc.mean is not None:
-                    points.append((g.mean, acc.mean, ratio))
-            if not points:
-                continue
-            points.sort()
             # Colour and marker follow the method, so it looks the same in both panels.
-            ax.plot([p[0] for p in points], [p[1] for p in points], marker=MARKERS[i % len(MARKERS)],
-                    color=f"C{i % 10}", label=METHOD_LABELS.get(method, method))
-            for gx, ay, ratio in points:
-                ax.annotate(f"{ratio:g}", (gx, ay), textcoords="offset points", xytext=(4, 4), fontsize=7)
-            drawn += 1
+            style = dict(marker=MARKERS[i % len(MARKERS)], color=f"C{i % 10}")
+            points = _mean_points(subset(rows, task=task, method=method), "ratio", metric)
+            if points:
+                ax.plot([p[0] for p in points], [p[1] for p in points], label=METHOD_LABELS.get(method, method), **style)
+                for gx, ay, ratio in points:
+                    ax.annotate(f"{ratio:g}", (gx, ay), textcoords="offset points", xytext=(4, 4), fontsize=7)
+                drawn += 1
+            knobs = _mean_points(subset(knob_rows, task=task, method=method), "knob", metric)
+            if len(knobs) >= 2:
+                ax.plot([p[0] for p in knobs], [p[1] for p in knobs], linestyle="--", fillstyle="none",
+                        label=f"{METHOD_LABELS.get(method, method)} (knobs)", **style)
+                for gx, ay, knob in knobs:
+                    ax.annotate(f"k{knob:g}", (gx, ay), textcoords="offset points", xytext=(4, -9), fontsize=7)
+                drawn += 1
         if drawn:
             # Below the panel: with a dozen methods an in-axes legend hides the points.
             ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
@@ -195,7 +211,8 @@ def pareto_figure(sel: Selection) -> Figure | str:
         ax.set_ylabel(name)
         ax.set_title(f"{task}: {name.split(' ')[0]} vs GFLOPs")
         ax.grid(True, alpha=0.3)
-    fig.suptitle(f"Accuracy vs compute (preset {sel.preset}, views {views}; means over seeds; labels: ratio r)")
+    fig.suptitle(f"Accuracy vs compute (preset {sel.preset}, views {views}; means over seeds; labels: ratio r, "
+                 "or knob k on dashed knob curves)")
     return fig
 
 
