@@ -36,7 +36,8 @@ from mjpbench.report import (
 from mjpbench.report import paper_reference as paper
 from mjpbench.report.figures import pareto_figure
 from mjpbench.report.aggregate import comparison
-from mjpbench.report.paper_tables import METHOD_LABELS, BuildOptions, _pick_ratio, design_contrasts_table
+from mjpbench.report.cells import METHOD_LABELS, BuildOptions, pick_ratio
+from mjpbench.report.design_tables import design_contrasts_table
 from mjpbench.report.table import Table
 from mjpbench.store import rows_frame, write_row, load_rows
 
@@ -290,10 +291,10 @@ def test_methods_table_without_methods_sweep_uses_ratio_with_most_methods():
 
 
 def test_pick_ratio_prefers_most_then_paper_ratio_then_smallest():
-    assert _pick_ratio({0.3: 2, 0.5: 3}) == 0.5
-    assert _pick_ratio({0.3: 4, 0.5: 3}) == 0.3
-    assert _pick_ratio({0.3: 2, 0.5: 2, 0.6: 2}) == 0.5
-    assert _pick_ratio({0.3: 2, 0.6: 2}) == 0.3
+    assert pick_ratio({0.3: 2, 0.5: 3}) == 0.5
+    assert pick_ratio({0.3: 4, 0.5: 3}) == 0.3
+    assert pick_ratio({0.3: 2, 0.5: 2, 0.6: 2}) == 0.5
+    assert pick_ratio({0.3: 2, 0.6: 2}) == 0.3
 
 
 def views_rows_list() -> list[dict[str, Any]]:

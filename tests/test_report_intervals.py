@@ -175,7 +175,7 @@ def test_the_anchor_curve_table_says_whether_the_last_quarter_gained_under_a_poi
 
 
 def test_the_design_contrasts_pair_each_design_with_each_reference_by_seed() -> None:
-    from mjpbench.report.paper_tables import design_contrasts_table
+    from mjpbench.report.design_tables import design_contrasts_table
 
     values = {"mjp_ada3d": (0.30, 0.32, 0.34), "anchor_ft": (0.31, 0.31, 0.31), "random": (0.25, 0.25, 0.25),
               "geometric": (0.28, 0.33, 0.32)}
@@ -275,7 +275,7 @@ def test_the_design_table_lists_each_designs_ingredients_beside_the_control() ->
 
 def test_the_class_by_class_table_gives_each_design_run_its_per_class_ap_over_seeds() -> None:
     from mjpbench.data.classes import DETECTION_CLASSES
-    from mjpbench.report.paper_tables import design_classes_table
+    from mjpbench.report.design_tables import design_classes_table
 
     # motorcycle AP per seed: the design 0, 0, 0.3; the control 0.2, 0.1, 0.3
     motorcycle = {"mjp_ada3d_long": (0.0, 0.0, 0.3), "anchor_ft": (0.2, 0.1, 0.3)}

@@ -14,8 +14,8 @@ from mjpbench.report.figures import pareto_figure, png_bytes, ratio_figure, view
 from mjpbench.report.latex import latex_escape, render_latex, render_main
 from mjpbench.report.markdown import render_markdown
 from mjpbench.report.outputs import ReportOutputs, report_outputs
+from mjpbench.report.design_tables import design_table
 from mjpbench.report.paper_tables import (
-    design_table,
     detection_table,
     failed_table,
     methods_table,

@@ -16,18 +16,16 @@ from mjpbench.metrics.evidence import Bootstrap
 
 from mjpbench.report import paper_reference as paper
 from mjpbench.report.aggregate import Selection, base_config, compared, select_rows
+from mjpbench.report.cells import BuildOptions
+from mjpbench.report.design_tables import design_classes_table, design_contrasts_table, design_table
+from mjpbench.report.learning_curves import curve_table
 from mjpbench.report.paper_tables import (
-    BuildOptions,
-    design_classes_table,
-    design_contrasts_table,
-    design_table,
     detection_table,
     failed_table,
     methods_table,
     segmentation_table,
     views_table,
 )
-from mjpbench.report.learning_curves import curve_table
 from mjpbench.report.table import Table
 
 

@@ -30,14 +30,8 @@ from mjpbench.report.aggregate import (
     subset,
 )
 from mjpbench.report.learning_curves import curve_figure
-from mjpbench.report.paper_tables import (
-    MAIN_METHOD,
-    METHOD_LABELS,
-    _method_order,
-    _ratio_blocks,
-    best_design_rows,
-    views_rows,
-)
+from mjpbench.report.cells import MAIN_METHOD, METHOD_LABELS, method_order
+from mjpbench.report.paper_tables import best_design_rows, ratio_blocks, views_rows
 
 DPI = 100
 MARKERS: tuple[str, ...] = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">")
@@ -96,7 +90,7 @@ def ratio_figure(sel: Selection) -> Figure | str:
     lines = []
     for task, (metric, name) in TASK_METRIC.items():
         # the paper's MJP, then every other MJP design with a ratio sweep of its own (Tables I-II's blocks)
-        for method, frame in _ratio_blocks(sel, task)[0]:
+        for method, frame in ratio_blocks(sel, task)[0]:
             xs, ys = _series(frame, "ratio", metric, 100.0)
             if len(xs) >= 2:
                 label = f"{task}: {name.split(' ')[0]}" + ("" if method == MAIN_METHOD else f" ({method})")
@@ -183,7 +177,7 @@ def pareto_figure(sel: Selection) -> Figure | str:
         return "Pareto figure omitted: no successful rows."
     fig = _new_figure(10.0, 6.0)
     axes = fig.subplots(1, 2)
-    methods = _method_order({str(m) for m in column(rows, "method")} | {str(m) for m in column(knob_rows, "method")})
+    methods = method_order({str(m) for m in column(rows, "method")} | {str(m) for m in column(knob_rows, "method")})
     for ax, (task, (metric, name)) in zip(axes, TASK_METRIC.items()):
         drawn = 0
         for i, method in enumerate(methods):

@@ -6,25 +6,22 @@
 - Table III (methods): every method at the comparison ratio, mAP from det rows, mIoU from seg
   rows, GFLOPs / latency averaged over the two tasks (see `_task_mean`).
 - Views: MJP at the views-ablation ratio for each predictor view count.
-- MJP design ablation: each MJP design of the "mjp_design" sweep with its ingredients, beside the
-  control and the zero-cost references, and what each keeps of the objects; its contrasts (each
-  design against each reference and each other design) and its runs class by class (AP per class).
 - Failed runs: listed, never averaged.
 
-Every builder returns a `Table`, or a `str` saying why the table is omitted (missing data is a
-note, not an error). Paper rows (`--with-paper`) come from `paper_reference`, in their own block
-with source `PAPER_SOURCE`.
+The MJP design ablation's tables are in `design_tables`; what every table shares (method names,
+columns, notes, the cell arithmetic) in `cells`. Every builder returns a `Table`, or a `str`
+saying why the table is omitted (missing data is a note, not an error). Paper rows
+(`--with-paper`) come from `paper_reference`, in their own block with source `PAPER_SOURCE`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import pandas as pd
 
-from mjpbench.data.classes import DETECTION_CLASSES, MAP_LAYERS
-from mjpbench.model.design import BEST_DESIGN, DESIGN_INGREDIENTS, LATER_OPTIONS, NAMED_DESIGNS
+from mjpbench.data.classes import MAP_LAYERS
+from mjpbench.model.design import BEST_DESIGN, NAMED_DESIGNS
 from mjpbench.report import paper_reference as paper
 from mjpbench.report.aggregate import (
     DROP_COLUMNS,
@@ -34,51 +31,41 @@ from mjpbench.report.aggregate import (
     column,
     compared,
     int_values,
-    is_number,
-    mixed_configs,
     preferring,
     primary_views,
     sorted_ratios,
-    delta_stat,
     stat,
     subset,
 )
-from mjpbench.report.intervals import paired_seed_delta, scene_delta
+from mjpbench.report.cells import (
+    BuildOptions,
+    CONTROL_METHOD,
+    DELTA_NOTE,
+    DROP_COLUMNS_OUT,
+    DROP_NOTE,
+    GFLOPS_COLUMN,
+    ITERS_COLUMN,
+    ITERS_NOTE,
+    MAIN_METHOD,
+    METHOD_LABELS,
+    PAPER_COMPARISON_RATIO,
+    PREDICTOR_COLUMNS,
+    PREDICTOR_NOTE,
+    STATS_NOTE,
+    at_sweep_ratios,
+    budget_note,
+    delta_cell,
+    iters_text,
+    mean_cell,
+    method_order,
+    mix_notes,
+    pairing_note,
+    pick_ratio,
+    with_predictor_shares,
+)
 from mjpbench.report.latency_source import LatencySource, latency_source
-from mjpbench.report.table import Cell, Column, Table, format_cell
+from mjpbench.report.table import Cell, Column, Table
 
-MAIN_METHOD = "mjp"
-# Table III's order: the paper's four baselines, MJP, then the input-pruning baselines it lacks.
-METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "mjp_lidar", "mjp_fusedin", "mjp_consfg", "mjp_camheat", "mjp_distill", "mjp_occupied", "mjp_heatmap", "mjp_ada3d", "mjp_ada3d_long", "random", "random_cells", "geometric", "lidar_density", "feature_magnitude", "oracle", "anchor_ft")
-METHOD_LABELS: dict[str, str] = {
-    "weight": "Weight",
-    "filter": "Filter",
-    "structural": "Structural",
-    "learned": "Learning",
-    # Unstructured zeros save no dense compute: its GFLOPs column is dense MACs.
-    "magnitude": "Magnitude (dense MACs)",
-    "mjp": "MJP",
-    "mjp_std": "MJP (standardised logits)",
-    # The MJP design ablation (sweeps/mjp_design.toml): one ingredient each, then Ada3D's recipe.
-    "mjp_lidar": "MJP, LiDAR BEV predictor",
-    "mjp_fusedin": "MJP, camera + LiDAR BEV predictor",
-    "mjp_consfg": "MJP, foreground-weighted L_cons",
-    "mjp_camheat": "MJP, heatmap target",
-    "mjp_distill": "MJP, L_cons + head distillation (DynamicViT)",
-    "mjp_occupied": "MJP, top-k among occupied cells",
-    "mjp_heatmap": "MJP, LiDAR BEV + heatmap + occupied cells (Ada3D)",
-    "mjp_ada3d": "MJP, Ada3D's recipe and schedule (predictor alone, then hard finetune)",
-    "mjp_ada3d_long": "MJP, Ada3D's recipe and schedule, predictor to its plateau (4x stage 2)",
-    "random": "Random drop",
-    "random_cells": "Random cells",
-    "geometric": "Geometric ROI",
-    "lidar_density": "LiDAR density",
-    "feature_magnitude": "Feature magnitude (SPS-Conv)",
-    "oracle": "Oracle (GT)",
-    "anchor_ft": "Anchor + finetune (control, nothing pruned)",
-}
-# The paper's comparison and views-ablation ratio; preferred when several ratios qualify.
-PAPER_COMPARISON_RATIO = 0.5
 MAP_CLASS_HEADERS: dict[str, str] = {
     "drivable_area": "Drivable",
     "ped_crossing": "Ped. Cross",
@@ -90,48 +77,11 @@ MAP_CLASS_HEADERS: dict[str, str] = {
 DET_ERRORS: tuple[str, ...] = ("mATE", "mASE", "mAOE", "mAVE", "mAAE")
 
 SOURCE_COLUMN = Column("source", "Source", "Source")
-GFLOPS_COLUMN = Column("gflops", "GFLOPs (MACs)", "GFLOPs (MACs)", "sig")
-DROP_COLUMNS_OUT: tuple[Column, ...] = (
-    Column("drop_voxels", "Drop vox. (%)", r"Drop vox.\ (\%)", "pct"),
-    Column("drop_points", "Drop pts (%)", r"Drop pts (\%)", "pct"),
-    Column("drop_tokens", "Drop tok. (%)", r"Drop tok.\ (\%)", "pct"),
-    Column("object_kept", "Obj. vox. kept (%)", r"Obj.\ vox.\ kept (\%)", "pct"),
-    Column("object_tokens_kept", "Obj. tok. kept (%)", r"Obj.\ tok.\ kept (\%)", "pct"),
-)
-PREDICTOR_COLUMNS: tuple[Column, ...] = (
-    Column("predictor_macs", "Pred. MACs (%)", r"Pred.\ MACs (\%)", "pct"),
-    Column("predictor_latency", "Pred. lat. (%)", r"Pred.\ lat.\ (\%)", "pct"),
-)
-PREDICTOR_NOTE = ("Pred.: the pruning predictor's share of the pruned model's MACs and of its batch-1 latency "
-                  "(both from the run's own measurement, module by module); 0 where no predictor runs.")
-STATS_NOTE = ("Cells: mean over runs (seeds); with 2-9 seeds ± the half-width of the mean's 95 % t-interval "
-              "(t(0.975, n - 1) · s / √n), from 10 seeds [low, high] a 95 % percentile bootstrap over seeds.")
-CONTROL_METHOD = "anchor_ft"
-ITERS_COLUMN = Column("iters", "Iters (all/backbone)", "Iters (all/backbone)")
-ITERS_NOTE = ("Iters: training iterations the weights saw, the shared anchor's included, in all / with the "
-              "backbones updated (MJP's stage 2 trains only its predictor).")
-DELTA_NOTE = ("Δ: the difference from the same-budget control (Anchor + finetune, nothing pruned), in points. "
-              "Over two or more seeds: the mean of the per-seed differences (paired by seed) with its 95 % "
-              "interval as for cells; with one seed: [low, high] from the paired scene bootstrap over the held-out "
-              "scenes (1000 replicates, one fixed RNG seed, the same resamplings for every run), which shows the "
-              "evaluation set's noise but not training's. Only the seeds both rows have are paired (a note names "
-              "a row with seeds the control lacks). * marks an interval that excludes 0.")
 GFLOPS_FRACTION_NOTE = ("GFLOPs / control: each seed's GFLOPs over the same seed's control's (every seed has a "
                         "world of its own, so absolute GFLOPs vary between seeds more than between methods), then "
                         "averaged as the other cells.")
 GFLOPS_NOTE = ("GFLOPs (MACs): one multiply-accumulate counted as one FLOP (the fvcore/mmcv convention), "
                "averaged over the measured evaluation samples.")
-DROP_NOTE = ("Drop: the realized fraction of non-empty LiDAR voxels, LiDAR points and camera tokens removed; "
-             "r is the target ratio. Obj. vox. kept: the share of object voxels (centre in a GT box for det, "
-             "on a map element for seg) that survive pruning; Obj. tok. kept: the same for camera tokens (frustum "
-             "meets a GT box for det, shows a map element for seg); pruning blind to content keeps 1 - r of them.")
-
-
-@dataclass(frozen=True)
-class BuildOptions:
-    with_paper: bool = False
-
-
 def _source(sel: Selection) -> str:
     return f"ours ({sel.preset})"
 
@@ -144,30 +94,17 @@ def _ratio_label(ratio: float, group: pd.DataFrame) -> str:
     return "MJP (Anchor)" if ratio == 0 else f"MJP ({ratio * 100:g}% Pruned)"
 
 
-def _metric(frame: pd.DataFrame, name: str, scale: float = 1.0) -> Stat:
-    return stat(column(frame, name)).scaled(scale)
-
-
 def _latency_cells(lat: LatencySource, group: pd.DataFrame, average: Callable[[pd.DataFrame, str], Stat]) -> list[Stat]:
     """The Latency cell and, for the interleaved pass, its "× anchor" cell, averaged like the
-    table's other cells (`_metric` per task, `_task_mean` across the tasks)."""
+    table's other cells (`mean_cell` per task, `_task_mean` across the tasks)."""
     cells = [average(group, lat.field)]
     if lat.ratio_field is not None:
         cells.append(average(group, lat.ratio_field))
     return cells
 
 
-def _with_predictor_shares(frame: pd.DataFrame) -> pd.DataFrame:
-    """The predictor's share of each row's MACs and latency, as fractions (NaN where none ran)."""
-    def share(part: str, whole: str) -> list[float]:
-        return [float(p) / float(w) if is_number(p) and is_number(w) and float(w) > 0 else float("nan")
-                for p, w in zip(column(frame, part), column(frame, whole))]
-    return frame.assign(predictor_macs=share("gflops.predictor", "gflops"),
-                        predictor_latency=share("latency_ms.predictor", "latency_ms_median"))
-
-
 def _drops(frame: pd.DataFrame) -> list[Stat]:
-    return [_metric(frame, c, 100.0) for c in DROP_COLUMNS]
+    return [mean_cell(frame, c, 100.0) for c in DROP_COLUMNS]
 
 
 def _single_task_notes(rows: list[tuple[str, str]]) -> list[str]:
@@ -181,15 +118,7 @@ def _single_task_notes(rows: list[tuple[str, str]]) -> list[str]:
     ]
 
 
-def _mix_notes(label: str, frame: pd.DataFrame) -> list[str]:
-    hashes = mixed_configs(frame)
-    if not hashes:
-        return []
-    return [f"Warning: {label} averages rows of {len(hashes)} configurations (config_hash {', '.join(hashes)}); "
-            "select one sweep with --sweep to separate them."]
-
-
-def _ratio_blocks(sel: Selection, task: str) -> tuple[list[tuple[str, pd.DataFrame]], int | None]:
+def ratio_blocks(sel: Selection, task: str) -> tuple[list[tuple[str, pd.DataFrame]], int | None]:
     """Tables I-II's blocks of rows: the paper's MJP at its primary predictor views, then every other
     MJP design that ran at two or more ratios (a ratio sweep of its own) at the same views, side by
     side; and those views (None without rows of the paper's MJP)."""
@@ -199,7 +128,7 @@ def _ratio_blocks(sel: Selection, task: str) -> tuple[list[tuple[str, pd.DataFra
     if views is not None:
         rows = subset(rows, views=views)
     blocks = [(MAIN_METHOD, rows)] if not rows.empty else []
-    for method in _method_order({str(m) for m in column(subset(plain, task=task), "method")} & set(NAMED_DESIGNS)):
+    for method in method_order({str(m) for m in column(subset(plain, task=task), "method")} & set(NAMED_DESIGNS)):
         if method == MAIN_METHOD:
             continue
         theirs = subset(plain, task=task, method=method)
@@ -224,7 +153,7 @@ def _control_at(sel: Selection, task: str, views: int | None, ratio: float) -> p
 
 def _ratio_delta(sel: Selection, task: str, views: int | None, group: pd.DataFrame, name: str) -> Stat:
     """Tables I-II's Δ cell: `name` of one ratio's rows minus the same-budget control's."""
-    return _delta(sel, group, _control_at(sel, task, views, sorted_ratios(group)[0]), name)
+    return delta_cell(sel, group, _control_at(sel, task, views, sorted_ratios(group)[0]), name)
 
 
 def _without_empty(columns: list[Column], body: list[tuple[Cell, ...]], key: str) -> tuple[list[Column], list[tuple[Cell, ...]], bool]:
@@ -258,11 +187,11 @@ def _ratio_body(
             cells: list[Cell] = [_block_label(method, ratio, group)]
             if options.with_paper:
                 cells.append(_source(sel))
-            cells += [Stat(ratio, None, 1), _metric(group, "gflops"), *_latency_cells(lat, group, _metric),
+            cells += [Stat(ratio, None, 1), mean_cell(group, "gflops"), *_latency_cells(lat, group, mean_cell),
                       *task_cells(group), *_drops(group), str(len(group))]
             body.append(tuple(cells))
             where = f"{task} r={ratio:.2f}"
-            notes += _mix_notes(where if method == MAIN_METHOD else f"{method} {where}", group)
+            notes += mix_notes(where if method == MAIN_METHOD else f"{method} {where}", group)
     return body, notes
 
 
@@ -311,7 +240,7 @@ def _assemble(key: str, title: str, caption: str, columns: list[Column], ours: l
 
 def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
     """Table I: MJP on the det task at every ratio present, at the primary predictor views."""
-    blocks, views = _ratio_blocks(sel, "det")
+    blocks, views = ratio_blocks(sel, "det")
     if not blocks and not options.with_paper:
         return "Table I (detection) omitted: no successful det rows of method mjp."
     rows = pd.concat([frame for _, frame in blocks]) if blocks else sel.ok.iloc[:0]
@@ -325,9 +254,9 @@ def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> T
                 Column("NDS", "NDS", "NDS", "pct"),
                 *(Column(e, e, e, "err") for e in DET_ERRORS), *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
     body, notes = _ratio_body(sel, "det", blocks, lat, options, lambda group: [
-        _metric(group, "metric.mAP", 100.0),
+        mean_cell(group, "metric.mAP", 100.0),
         *([_ratio_delta(sel, "det", views, group, "metric.mAP")] if with_delta else []),
-        _metric(group, "metric.NDS", 100.0), *(_metric(group, f"metric.{e}") for e in DET_ERRORS)])
+        mean_cell(group, "metric.NDS", 100.0), *(mean_cell(group, f"metric.{e}") for e in DET_ERRORS)])
     columns, body, with_delta = _without_empty(columns, body, "d_mAP")
     caption = (f"Preset {sel.preset}, {_methods_text(blocks)}, predictor views {views}. "
                "mAP and NDS in %; mATE..mAAE as the nuScenes devkit reports them. "
@@ -342,7 +271,7 @@ def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> T
 
 def segmentation_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
     """Table II: MJP on the seg task at every ratio present, mIoU and the six map classes."""
-    blocks, views = _ratio_blocks(sel, "seg")
+    blocks, views = ratio_blocks(sel, "seg")
     if not blocks and not options.with_paper:
         return "Table II (segmentation) omitted: no successful seg rows of method mjp."
     rows = pd.concat([frame for _, frame in blocks]) if blocks else sel.ok.iloc[:0]
@@ -357,9 +286,9 @@ def segmentation_table(sel: Selection, options: BuildOptions = BuildOptions()) -
                 *(Column(f"iou.{c}", MAP_CLASS_HEADERS[c], MAP_CLASS_HEADERS[c], "pct") for c in MAP_LAYERS),
                 *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
     body, notes = _ratio_body(sel, "seg", blocks, lat, options, lambda group: [
-        _metric(group, "metric.mIoU", 100.0),
+        mean_cell(group, "metric.mIoU", 100.0),
         *([_ratio_delta(sel, "seg", views, group, "metric.mIoU")] if with_delta else []),
-        *(_metric(group, f"metric.iou.{c}", 100.0) for c in MAP_LAYERS)])
+        *(mean_cell(group, f"metric.iou.{c}", 100.0) for c in MAP_LAYERS)])
     columns, body, with_delta = _without_empty(columns, body, "d_mIoU")
     caption = (f"Preset {sel.preset}, {_methods_text(blocks)}, predictor views {views}. "
                "IoUs in % (BEVFusion's protocol: best over thresholds 0.35..0.65, mean over the six classes). "
@@ -370,31 +299,6 @@ def segmentation_table(sel: Selection, options: BuildOptions = BuildOptions()) -
                   **{f"iou.{c}": f"iou.{c}" for c in MAP_LAYERS}}
     return _assemble("segmentation", "Table II: map segmentation", caption, columns, body, paper.SEGMENTATION,
                      value_keys, options, notes)
-
-
-def _pick_ratio(counts: dict[float, int]) -> float:
-    """The ratio with the most distinct methods (or views); ties go to the paper's 0.5, then the
-    smallest ratio."""
-    best = max(counts.values())
-    tied = sorted(r for r, n in counts.items() if n == best)
-    return PAPER_COMPARISON_RATIO if PAPER_COMPARISON_RATIO in tied else tied[0]
-
-
-def _sweep_rows(frame: pd.DataFrame, prefix: str) -> pd.DataFrame:
-    """Rows of a sweep named `prefix` or `prefix-...` (e.g. "methods-quick")."""
-    names = column(frame, "sweep")
-    mask = [isinstance(s, str) and (s == prefix or s.startswith(prefix + "-")) for s in names]
-    return frame[mask].reset_index(drop=True)
-
-
-def _at_sweep_ratios(frame: pd.DataFrame, prefix: str) -> pd.DataFrame:
-    """Every row at a ratio the sweep `prefix` ran, whichever sweep wrote it; empty without such
-    a sweep. A run is named by its key, not by the sweep that ran it first: the ratio sweep's
-    r = 0.5 row is also the views ablation's 1-view row and Table III's MJP row, and a later sweep
-    skips it as done."""
-    ratios = set(sorted_ratios(_sweep_rows(frame, prefix)))
-    mask = [r in ratios for r in column(frame, "ratio")]
-    return frame[mask].reset_index(drop=True)
 
 
 def _task_mean(frame: pd.DataFrame, name: str, scale: float = 1.0) -> Stat:
@@ -430,93 +334,10 @@ def _task_fraction(frame: pd.DataFrame, control: pd.DataFrame, name: str) -> Sta
     return stat(per_seed)
 
 
-def _per_seed(frame: pd.DataFrame, name: str) -> dict[int, float]:
-    """Seed -> the mean of `name` over that seed's rows."""
-    out = {}
-    for seed in int_values(frame, "seed"):
-        value = stat(column(subset(frame, seed=seed), name))
-        if value.mean is not None:
-            out[seed] = value.mean
-    return out
-
-
-def _delta(sel: Selection, runs: pd.DataFrame, control: pd.DataFrame, name: str) -> Stat:
-    """`name` of `runs` minus the control's, in points: paired by seed over two or more common
-    seeds, else by the two runs' scene-bootstrap replicates (see DELTA_NOTE)."""
-    mine, theirs = _per_seed(runs, name), _per_seed(control, name)
-    delta = paired_seed_delta(mine, theirs)
-    common = sorted(set(mine) & set(theirs))
-    if delta is None and len(common) == 1:
-        a, b = subset(runs, seed=common[0]), subset(control, seed=common[0])
-        boot_a = sel.bootstraps.get(str(a["run_id"].iloc[0])) if len(a) == 1 else None
-        boot_b = sel.bootstraps.get(str(b["run_id"].iloc[0])) if len(b) == 1 else None
-        metric = name.removeprefix("metric.")
-        if boot_a is not None and boot_b is not None and boot_a.pairs_with(boot_b) and metric in boot_a.replicates:
-            delta = scene_delta(boot_a.metrics[metric], boot_b.metrics[metric], boot_a.replicates[metric],
-                                boot_b.replicates[metric])
-    return delta_stat(None if delta is None else delta.scaled(100.0))
-
-
-def _budgets(frame: pd.DataFrame) -> set[tuple[int, int]]:
-    """The distinct (total, backbone) training iterations of the rows that record them."""
-    pairs = zip(column(frame, "budget.total_iters"), column(frame, "budget.backbone_iters"))
-    return {(int(t), int(b)) for t, b in pairs if is_number(t) and is_number(b)}
-
-
-def _iters_text(frame: pd.DataFrame) -> str:
-    budgets = _budgets(frame)
-    if not budgets:
-        return "–"
-    if len(budgets) > 1:
-        return "varies"
-    total, backbone = next(iter(budgets))
-    return f"{total}/{backbone}"
-
-
-def _predictor_iters_text(frame: pd.DataFrame) -> str:
-    """The predictor's training iterations the rows record (MJP's stages 2 and 3), one value or "varies"."""
-    values = {int(v) for v in column(frame, "budget.predictor_iters") if is_number(v)}
-    return "–" if not values else str(values.pop()) if len(values) == 1 else "varies"
-
-
-def _seeds_text(frame: pd.DataFrame) -> str:
-    return ", ".join(str(s) for s in int_values(frame, "seed"))
-
-
-def _pairing_note(label: str, runs: pd.DataFrame, control: pd.DataFrame) -> list[str]:
-    """A note when a method has seeds the control lacks: its cells average every seed of its own,
-    its Δ only the seeds it shares with the control."""
-    mine, theirs = set(int_values(runs, "seed")), set(int_values(control, "seed"))
-    extra = sorted(mine - theirs)
-    if not extra or not theirs:
-        return []
-    shared = sorted(mine & theirs)
-    paired = f"seed{'s' if len(shared) != 1 else ''} {', '.join(map(str, shared))}" if shared else "no seed"
-    return [f"{label}: seed{'s' if len(extra) > 1 else ''} {', '.join(map(str, extra))} without a control row yet; "
-            f"its cells average seeds {', '.join(map(str, sorted(mine)))}, its Δ pairs {paired}."]
-
-
-def _budget_note(label: str, runs: pd.DataFrame, control: pd.DataFrame) -> list[str]:
-    """A note when a method's backbones saw another number of iterations than the control's."""
-    mine, theirs = _budgets(runs), _budgets(control)
-    if len(mine) != 1 or len(theirs) != 1 or mine == theirs:
-        return []
-    (total, backbone), (c_total, c_backbone) = next(iter(mine)), next(iter(theirs))
-    if backbone == c_backbone:
-        return []
-    return [f"{label}: its backbones trained {backbone} iterations ({total} in all), the control's {c_backbone} "
-            f"({c_total}); the Δ columns compare unequal backbone budgets."]
-
-
-def _method_order(methods: set[str]) -> list[str]:
-    known = [m for m in METHOD_ORDER if m in methods]
-    return known + sorted(methods - set(known))
-
-
 def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
     """Table III: each method at the comparison ratio (the "methods" sweep's ratio when the store
     has its rows, else the ratio at which most methods ran)."""
-    pool = _at_sweep_ratios(sel.ok, "methods")
+    pool = at_sweep_ratios(sel.ok, "methods")
     from_sweep = not pool.empty
     if not from_sweep:
         pool = sel.ok
@@ -527,14 +348,14 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
         counts = {r: n for r, n in counts.items() if n >= 2}
     if not counts and not options.with_paper:
         return "Table III (methods) omitted: no 'methods' sweep rows and no ratio with two or more methods."
-    ratio = _pick_ratio(counts) if counts else None
+    ratio = pick_ratio(counts) if counts else None
     twice = sorted({str(m) for m in column(subset(compared(pool, "matched"), ratio=ratio), "method")}
                    & {str(m) for m in column(subset(compared(pool, "plain"), ratio=ratio), "method")}
                    ) if ratio is not None else []
     # A method run at the comparison ratio and again at MJP's GFLOPs appears here at MJP's GFLOPs
     # (the table's question), never as the average of the two.
     rows = preferring(subset(pool, ratio=ratio), ("matched", "plain")) if ratio is not None else pool.iloc[0:0]
-    rows = _with_predictor_shares(rows)
+    rows = with_predictor_shares(rows)
     lat = latency_source(rows)
     control = subset(rows, method=CONTROL_METHOD)
     with_delta = not control.empty
@@ -556,35 +377,35 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
     notes: list[str] = []
     budget_notes: list[str] = []
     single_task: list[tuple[str, str]] = []
-    for method in _method_order({str(m) for m in column(rows, "method")}):
+    for method in method_order({str(m) for m in column(rows, "method")}):
         group = subset(rows, method=method)
         det, seg = subset(group, task="det"), subset(group, task="seg")
         cells: list[Cell] = [METHOD_LABELS.get(method, method)]
         if options.with_paper:
             cells.append(_source(sel))
-        cells += [Stat(float(ratio), None, 1) if ratio is not None else MISSING, _metric(det, "metric.mAP", 100.0)]
+        cells += [Stat(float(ratio), None, 1) if ratio is not None else MISSING, mean_cell(det, "metric.mAP", 100.0)]
         is_control = method == CONTROL_METHOD
         if with_delta:
-            cells.append("(control)" if is_control else _delta(sel, det, subset(control, task="det"), "metric.mAP"))
-        cells += [_metric(det, "metric.NDS", 100.0), _metric(seg, "metric.mIoU", 100.0)]
+            cells.append("(control)" if is_control else delta_cell(sel, det, subset(control, task="det"), "metric.mAP"))
+        cells += [mean_cell(det, "metric.NDS", 100.0), mean_cell(seg, "metric.mIoU", 100.0)]
         if with_delta:
-            cells.append("(control)" if is_control else _delta(sel, seg, subset(control, task="seg"), "metric.mIoU"))
+            cells.append("(control)" if is_control else delta_cell(sel, seg, subset(control, task="seg"), "metric.mIoU"))
         cells.append(_task_mean(group, "gflops"))
         if with_delta:
             cells.append(_task_fraction(group, control, "gflops"))
         cells += [*_latency_cells(lat, group, _task_mean),
                   *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS),
-                  *(_task_mean(group, c.key, 100.0) for c in PREDICTOR_COLUMNS), _iters_text(group), f"{len(det)}/{len(seg)}"]
+                  *(_task_mean(group, c.key, 100.0) for c in PREDICTOR_COLUMNS), iters_text(group), f"{len(det)}/{len(seg)}"]
         body.append(tuple(cells))
         if det.empty or seg.empty:
             single_task.append((METHOD_LABELS.get(method, method), "det" if seg.empty else "seg"))
         if with_delta and not is_control:
-            budget_notes += _pairing_note(METHOD_LABELS.get(method, method), group, control)
-            budget_notes += _budget_note(METHOD_LABELS.get(method, method), group, control)
-        notes += _mix_notes(f"{method} r={ratio:.2f}" if ratio is not None else method, group)
+            budget_notes += pairing_note(METHOD_LABELS.get(method, method), group, control)
+            budget_notes += budget_note(METHOD_LABELS.get(method, method), group, control)
+        notes += mix_notes(f"{method} r={ratio:.2f}" if ratio is not None else method, group)
     notes = _single_task_notes(single_task) + list(lat.notes) + budget_notes + notes
     if twice:
-        notes.append(f"{'; '.join(METHOD_LABELS.get(m, m) for m in _method_order(set(twice)))}: run both at r = "
+        notes.append(f"{'; '.join(METHOD_LABELS.get(m, m) for m in method_order(set(twice)))}: run both at r = "
                      f"{ratio:.2f} and at MJP's GFLOPs (compare-methods); shown here at MJP's GFLOPs, in the design "
                      "tables at the same r.")
     where = "the 'methods' sweep" if from_sweep else "the ratio at which the most methods ran"
@@ -603,164 +424,11 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
                      options, notes)
 
 
-# Rows of the design table besides the MJP designs: the control and the content-blind / zero-cost rules.
-DESIGN_REFERENCES: tuple[str, ...] = ("anchor_ft", "random", "random_cells", "geometric", "lidar_density",
-                                      "feature_magnitude", "oracle")
-DESIGN_NOTE = ("Input: what the predictor reads; Supervision: what trains it (L_cons, L_cons weighted by a "
-               "box foreground map, a Gaussian box heatmap, or L_cons + KL to the unpruned head); Cells: which "
-               "cells top-k ranks (every cell, or occupied ones only); Pred. grad: what reaches the predictor in "
-               "stage 3 (every loss, or its own target only); Schedule: the paper's stages 2-4, or Ada3D's (the "
-               "predictor alone, then the backbones under its hard masks on the control's budget and schedule); "
-               "each as the run recorded it (? where the row predates that record); Pred. iters: the iterations "
-               "that trained the predictor (stages 2 and 3), where a longer stage 2 shows. References (–) are "
-               "rules or the control, no predictor.")
-
-
-def _recorded(group: pd.DataFrame, name: str) -> str:
-    """The one value of `name` the rows record; "?" where they do not (rows from before designs
-    were recorded), "mixed" where they disagree. A row that records its design but not an option
-    added later (`LATER_OPTIONS`) was made before that option existed: it had the default."""
-    option = name.removeprefix("info.design.")
-    values = set()
-    for i in range(len(group)):
-        value = group[name].iloc[i] if name in group.columns else None
-        if not isinstance(value, str) and option in LATER_OPTIONS:
-            first = f"info.design.{DESIGN_INGREDIENTS[0]}"
-            if first in group.columns and isinstance(group[first].iloc[i], str):
-                value = str(LATER_OPTIONS[option])
-        if isinstance(value, str):
-            values.add(value)
-    return "?" if not values else values.pop() if len(values) == 1 else "mixed"
-
-
-def _design_rows(sel: Selection) -> tuple[pd.DataFrame, float, int | None] | None:
-    """The design ablation's rows (det, the MJP designs and `DESIGN_REFERENCES` only, at the
-    "mjp_design" sweep ratio with the most of them, its primary view count), that ratio and view
-    count; None without an MJP design."""
-    pool = subset(_at_sweep_ratios(compared(sel.ok, "plain"), "mjp_design"), task="det")
-    views = primary_views(pool)
-    pool = subset(pool, views=views) if views is not None else pool
-    wanted = set(NAMED_DESIGNS) | set(DESIGN_REFERENCES)
-    present = {str(m) for m in column(pool, "method")} & wanted
-    if not present & set(NAMED_DESIGNS):
-        return None
-    counts = {r: len({str(m) for m in column(subset(pool, ratio=r), "method")} & wanted) for r in sorted_ratios(pool)}
-    ratio = _pick_ratio(counts)
-    rows = subset(pool, ratio=ratio)
-    rows = rows[[str(m) in wanted for m in column(rows, "method")]].reset_index(drop=True)
-    return _with_predictor_shares(rows), ratio, views
-
-
-def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
-    """Each MJP design against each reference of the design ablation (issue 14's targets: the
-    control - 2, random and random cells + 5, above the geometric rule) and against each other
-    design (two designs one ingredient apart: what that ingredient buys): mAP differences with
-    their intervals, and each run's GFLOPs, since the references do not spend MJP's compute.
-    An empty string where the design table is omitted too (its reason is reported once)."""
-    del options  # the paper has no such table
-    chosen = _design_rows(sel)
-    if chosen is None:
-        return ""  # the design table's own omission says why, once
-    rows, ratio, views = chosen
-    methods = {str(m) for m in column(rows, "method")}
-    designs = _method_order(methods & set(NAMED_DESIGNS))
-    references = [m for m in DESIGN_REFERENCES if m in methods]
-    if not references:
-        return "Design contrasts omitted: no reference rows beside the MJP designs."
-    short = {"anchor_ft": "control", "random_cells": "random cells", "lidar_density": "LiDAR density",
-             "feature_magnitude": "feature magnitude"}
-    # Every reference, then every design when there are two or more: (method, header, LaTeX header).
-    against = [(ref, short.get(ref, ref), short.get(ref, ref)) for ref in references]
-    if len(designs) > 1:
-        against += [(d, d, r"\texttt{" + d.replace("_", r"\_") + "}") for d in designs]
-    columns = [Column("method", "Method", "Method"), Column("mAP", "mAP", "mAP", "pct"), GFLOPS_COLUMN,
-               *(Column(f"vs_{other}", f"Δ vs {text}", rf"$\Delta$ vs {tex}", "delta") for other, text, tex in against)]
-    body: list[tuple[Cell, ...]] = [
-        (METHOD_LABELS.get(m, m), _metric(subset(rows, method=m), "metric.mAP", 100.0),
-         _metric(subset(rows, method=m), "gflops"),
-         *(MISSING if other == m else _delta(sel, subset(rows, method=m), subset(rows, method=other), "metric.mAP")
-           for other, _, _ in against))
-        for m in designs]
-    # the columns' compute, as text: a delta column would sign it
-    body.append(("(GFLOPs of the column's run)", MISSING, MISSING,
-                 *(format_cell(_metric(subset(rows, method=other), "gflops"), "sig") for other, _, _ in against)))
-    caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design's mAP "
-               "minus each reference's and each other design's, in points, paired as Δ is against the control "
-               "(over two or more seeds by seed, with one seed by the paired scene bootstrap); * where the 95 % "
-               "interval excludes 0. The references drop the same ratio of inputs but not the same compute: the "
-               "last row gives the GFLOPs of each column's run.")
-    return Table("design_contrasts", "MJP designs against the references", caption, tuple(columns), tuple(body))
-
-
-def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
-    """The MJP design ablation (issue 14): every MJP design that ran at the "mjp_design" sweep's ratio
-    (det, its primary view count) with its ingredients, beside the control and the references."""
-    del options  # the paper has no such table
-    chosen = _design_rows(sel)
-    if chosen is None:
-        return "MJP design table omitted: no det rows of an MJP design at an 'mjp_design' sweep ratio."
-    rows, ratio, views = chosen
-    control = subset(rows, method=CONTROL_METHOD)
-    columns = [Column("method", "Method", "Method"), Column("input", "Input", "Input"),
-               Column("supervision", "Supervision", "Supervision"), Column("cells", "Cells", "Cells"),
-               Column("grad", "Pred. grad", "Pred.\\ grad"), Column("schedule", "Schedule", "Schedule"),
-               Column("mAP", "mAP", "mAP", "pct"),
-               Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta"), Column("NDS", "NDS", "NDS", "pct"),
-               *DROP_COLUMNS_OUT[3:], PREDICTOR_COLUMNS[0], ITERS_COLUMN,
-               Column("predictor_iters", "Pred. iters", "Pred.\\ iters"), Column("seeds", "Seeds", "Seeds")]
-    body: list[tuple[Cell, ...]] = []
-    notes: list[str] = []
-    for method in _method_order({str(m) for m in column(rows, "method")}):
-        group = subset(rows, method=method)
-        ingredients = ["–"] * len(DESIGN_INGREDIENTS) if method not in NAMED_DESIGNS else [
-            _recorded(group, f"info.design.{k}") for k in DESIGN_INGREDIENTS]
-        label = METHOD_LABELS.get(method, method)
-        delta: Cell = "(control)" if method == CONTROL_METHOD else _delta(sel, group, control, "metric.mAP")
-        body.append((label, *ingredients, _metric(group, "metric.mAP", 100.0), delta, _metric(group, "metric.NDS", 100.0),
-                     _metric(group, "object_voxels_kept", 100.0), _metric(group, "object_tokens_kept", 100.0),
-                     _metric(group, PREDICTOR_COLUMNS[0].key, 100.0), _iters_text(group),
-                     _predictor_iters_text(group) if method in NAMED_DESIGNS else "–", _seeds_text(group)))
-        if method != CONTROL_METHOD:
-            notes += _pairing_note(label, group, control) + _budget_note(label, group, control)
-        notes += _mix_notes(f"{method} r={ratio:.2f}", group)
-    caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design "
-               "changes one ingredient of the paper's (Ada3D, Focal Sparse Conv, DynamicViT), then Ada3D's recipe "
-               f"combines them. {DESIGN_NOTE} {DROP_NOTE} {PREDICTOR_NOTE} {STATS_NOTE} {ITERS_NOTE}"
-               + (f" {DELTA_NOTE}" if not control.empty else " No control rows here, so no Δ."))
-    return Table("design", "MJP design ablation", caption, tuple(columns), tuple(body), (), tuple(notes))
-
-
-CLASS_HEADERS: dict[str, str] = {"construction_vehicle": "Constr. veh.", "traffic_cone": "Traffic cone"}
-
-
-def design_classes_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
-    """The design ablation's runs class by class: each detection class's AP, so that a gap in mAP
-    can be traced to the classes it comes from (one class the finetune finds on some seeds and not
-    on others moves mAP by a tenth of its AP). An empty string where the design table is omitted."""
-    del options  # the paper has no such table
-    chosen = _design_rows(sel)
-    if chosen is None:
-        return ""  # the design table's own omission says why, once
-    rows, ratio, views = chosen
-    headers = {c: CLASS_HEADERS.get(c, c.replace("_", " ").capitalize()) for c in DETECTION_CLASSES}
-    columns = [Column("method", "Method", "Method"), Column("mAP", "mAP", "mAP", "pct"),
-               *(Column(f"AP.{c}", headers[c], headers[c], "pct") for c in DETECTION_CLASSES),
-               Column("seeds", "Seeds", "Seeds")]
-    body = [(METHOD_LABELS.get(m, m), _metric(group, "metric.mAP", 100.0),
-             *(_metric(group, f"metric.AP.{c}", 100.0) for c in DETECTION_CLASSES), _seeds_text(group))
-            for m in _method_order({str(m) for m in column(rows, "method")})
-            for group in [subset(rows, method=m)]]
-    caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): the average "
-               "precision of each class (%, nuScenes matching by centre distance, averaged over 0.5, 1, 2 and "
-               f"4 m) for the design ablation's runs; mAP is their mean. {STATS_NOTE}")
-    return Table("design_classes", "MJP design ablation, class by class", caption, tuple(columns), tuple(body))
-
-
 def views_rows(sel: Selection) -> tuple[pd.DataFrame, float | None]:
     """MJP rows of the views ablation: at the "views" sweep's ratio if it ran, else the ratio at
     which the most predictor view counts ran (at least two)."""
     plain = compared(sel.ok, "plain")
-    pool = _at_sweep_ratios(plain, "views")
+    pool = at_sweep_ratios(plain, "views")
     if pool.empty:
         pool = plain
     pool = subset(pool, method=MAIN_METHOD)
@@ -768,7 +436,7 @@ def views_rows(sel: Selection) -> tuple[pd.DataFrame, float | None]:
     counts = {r: n for r, n in counts.items() if n >= 2}
     if not counts:
         return pool.iloc[0:0], None
-    ratio = _pick_ratio(counts)
+    ratio = pick_ratio(counts)
     return subset(pool, ratio=ratio), ratio
 
 
@@ -812,13 +480,13 @@ def views_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table
         if options.with_paper:
             cells.append(_source(sel))
         cells += [Stat(float(ratio), None, 1) if ratio is not None else MISSING,
-                  _metric(det, "metric.mAP", 100.0), _metric(seg, "metric.mIoU", 100.0),
+                  mean_cell(det, "metric.mAP", 100.0), mean_cell(seg, "metric.mIoU", 100.0),
                   _task_mean(group, "gflops"), *_latency_cells(lat, group, _task_mean),
                   *(_task_mean(group, c, 100.0) for c in DROP_COLUMNS), f"{len(det)}/{len(seg)}"]
         body.append(tuple(cells))
         if det.empty or seg.empty:
             single_task.append((where, "det" if seg.empty else "seg"))
-        notes.extend(_mix_notes(mix_label, group))
+        notes.extend(mix_notes(mix_label, group))
 
     for views in int_values(rows, "views"):
         add(str(views), subset(rows, views=views), f"{views} views", f"views={views}")

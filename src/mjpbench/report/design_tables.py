@@ -1,0 +1,201 @@
+"""The MJP design ablation's tables (issue 14), from selected store rows: each design of the
+"mjp_design" sweep with its ingredients beside the control and the zero-cost references, and what
+each keeps of the objects; each design against each reference and each other design; and the runs
+class by class (AP per class). Every builder returns a `Table`, or a `str` saying why it is omitted.
+"""
+
+from __future__ import annotations
+
+import pandas as pd
+
+from mjpbench.data.classes import DETECTION_CLASSES
+from mjpbench.model.design import DESIGN_INGREDIENTS, LATER_OPTIONS, NAMED_DESIGNS
+from mjpbench.report.aggregate import (
+    MISSING,
+    Selection,
+    column,
+    compared,
+    primary_views,
+    sorted_ratios,
+    subset,
+)
+from mjpbench.report.cells import (
+    BuildOptions,
+    CONTROL_METHOD,
+    DELTA_NOTE,
+    DROP_COLUMNS_OUT,
+    DROP_NOTE,
+    GFLOPS_COLUMN,
+    ITERS_COLUMN,
+    ITERS_NOTE,
+    METHOD_LABELS,
+    PREDICTOR_COLUMNS,
+    PREDICTOR_NOTE,
+    STATS_NOTE,
+    at_sweep_ratios,
+    budget_note,
+    delta_cell,
+    iters_text,
+    mean_cell,
+    method_order,
+    mix_notes,
+    pairing_note,
+    pick_ratio,
+    predictor_iters_text,
+    seeds_text,
+    with_predictor_shares,
+)
+from mjpbench.report.table import Cell, Column, Table, format_cell
+
+# Rows of the design table besides the MJP designs: the control and the content-blind / zero-cost rules.
+DESIGN_REFERENCES: tuple[str, ...] = ("anchor_ft", "random", "random_cells", "geometric", "lidar_density",
+                                      "feature_magnitude", "oracle")
+DESIGN_NOTE = ("Input: what the predictor reads; Supervision: what trains it (L_cons, L_cons weighted by a "
+               "box foreground map, a Gaussian box heatmap, or L_cons + KL to the unpruned head); Cells: which "
+               "cells top-k ranks (every cell, or occupied ones only); Pred. grad: what reaches the predictor in "
+               "stage 3 (every loss, or its own target only); Schedule: the paper's stages 2-4, or Ada3D's (the "
+               "predictor alone, then the backbones under its hard masks on the control's budget and schedule); "
+               "each as the run recorded it (? where the row predates that record); Pred. iters: the iterations "
+               "that trained the predictor (stages 2 and 3), where a longer stage 2 shows. References (–) are "
+               "rules or the control, no predictor.")
+
+
+def _recorded(group: pd.DataFrame, name: str) -> str:
+    """The one value of `name` the rows record; "?" where they do not (rows from before designs
+    were recorded), "mixed" where they disagree. A row that records its design but not an option
+    added later (`LATER_OPTIONS`) was made before that option existed: it had the default."""
+    option = name.removeprefix("info.design.")
+    values = set()
+    for i in range(len(group)):
+        value = group[name].iloc[i] if name in group.columns else None
+        if not isinstance(value, str) and option in LATER_OPTIONS:
+            first = f"info.design.{DESIGN_INGREDIENTS[0]}"
+            if first in group.columns and isinstance(group[first].iloc[i], str):
+                value = str(LATER_OPTIONS[option])
+        if isinstance(value, str):
+            values.add(value)
+    return "?" if not values else values.pop() if len(values) == 1 else "mixed"
+
+
+def design_rows(sel: Selection) -> tuple[pd.DataFrame, float, int | None] | None:
+    """The design ablation's rows (det, the MJP designs and `DESIGN_REFERENCES` only, at the
+    "mjp_design" sweep ratio with the most of them, its primary view count), that ratio and view
+    count; None without an MJP design."""
+    pool = subset(at_sweep_ratios(compared(sel.ok, "plain"), "mjp_design"), task="det")
+    views = primary_views(pool)
+    pool = subset(pool, views=views) if views is not None else pool
+    wanted = set(NAMED_DESIGNS) | set(DESIGN_REFERENCES)
+    present = {str(m) for m in column(pool, "method")} & wanted
+    if not present & set(NAMED_DESIGNS):
+        return None
+    counts = {r: len({str(m) for m in column(subset(pool, ratio=r), "method")} & wanted) for r in sorted_ratios(pool)}
+    ratio = pick_ratio(counts)
+    rows = subset(pool, ratio=ratio)
+    rows = rows[[str(m) in wanted for m in column(rows, "method")]].reset_index(drop=True)
+    return with_predictor_shares(rows), ratio, views
+
+
+def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
+    """Each MJP design against each reference of the design ablation (issue 14's targets: the
+    control - 2, random and random cells + 5, above the geometric rule) and against each other
+    design (two designs one ingredient apart: what that ingredient buys): mAP differences with
+    their intervals, and each run's GFLOPs, since the references do not spend MJP's compute.
+    An empty string where the design table is omitted too (its reason is reported once)."""
+    del options  # the paper has no such table
+    chosen = design_rows(sel)
+    if chosen is None:
+        return ""  # the design table's own omission says why, once
+    rows, ratio, views = chosen
+    methods = {str(m) for m in column(rows, "method")}
+    designs = method_order(methods & set(NAMED_DESIGNS))
+    references = [m for m in DESIGN_REFERENCES if m in methods]
+    if not references:
+        return "Design contrasts omitted: no reference rows beside the MJP designs."
+    short = {"anchor_ft": "control", "random_cells": "random cells", "lidar_density": "LiDAR density",
+             "feature_magnitude": "feature magnitude"}
+    # Every reference, then every design when there are two or more: (method, header, LaTeX header).
+    against = [(ref, short.get(ref, ref), short.get(ref, ref)) for ref in references]
+    if len(designs) > 1:
+        against += [(d, d, r"\texttt{" + d.replace("_", r"\_") + "}") for d in designs]
+    columns = [Column("method", "Method", "Method"), Column("mAP", "mAP", "mAP", "pct"), GFLOPS_COLUMN,
+               *(Column(f"vs_{other}", f"Δ vs {text}", rf"$\Delta$ vs {tex}", "delta") for other, text, tex in against)]
+    body: list[tuple[Cell, ...]] = [
+        (METHOD_LABELS.get(m, m), mean_cell(subset(rows, method=m), "metric.mAP", 100.0),
+         mean_cell(subset(rows, method=m), "gflops"),
+         *(MISSING if other == m else delta_cell(sel, subset(rows, method=m), subset(rows, method=other), "metric.mAP")
+           for other, _, _ in against))
+        for m in designs]
+    # the columns' compute, as text: a delta column would sign it
+    body.append(("(GFLOPs of the column's run)", MISSING, MISSING,
+                 *(format_cell(mean_cell(subset(rows, method=other), "gflops"), "sig") for other, _, _ in against)))
+    caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design's mAP "
+               "minus each reference's and each other design's, in points, paired as Δ is against the control "
+               "(over two or more seeds by seed, with one seed by the paired scene bootstrap); * where the 95 % "
+               "interval excludes 0. The references drop the same ratio of inputs but not the same compute: the "
+               "last row gives the GFLOPs of each column's run.")
+    return Table("design_contrasts", "MJP designs against the references", caption, tuple(columns), tuple(body))
+
+
+def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
+    """The MJP design ablation (issue 14): every MJP design that ran at the "mjp_design" sweep's ratio
+    (det, its primary view count) with its ingredients, beside the control and the references."""
+    del options  # the paper has no such table
+    chosen = design_rows(sel)
+    if chosen is None:
+        return "MJP design table omitted: no det rows of an MJP design at an 'mjp_design' sweep ratio."
+    rows, ratio, views = chosen
+    control = subset(rows, method=CONTROL_METHOD)
+    columns = [Column("method", "Method", "Method"), Column("input", "Input", "Input"),
+               Column("supervision", "Supervision", "Supervision"), Column("cells", "Cells", "Cells"),
+               Column("grad", "Pred. grad", "Pred.\\ grad"), Column("schedule", "Schedule", "Schedule"),
+               Column("mAP", "mAP", "mAP", "pct"),
+               Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta"), Column("NDS", "NDS", "NDS", "pct"),
+               *DROP_COLUMNS_OUT[3:], PREDICTOR_COLUMNS[0], ITERS_COLUMN,
+               Column("predictor_iters", "Pred. iters", "Pred.\\ iters"), Column("seeds", "Seeds", "Seeds")]
+    body: list[tuple[Cell, ...]] = []
+    notes: list[str] = []
+    for method in method_order({str(m) for m in column(rows, "method")}):
+        group = subset(rows, method=method)
+        ingredients = ["–"] * len(DESIGN_INGREDIENTS) if method not in NAMED_DESIGNS else [
+            _recorded(group, f"info.design.{k}") for k in DESIGN_INGREDIENTS]
+        label = METHOD_LABELS.get(method, method)
+        delta: Cell = "(control)" if method == CONTROL_METHOD else delta_cell(sel, group, control, "metric.mAP")
+        body.append((label, *ingredients, mean_cell(group, "metric.mAP", 100.0), delta, mean_cell(group, "metric.NDS", 100.0),
+                     mean_cell(group, "object_voxels_kept", 100.0), mean_cell(group, "object_tokens_kept", 100.0),
+                     mean_cell(group, PREDICTOR_COLUMNS[0].key, 100.0), iters_text(group),
+                     predictor_iters_text(group) if method in NAMED_DESIGNS else "–", seeds_text(group)))
+        if method != CONTROL_METHOD:
+            notes += pairing_note(label, group, control) + budget_note(label, group, control)
+        notes += mix_notes(f"{method} r={ratio:.2f}", group)
+    caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design "
+               "changes one ingredient of the paper's (Ada3D, Focal Sparse Conv, DynamicViT), then Ada3D's recipe "
+               f"combines them. {DESIGN_NOTE} {DROP_NOTE} {PREDICTOR_NOTE} {STATS_NOTE} {ITERS_NOTE}"
+               + (f" {DELTA_NOTE}" if not control.empty else " No control rows here, so no Δ."))
+    return Table("design", "MJP design ablation", caption, tuple(columns), tuple(body), (), tuple(notes))
+
+
+CLASS_HEADERS: dict[str, str] = {"construction_vehicle": "Constr. veh.", "traffic_cone": "Traffic cone"}
+
+
+def design_classes_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
+    """The design ablation's runs class by class: each detection class's AP, so that a gap in mAP
+    can be traced to the classes it comes from (one class the finetune finds on some seeds and not
+    on others moves mAP by a tenth of its AP). An empty string where the design table is omitted."""
+    del options  # the paper has no such table
+    chosen = design_rows(sel)
+    if chosen is None:
+        return ""  # the design table's own omission says why, once
+    rows, ratio, views = chosen
+    headers = {c: CLASS_HEADERS.get(c, c.replace("_", " ").capitalize()) for c in DETECTION_CLASSES}
+    columns = [Column("method", "Method", "Method"), Column("mAP", "mAP", "mAP", "pct"),
+               *(Column(f"AP.{c}", headers[c], headers[c], "pct") for c in DETECTION_CLASSES),
+               Column("seeds", "Seeds", "Seeds")]
+    body = [(METHOD_LABELS.get(m, m), mean_cell(group, "metric.mAP", 100.0),
+             *(mean_cell(group, f"metric.AP.{c}", 100.0) for c in DETECTION_CLASSES), seeds_text(group))
+            for m in method_order({str(m) for m in column(rows, "method")})
+            for group in [subset(rows, method=m)]]
+    caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): the average "
+               "precision of each class (%, nuScenes matching by centre distance, averaged over 0.5, 1, 2 and "
+               f"4 m) for the design ablation's runs; mAP is their mean. {STATS_NOTE}")
+    return Table("design_classes", "MJP design ablation, class by class", caption, tuple(columns), tuple(body))
+
