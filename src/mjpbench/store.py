@@ -50,6 +50,13 @@ INTERLEAVED_REPEATS = "latency_interleaved_repeats"
 INTERLEAVED_DEVICE = "latency_interleaved_device"
 
 
+# Suffixes a comparison adds to a run's variant (and so to its row's config hash): "-matched" for a
+# run at MJP's GFLOPs (`sweep.matched`), "-k0.300" for a knob-curve point. The report reads them back
+# to keep a method's kinds of runs apart (`report.aggregate.comparison`).
+MATCHED_SUFFIX = "matched"
+KNOB_SUFFIX_PREFIX = "k"
+
+
 @dataclass(frozen=True)
 class RunKey:
     """What names one run; equal keys are the same run (resume skips it when it is done)."""

@@ -72,7 +72,7 @@ def report_cli(
         except OSError as err:
             raise InputError(f"--out: cannot write {out / name} ({err.strerror or err})") from None
 
-    if readme is not None and pasted is not None:
+    if pasted is not None:  # --readme given, its markers checked above
         try:
             atomic_write_bytes(readme, pasted.encode())
         except OSError as err:

@@ -17,6 +17,7 @@ import pandas as pd
 from mjpbench.errors import InputError
 from mjpbench.metrics.evidence import Bootstrap
 from mjpbench.report.intervals import Delta, Spread, seed_interval
+from mjpbench.store import KNOB_SUFFIX_PREFIX, MATCHED_SUFFIX
 
 # Store metrics that are fractions in [0, 1] and the paper prints in percent.
 PERCENT_METRICS: tuple[str, ...] = ("metric.mAP", "metric.NDS", "metric.mIoU")
@@ -183,9 +184,9 @@ def comparison(config_hash: object) -> str:
     curves, "-k0.300") or "plain" (at the sweep's ratio and the method's own knob)."""
     text = str(config_hash) if config_hash is not None and config_hash == config_hash else ""
     suffix = text.split("-", 1)[1] if "-" in text else ""
-    if suffix == "matched":
+    if suffix == MATCHED_SUFFIX:
         return "matched"
-    return "knob" if suffix.startswith("k") else "plain"
+    return "knob" if suffix.startswith(KNOB_SUFFIX_PREFIX) else "plain"
 
 
 def compared(frame: pd.DataFrame, kind: str) -> pd.DataFrame:

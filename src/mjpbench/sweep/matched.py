@@ -24,7 +24,7 @@ import torch
 from mjpbench import store as result_store
 from mjpbench.methods.knob_search import TOLERANCE, KnobMatch, match_knob
 from mjpbench.methods.registry import RunContext, get_method
-from mjpbench.store import RunKey
+from mjpbench.store import KNOB_SUFFIX_PREFIX, MATCHED_SUFFIX, RunKey
 from mjpbench.sweep.runner import (
     SweepEvent,
     SweepSummary,
@@ -35,8 +35,6 @@ from mjpbench.sweep.runner import (
     run_sweep,
 )
 from mjpbench.sweep.spec import SweepSpec
-
-MATCHED_SUFFIX = "matched"
 
 
 def matched_key(key: RunKey) -> RunKey:
@@ -151,7 +149,7 @@ def run_matched(
 
 
 def knob_key(key: RunKey, knob: float) -> RunKey:
-    suffix = f"k{knob:.3f}"
+    suffix = f"{KNOB_SUFFIX_PREFIX}{knob:.3f}"
     return replace(key, variant=f"{key.variant}-{suffix}" if key.variant else suffix)
 
 
