@@ -28,6 +28,8 @@
 #   scripts/benchmark.sh probe     # each MJP design's predictor after stage 2 only (on the det seed-0
 #                                  # anchor, r = 0.5): object voxels / tokens kept before stages 3-4
 #   scripts/benchmark.sh finish    # one interleaved latency pass, then the report and the README's headline
+#   scripts/benchmark.sh keep      # before a session ends, beside the lanes still running: every finished
+#                                  # anchor, every anchor's and run's partial state into results/ (commit it)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
@@ -54,6 +56,34 @@ restore_partials() {
     [ -f "$d/stage1.partial.pt" ] && [ ! -f "$d/stage1.pt" ] || continue
     mkdir -p "runs/anchors/$(basename "$d")"
     [ -f "runs/anchors/$(basename "$d")/stage1.pt" ] || cp -n "$d/stage1.partial.pt" "runs/anchors/$(basename "$d")/"
+  done
+}
+# Likewise a run cut by the end of a session: `keep` copies the folder of every run whose row is not
+# in the store yet (its finished stages and the checkpoint of the stage it was in, ~53 MB each) to
+# results/partials/<run>/, to be committed; every lane puts a kept folder back into runs/runs/ when
+# runs/ has lost it (a folder runs/ still holds is newer: never overwritten), and drops the kept
+# copy of a run whose row has landed.
+restore_runs() {
+  local d run
+  for d in results/partials/*/; do
+    [ -d "$d" ] || continue
+    run=$(basename "$d")
+    if [ -f "$store/rows/$run.json" ]; then rm -r "$d"; continue; fi
+    [ -d "runs/runs/$run" ] && continue
+    mkdir -p "runs/runs/$run"
+    cp "$d"/* "runs/runs/$run/"
+  done
+}
+keep_runs() {
+  local d run
+  for d in runs/runs/*/; do
+    [ -d "$d" ] || continue
+    run=$(basename "$d")
+    [ -f "$store/rows/$run.json" ] && continue
+    compgen -G "$d*.pt" > /dev/null || continue
+    rm -rf "results/partials/$run"
+    mkdir -p "results/partials/$run"
+    cp "$d"*.pt "results/partials/$run/"
   done
 }
 persist_anchors() {  # into results/anchors, to be committed
@@ -96,10 +126,20 @@ anchor_workers() {
   return "$failed"
 }
 
-mkdir -p runs/anchors
+mkdir -p runs/anchors runs/runs
 copy_anchors "$kept" runs/anchors
 restore_partials
+restore_runs
 case "${1:-}" in
+  keep)  # before a session ends: what the lanes in flight would lose with runs/, into results/ for git
+    persist_anchors
+    for d in runs/anchors/*/; do
+      [ -f "$d/stage1.partial.pt" ] && [ ! -f "$d/stage1.pt" ] || continue
+      mkdir -p "$kept/$(basename "$d")"
+      cp "$d/stage1.partial.pt" "$kept/$(basename "$d")/"
+    done
+    keep_runs
+    ;;
   anchors)
     anchor_workers "det 0 det 2" "det 1 seg 0"
     ;;
@@ -144,7 +184,7 @@ case "${1:-}" in
     $mjp report --store "$store" --out results/report-small --readme README.md
     ;;
   *)
-    echo "usage: $0 anchors|core|seg-core|finetune-lr|ratio|seg|views|methods|design|probe|finish" >&2
+    echo "usage: $0 keep|anchors|core|seg-core|finetune-lr|ratio|seg|views|methods|design|probe|finish" >&2
     exit 2
     ;;
 esac
