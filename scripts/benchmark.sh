@@ -58,6 +58,14 @@ restore_partials() {
     [ -f "runs/anchors/$(basename "$d")/stage1.pt" ] || cp -n "$d/stage1.partial.pt" "runs/anchors/$(basename "$d")/"
   done
 }
+keep_partials() {  # the other way: an unfinished anchor's latest partial into results/anchors
+  local d
+  for d in runs/anchors/*/; do
+    [ -f "$d/stage1.partial.pt" ] && [ ! -f "$d/stage1.pt" ] || continue
+    mkdir -p "$kept/$(basename "$d")"
+    cp "$d/stage1.partial.pt" "$kept/$(basename "$d")/"
+  done
+}
 # Likewise a run cut by the end of a session: `keep` copies the folder of every run whose row is not
 # in the store yet (its finished stages and the checkpoint of the stage it was in, ~53 MB each) to
 # results/partials/<run>/, to be committed; every lane puts a kept folder back into runs/runs/ when
@@ -71,7 +79,7 @@ restore_runs() {
     if [ -f "$store/rows/$run.json" ]; then rm -r "$d"; continue; fi
     [ -d "runs/runs/$run" ] && continue
     mkdir -p "runs/runs/$run"
-    cp "$d"/* "runs/runs/$run/"
+    cp "$d"*.pt "runs/runs/$run/"
   done
 }
 keep_runs() {
@@ -133,11 +141,7 @@ restore_runs
 case "${1:-}" in
   keep)  # before a session ends: what the lanes in flight would lose with runs/, into results/ for git
     persist_anchors
-    for d in runs/anchors/*/; do
-      [ -f "$d/stage1.partial.pt" ] && [ ! -f "$d/stage1.pt" ] || continue
-      mkdir -p "$kept/$(basename "$d")"
-      cp "$d/stage1.partial.pt" "$kept/$(basename "$d")/"
-    done
+    keep_partials
     keep_runs
     ;;
   anchors)
