@@ -1,6 +1,7 @@
-"""`mjpbench latency`: a tiny MJP sweep (the r = 0 anchor and r = 0.5) saves each run's final
-model; the command times both interleaved on one thread, writes the fields into the rows, and the
-report's latency columns come from them. Also: a missing model, bad stores, the round order."""
+"""`mjpbench latency`: a tiny MJP sweep (r = 0 and r = 0.5) saves each run's final model; the
+command times both interleaved on one thread beside their seed's stage-1 anchor, writes the fields
+into the rows, and the report's latency columns come from them. Also: several passes, a missing
+model or anchor, bad stores, the round order."""
 
 import shutil
 
@@ -10,7 +11,7 @@ from typer.testing import CliRunner
 
 from mjpbench.cli import app
 from mjpbench.final_model import final_model_path, load_final_model
-from mjpbench.measure.interleaved import time_interleaved
+from mjpbench.measure.interleaved import _anchor_model, time_interleaved
 from mjpbench.report import report_outputs
 from mjpbench.store import load_rows, read_row, row_path, write_row
 from mjpbench.sweep.runner import run_sweep
@@ -61,30 +62,38 @@ def test_sweep_saves_each_runs_final_model_with_its_forward(sweep, tmp_path):
     assert not pruned.model.training
 
 
-def test_pass_writes_rows_ratios_to_the_anchor_and_the_report_shows_them(sweep, tmp_path):
+def _anchor_folder(work):
+    (folder,) = (work / "anchors").iterdir()  # one task, preset and seed: one stage-1 anchor
+    return folder.name
+
+
+def test_pass_writes_rows_ratios_to_the_stage1_anchor_and_the_report_shows_them(sweep, tmp_path):
     store, work, ids = _copy(sweep, tmp_path)
     threads = torch.get_num_threads()
     result = _latency(store, work)
     assert result.exit_code == 0, result.output
     assert torch.get_num_threads() == threads  # restored after the one-thread pass
-    anchor, pruned = (read_row(row_path(store, ids[k])) for k in (ANCHOR, PRUNED))
-    for row in (anchor, pruned):
+    anchor_name = _anchor_folder(work)
+    rows = [read_row(row_path(store, ids[k])) for k in (ANCHOR, PRUNED)]
+    for row in rows:
         assert all(f in row for f in FIELDS) and row["latency_interleaved_threads"] == 1
-        assert row["latency_interleaved_anchor"] == ids[ANCHOR] and row["latency_interleaved_repeats"] == 3
+        assert row["latency_interleaved_anchor"] == anchor_name and row["latency_interleaved_repeats"] == 3
         assert row["latency_interleaved_ms_p90"] >= row["latency_interleaved_ms_median"] > 0
         assert row["latency_ms_median"] is not None  # the sweep's own figure is kept
-    assert anchor["latency_interleaved_pass"] == pruned["latency_interleaved_pass"]
-    assert anchor["latency_interleaved_ratio"] == 1.0
-    assert pruned["latency_interleaved_ratio"] == (pruned["latency_interleaved_ms_median"]
-                                                   / anchor["latency_interleaved_ms_median"])
+    assert rows[0]["latency_interleaved_pass"] == rows[1]["latency_interleaved_pass"]
+    # One reference median for both rows: the ratios' quotient is the rows' quotient.
+    reference = [r["latency_interleaved_ms_median"] / r["latency_interleaved_ratio"] for r in rows]
+    assert reference[0] == pytest.approx(reference[1], rel=1e-12)
     assert ids[ANCHOR] in result.output and ids[PRUNED] in result.output and "2 rows updated" in result.output
+    assert f"(stage-1 anchor {anchor_name})" in " ".join(result.output.split())
 
     table = _detection(store)
     assert [c.header for c in table.columns][2:5] == ["GFLOPs (MACs)", "Latency (ms)", "× anchor"]
-    for i, row in enumerate((anchor, pruned)):  # Table I: r = 0 first
+    for i, row in enumerate(rows):  # Table I: r = 0 first
         assert table.text(i, "latency") == f"{row['latency_interleaved_ms_median']:.1f}"
         assert table.text(i, "latency_ratio") == f"{row['latency_interleaved_ratio']:.2f}"
-    assert "one interleaved pass on one thread" in table.caption and anchor["latency_interleaved_pass"] in table.caption
+    assert "interleaved passes on one thread" in table.caption and rows[0]["latency_interleaved_pass"] in table.caption
+    assert "stage-1 anchor" in table.caption and "compare only within a pass" not in table.caption
     assert "shared CPUs" not in table.caption and table.notes == ()
     out = tmp_path / "report"
     assert runner.invoke(app, ["report", "--store", str(store), "--out", str(out), "--markdown", "--latex"]).exit_code == 0
@@ -92,19 +101,31 @@ def test_pass_writes_rows_ratios_to_the_anchor_and_the_report_shows_them(sweep, 
     assert r"Latency (ms) & $\times$ anchor" in (out / "tables.tex").read_text()
 
 
-def test_rows_of_two_passes_keep_the_sweeps_column_and_say_why(sweep, tmp_path):
+def test_the_reference_is_the_seeds_stage1_anchor_unpruned_with_its_weights(sweep, tmp_path):
+    _, work, ids = _copy(sweep, tmp_path)
+    final = load_final_model(final_model_path(work, ids[PRUNED]))
+    reference = _anchor_model(final, work)
+    assert reference.run_id == _anchor_folder(work)
+    assert (reference.mode, reference.ratio, reference.task, reference.seed) == ("off", 0.0, "det", 0)
+    assert not reference.model.training
+    saved = torch.load(work / "anchors" / reference.run_id / "stage1.pt", weights_only=False)["model"]
+    state = reference.model.state_dict()
+    assert saved and all(torch.equal(state[k], v) for k, v in saved.items())
+
+
+def test_rows_of_two_passes_keep_their_ratio_column_and_say_ms_compare_within_one(sweep, tmp_path):
     store, work, ids = _copy(sweep, tmp_path)
     assert _latency(store, work).exit_code == 0
     row = read_row(row_path(store, ids[PRUNED]))
     write_row(store, {**row, "latency_interleaved_pass": "19991231T000000Z"})
     table = _detection(store)
-    assert "latency_ratio" not in [c.key for c in table.columns]
-    assert table.text(1, "latency") == f"{row['latency_ms_median']:.1f}"
-    assert "shared CPUs" in table.caption
-    assert any("2 different passes" in n and "mjpbench latency" in n for n in table.notes)
+    assert table.text(1, "latency_ratio") == f"{row['latency_interleaved_ratio']:.2f}"
+    assert table.text(1, "latency") == f"{row['latency_interleaved_ms_median']:.1f}"
+    assert "2 passes" in table.caption and "19991231T000000Z" in table.caption
+    assert "Milliseconds compare only within a pass" in table.caption and "shared CPUs" not in table.caption
 
 
-def test_a_run_without_its_saved_model_is_listed_and_left_alone(sweep, tmp_path):
+def test_a_run_without_its_saved_model_is_listed_left_alone_and_blank_in_the_report(sweep, tmp_path):
     store, work, ids = _copy(sweep, tmp_path)
     final_model_path(work, ids[ANCHOR]).unlink()
     before = row_path(store, ids[ANCHOR]).read_bytes()
@@ -112,20 +133,27 @@ def test_a_run_without_its_saved_model_is_listed_and_left_alone(sweep, tmp_path)
     assert result.exit_code == 0, result.output
     assert f"no saved model (not timed, rows left alone): {ids[ANCHOR]}" in " ".join(result.output.split())
     assert row_path(store, ids[ANCHOR]).read_bytes() == before
+    assert read_row(row_path(store, ids[PRUNED]))["latency_interleaved_ratio"] > 0  # its anchor was timed anyway
+
+    table = _detection(store)  # one row timed, one not: the untimed one blank, never its sweep figure
+    assert "latency_ratio" in [c.key for c in table.columns]
+    assert (table.text(0, "latency"), table.text(0, "latency_ratio")) == ("–", "–")
+    assert table.text(1, "latency_ratio") != "–"
+    assert any(n.startswith(f"Latency is blank for {ids[ANCHOR]}: no interleaved pass") for n in table.notes)
+
+
+def test_without_the_anchor_checkpoint_the_ms_are_kept_but_no_ratio(sweep, tmp_path):
+    store, work, ids = _copy(sweep, tmp_path)
+    shutil.rmtree(work / "anchors")
+    result = _latency(store, work)
+    assert result.exit_code == 0, result.output
     pruned = read_row(row_path(store, ids[PRUNED]))
-    # No anchor in the pass: the milliseconds, but no ratio.
     assert pruned["latency_interleaved_ms_median"] > 0
     assert pruned["latency_interleaved_ratio"] is None and pruned["latency_interleaved_anchor"] is None
-    assert "none timed" in result.output
-
-    table = _detection(store)  # one row timed, one not: never mixed in one column
-    assert "latency_ratio" not in [c.key for c in table.columns]
-    assert any(n.startswith("Latency: 1 of 2 runs here were timed") for n in table.notes)
-
-    row_path(store, ids[ANCHOR]).unlink()  # the timed row alone: its ratio cell is blank, and why
+    assert "no anchor checkpoint" in result.output
     table = _detection(store)
-    assert table.text(0, "latency_ratio") == "–"
-    assert any(n.startswith(f"× anchor leaves out {ids[PRUNED]}") for n in table.notes)
+    assert table.text(1, "latency_ratio") == "–"
+    assert any(n.startswith("× anchor leaves out ") and ids[PRUNED] in n for n in table.notes)
 
 
 def _failed_only(path):

@@ -16,7 +16,7 @@ from mjpbench.cli.sweep import DEFAULT_STORE, DEFAULT_WORK
 @app.command("latency")
 def latency_cli(
     store: Path = typer.Option(DEFAULT_STORE, "--store", help="Results store whose finished runs to time."),
-    work: Path = typer.Option(DEFAULT_WORK, "--work", help="The sweep's work folder (holds runs/<run_id>/final_model.pt)."),
+    work: Path = typer.Option(DEFAULT_WORK, "--work", help="The sweep's work folder (holds runs/<run_id>/final_model.pt and anchors/)."),
     repeats: int = typer.Option(20, "--repeats", help="Timed rounds; each runs one forward of every model."),
     warmup: int = typer.Option(2, "--warmup", help="Untimed rounds first."),
     samples: int = typer.Option(2, "--samples", help="Held-out samples the rounds cycle through (the same for every model of a preset and seed)."),
@@ -36,7 +36,10 @@ def latency_cli(
         table.add_column(col, justify="left" if col in ("run", "anchor") else "right")
     for run in result.runs:
         table.add_row(run.run_id, f"{run.median_ms:.1f}", f"{run.p90_ms:.1f}",
-                      "-" if run.ratio is None else f"{run.ratio:.3f}", run.anchor or "none timed")
+                      "-" if run.ratio is None else f"{run.ratio:.3f}", run.anchor or "no anchor checkpoint")
+    for anchor in result.anchors:
+        table.add_row(f"(stage-1 anchor {anchor.name})", f"{anchor.median_ms:.1f}", f"{anchor.p90_ms:.1f}", "1.000",
+                      anchor.name)
     print_table(console, table)
     if result.missing:
         console.print(f"no saved model (not timed, rows left alone): {', '.join(result.missing)}")

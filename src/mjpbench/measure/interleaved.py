@@ -14,11 +14,13 @@ finished run's final model (`mjpbench.final_model`) and times them together:
   identical inputs; the anchor ratio is only ever taken within those (and the oracle baseline
   knows the ground truth of its own seed's samples only).
 
-Per run: median and p90 in ms, and the ratio of the median to its anchor's median. The anchor is
-the run of method "mjp" at r = 0 with top-k selection (the report's "MJP (Anchor)" row) of the same
-task, preset, seed and held-out data, timed in this pass; among several (e.g. views), the one of
-the same config hash first, then the fewest views. Without such a run in the pass (none finished,
-or its saved model is missing) `ratio` and `anchor` are None, and the row's ratio field is null.
+Per run: median and p90 in ms, and the ratio of the median to its reference's median. The
+reference is the stage-1 anchor of the run's task, preset and seed (`<work>/anchors/.../stage1.pt`,
+the unpruned model every run of that seed finetunes from, as `mjpbench.train.checkpoints` files it),
+rebuilt and timed in the same rounds, unpruned. It is timed in every pass that times a run of its
+seed, so ratios of different passes, even of different machines, compare: a run whose saved model
+only one machine held is timed there, against its anchor timed beside it. Without the anchor's
+checkpoint under `work` the run's `ratio` and `anchor` are None.
 
 CPU only: models are loaded onto the CPU whatever device trained them.
 """
@@ -41,6 +43,9 @@ from mjpbench.errors import InputError
 from mjpbench.final_model import FinalModel, final_model_path, load_final_model
 from mjpbench.measure.latency import device_name
 from mjpbench.model.batch import Batch, collate
+from mjpbench.model.mjp_model import MJPModel
+from mjpbench.train.checkpoints import anchor_path
+from mjpbench.train.trainer import load_anchor
 from mjpbench.store import (
     INTERLEAVED_ANCHOR,
     INTERLEAVED_DEVICE,
@@ -53,7 +58,6 @@ from mjpbench.store import (
 )
 
 THREADS = 1
-ANCHOR_METHOD = "mjp"
 
 
 @dataclass(frozen=True)
@@ -61,9 +65,18 @@ class RunLatency:
     run_id: str
     median_ms: float
     p90_ms: float
-    anchor: str | None  # the anchor's run id; None when the pass timed no anchor for this run
-    ratio: float | None  # median_ms / the anchor's median_ms (exactly 1.0 for the anchor itself)
+    anchor: str | None  # the reference's name (its anchor folder); None without its checkpoint
+    ratio: float | None  # median_ms / the reference's median_ms in this pass
     samples_ms: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class AnchorLatency:
+    """A reference timed in the pass: the stage-1 anchor of one task, preset and seed, unpruned."""
+
+    name: str  # its folder under <work>/anchors, e.g. "det-small-830f2c255f23"
+    median_ms: float
+    p90_ms: float
 
 
 @dataclass(frozen=True)
@@ -75,6 +88,7 @@ class InterleavedPass:
     samples: int
     device: str
     runs: tuple[RunLatency, ...]  # in run id order
+    anchors: tuple[AnchorLatency, ...]  # the references timed, in name order
     missing: tuple[str, ...]  # finished runs with no saved final model: not timed, rows untouched
 
 
@@ -127,18 +141,20 @@ def _input_group(final: FinalModel) -> tuple[str, int, str | None]:
     return (final.preset, final.seed, final.data)
 
 
-def _is_anchor(row: dict[str, Any]) -> bool:
-    return row.get("method") == ANCHOR_METHOD and row.get("ratio") == 0.0 and row.get("selection", "topk") == "topk"
+def _anchor_name(final: FinalModel, work: Path) -> str | None:
+    """The folder (under `work/anchors`) of the stage-1 anchor `final` was finetuned from; None
+    when its checkpoint is not there."""
+    path = anchor_path(work / "anchors", final.model.preset, final.task, final.seed)
+    return path.parent.name if path.exists() else None
 
 
-def _anchor_of(row: dict[str, Any], final: FinalModel, timed: dict[str, tuple[dict[str, Any], FinalModel]]) -> str | None:
-    candidates = [(r, f) for r, f in timed.values()
-                  if _is_anchor(r) and r.get("task") == row.get("task") and _input_group(f) == _input_group(final)]
-    if not candidates:
-        return None
-    best = min(candidates, key=lambda rf: (rf[0].get("config_hash") != row.get("config_hash"), rf[0].get("views", 0),
-                                           rf[0]["run_id"]))
-    return str(best[0]["run_id"])
+def _anchor_model(final: FinalModel, work: Path) -> FinalModel:
+    """That anchor rebuilt as an unpruned forward on the same held-out inputs as `final`."""
+    path = anchor_path(work / "anchors", final.model.preset, final.task, final.seed)
+    model = MJPModel(final.model.preset, final.task, views=1)
+    load_anchor(model, path)
+    model.eval()
+    return FinalModel(path.parent.name, model, 0.0, "off", "topk", final.task, final.preset, 1, final.seed, final.data)
 
 
 def _forward(final: FinalModel, batches: list[Batch]) -> Callable[[int], object]:
@@ -179,14 +195,21 @@ def interleaved_pass(store: Path, work: Path, repeats: int = 20, warmup: int = 2
         raise InputError(f"{work}: none of the {len(finished)} finished runs in {store} has a saved model "
                          f"(runs/<run_id>/final_model.pt); is --work the sweep's work folder?")
 
+    anchors: dict[str, FinalModel] = {}
+    anchor_of: dict[str, str | None] = {}
+    for run_id, (_, final) in timed.items():
+        name = anchor_of[run_id] = _anchor_name(final, work)
+        if name is not None and name not in anchors:
+            anchors[name] = _anchor_model(final, work)
+
     pass_id = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     batches: dict[tuple[str, int, str | None], list[Batch]] = {}
-    for _, final in timed.values():
+    models = [final for _, final in timed.values()] + list(anchors.values())
+    for final in models:
         group = _input_group(final)
         if group not in batches:
             batches[group] = _held_out_batches(final, samples, work)
-    ids = list(timed)
-    forwards = [_forward(timed[i][1], batches[_input_group(timed[i][1])]) for i in ids]
+    forwards = [_forward(final, batches[_input_group(final)]) for final in models]
     threads_before = torch.get_num_threads()
     torch.set_num_threads(THREADS)
     try:
@@ -196,14 +219,16 @@ def interleaved_pass(store: Path, work: Path, repeats: int = 20, warmup: int = 2
     finally:
         torch.set_num_threads(threads_before)
 
+    ids = list(timed) + list(anchors)
     medians = {i: float(np.quantile(t, 0.5)) for i, t in zip(ids, times)}
+    p90s = {i: float(np.quantile(t, 0.9)) for i, t in zip(ids, times)}
     runs = []
-    for i, t in zip(ids, times):
-        row, final = timed[i]
-        anchor = _anchor_of(row, final, timed)
-        runs.append(RunLatency(i, medians[i], float(np.quantile(t, 0.9)), anchor,
+    for i, t in zip(timed, times):
+        anchor = anchor_of[i]
+        runs.append(RunLatency(i, medians[i], p90s[i], anchor,
                                None if anchor is None else medians[i] / medians[anchor], tuple(t)))
-    return InterleavedPass(pass_id, THREADS, repeats, warmup, samples, device, tuple(runs), tuple(missing))
+    references = tuple(AnchorLatency(name, medians[name], p90s[name]) for name in sorted(anchors))
+    return InterleavedPass(pass_id, THREADS, repeats, warmup, samples, device, tuple(runs), references, tuple(missing))
 
 
 def row_fields(result: InterleavedPass, run: RunLatency) -> dict[str, Any]:

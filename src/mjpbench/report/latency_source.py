@@ -1,11 +1,13 @@
-"""Which latency a report table shows: the interleaved pass (`mjpbench latency`) or the sweep's own.
+"""Which latency a report table shows: the interleaved passes (`mjpbench latency`) or the sweep's own.
 
 The sweep measures each run's latency while other runs share the cores, so those figures are not
-comparable between rows. When every row of a table was timed in one interleaved pass (all models
-in one process, one thread, same inputs), the Latency column shows that pass's medians and a
-"× anchor" column their ratio to the MJP anchor's median in the same pass. Otherwise the table
-keeps the sweep's latency with its caveat: numbers of different passes, or of a pass and of the
-sweep, are never put in one column, and a note says why the pass is not shown.
+comparable between rows. A pass times saved models in one process on one thread, each beside the
+stage-1 anchor of its seed, so once any row of a table was timed in a pass the Latency column shows
+the passes' medians and a "× anchor" column each run's median over its anchor's in the same pass.
+The ratio compares across passes (and machines); milliseconds only within one, which the caption
+says when there are several. A row no pass timed (its saved model was not on the machine that ran
+the pass) gets blank cells and is named in a note: the sweep's under-load figures and the passes'
+are never put in one column.
 """
 
 from __future__ import annotations
@@ -52,31 +54,30 @@ def sweep_caption(frame: pd.DataFrame) -> str:
 def latency_source(frame: pd.DataFrame) -> LatencySource:
     """The latency of the table built from `frame` (its successful rows); see the module docstring."""
     timed = _timed(frame)
-    passes = sorted({p for p, t in zip(_texts(frame, INTERLEAVED_PASS), timed) if t and p is not None})
     if not any(timed):
         return LatencySource(SWEEP_MEDIAN, None, sweep_caption(frame))
-    if not all(timed) or len(passes) != 1:
-        parts = []
-        if not all(timed):
-            parts.append(f"{sum(timed)} of {len(timed)} runs here were timed in an interleaved pass "
-                         f"('mjpbench latency') and {len(timed) - sum(timed)} were not")
-        if len(passes) > 1:
-            parts.append(f"the timed runs come from {len(passes)} different passes ({', '.join(passes)})")
-        note = (f"Latency: {' and '.join(parts)}, so the column shows every run's latency as its sweep measured "
-                "it instead; run 'mjpbench latency' after the sweep to time all runs in one pass.")
-        return LatencySource(SWEEP_MEDIAN, None, sweep_caption(frame), (note,))
+    passes = sorted({p for p, t in zip(_texts(frame, INTERLEAVED_PASS), timed) if t and p is not None})
     where = "; ".join(sorted({d for d in _texts(frame, INTERLEAVED_DEVICE) if d})) or "unknown device"
     threads = sorted({int(float(t)) for t in _texts(frame, INTERLEAVED_THREADS) if t})
     on = "one thread" if threads == [1] else f"{' / '.join(map(str, threads)) or 'unknown'} threads"
-    caption = (f"Latency: median of batch-1 forwards from one interleaved pass on {on} ('mjpbench latency', pass "
-               f"{passes[0]}, {where}): every run's saved model in one process, each round one forward of every "
-               "model on the same held-out samples in shuffled order; voxelization included, and the predictor for "
-               "pruned rows. × anchor: that median over the median of the same task, preset and seed's MJP anchor "
-               "(r = 0) in the same pass.")
-    no_anchor = [str(r) for r, v in zip(column(frame, "run_id"), column(frame, INTERLEAVED_RATIO))
-                 if not (isinstance(v, (int, float)) and v == v)]
-    notes = ()
+    which = f"pass {passes[0]}" if len(passes) == 1 else f"{len(passes)} passes, {', '.join(passes)}"
+    caption = (f"Latency: median of batch-1 forwards from interleaved passes on {on} ('mjpbench latency', {which}, "
+               f"{where}): saved models in one process, each round one forward of every model on the same held-out "
+               "samples in shuffled order; voxelization included, and the predictor for pruned rows. × anchor: that "
+               "median over the median of the run's stage-1 anchor (same task, preset and seed, unpruned) timed in "
+               "the same pass.")
+    if len(passes) > 1:
+        caption += " Milliseconds compare only within a pass; × anchor compares across passes."
+    run_ids = [str(r) for r in column(frame, "run_id")]
+    notes = []
+    untimed = sorted(r for r, t in zip(run_ids, timed) if not t)
+    if untimed:
+        notes.append(f"Latency is blank for {', '.join(untimed)}: no interleaved pass timed them (their saved models "
+                     "were not on the machine that ran 'mjpbench latency'); their sweep-time latency, measured under "
+                     "load, is not mixed in.")
+    no_anchor = sorted(r for r, t, v in zip(run_ids, timed, column(frame, INTERLEAVED_RATIO))
+                       if t and not (isinstance(v, (int, float)) and v == v))
     if no_anchor:
-        notes = (f"× anchor leaves out {', '.join(sorted(no_anchor))}: the pass timed no MJP anchor (r = 0) of the "
-                 "same task, preset and seed.",)
-    return LatencySource(INTERLEAVED_MEDIAN, INTERLEAVED_RATIO, caption, notes)
+        notes.append(f"× anchor leaves out {', '.join(no_anchor)}: the pass found no stage-1 anchor checkpoint of "
+                     "their task, preset and seed.")
+    return LatencySource(INTERLEAVED_MEDIAN, INTERLEAVED_RATIO, caption, tuple(notes))
