@@ -29,7 +29,8 @@
 #                                  # anchor, r = 0.5): object voxels / tokens kept before stages 3-4
 #   scripts/benchmark.sh finish    # one interleaved latency pass, then the report and the README's headline
 #   scripts/benchmark.sh keep      # before a session ends, beside the lanes still running: every finished
-#                                  # anchor, every anchor's and run's partial state into results/ (commit it)
+#                                  # anchor, every anchor's and run's partial state into results/, and a
+#                                  # latency pass over the saved models this machine holds (commit it all)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 export OMP_NUM_THREADS=1
@@ -143,6 +144,12 @@ case "${1:-}" in
     persist_anchors
     keep_partials
     keep_runs
+    # A run's saved model (~19 MB) is not kept: it is timed here, beside its seed's anchor, while
+    # this machine still holds it (the x anchor ratio compares with other machines' passes).
+    if compgen -G "runs/runs/*/final_model.pt" > /dev/null; then
+      $mjp latency --store "$store" --work runs
+      $mjp report --store "$store" --out results/report-small --readme README.md
+    fi
     ;;
   anchors)
     anchor_workers "det 0 det 2" "det 1 seg 0"
