@@ -139,7 +139,8 @@ def test_a_run_without_its_saved_model_is_listed_left_alone_and_blank_in_the_rep
     assert "latency_ratio" in [c.key for c in table.columns]
     assert (table.text(0, "latency"), table.text(0, "latency_ratio")) == ("–", "–")
     assert table.text(1, "latency_ratio") != "–"
-    assert any(n.startswith(f"Latency is blank for {ids[ANCHOR]}: no interleaved pass") for n in table.notes)
+    assert any(n.startswith(f"Latency: 1 of 2 runs here were timed in an interleaved pass (only {ids[PRUNED]} were;")
+               for n in table.notes)
 
 
 def test_without_the_anchor_checkpoint_the_ms_are_kept_but_no_ratio(sweep, tmp_path):

@@ -5,9 +5,9 @@ comparable between rows. A pass times saved models in one process on one thread,
 stage-1 anchor of its seed, so once any row of a table was timed in a pass the Latency column shows
 the passes' medians and a "× anchor" column each run's median over its anchor's in the same pass.
 The ratio compares across passes (and machines); milliseconds only within one, which the caption
-says when there are several. A row no pass timed (its saved model was not on the machine that ran
-the pass) gets blank cells and is named in a note: the sweep's under-load figures and the passes'
-are never put in one column.
+says when there are several. A cell averages the timed runs of its row alone, blank when none
+was timed (their saved models were not on the machine that ran the pass), and a note says which
+runs were timed: the sweep's under-load figures and the passes' are never put in one column.
 """
 
 from __future__ import annotations
@@ -72,9 +72,13 @@ def latency_source(frame: pd.DataFrame) -> LatencySource:
     notes = []
     untimed = sorted(r for r, t in zip(run_ids, timed) if not t)
     if untimed:
-        notes.append(f"Latency is blank for {', '.join(untimed)}: no interleaved pass timed them (their saved models "
-                     "were not on the machine that ran 'mjpbench latency'); their sweep-time latency, measured under "
-                     "load, is not mixed in.")
+        timed_ids = sorted(r for r, t in zip(run_ids, timed) if t)
+        named = (f"only {', '.join(timed_ids)} were" if len(timed_ids) <= len(untimed)
+                 else f"all but {', '.join(untimed)} were")
+        notes.append(f"Latency: {len(timed_ids)} of {len(run_ids)} runs here were timed in an interleaved pass ({named}; "
+                     "a run's saved model is only on the machine that ran it). A cell averages its row's timed runs "
+                     "alone (one run: no interval) and is blank without any; the sweep's under-load figures are not "
+                     "mixed in.")
     no_anchor = sorted(r for r, t, v in zip(run_ids, timed, column(frame, INTERLEAVED_RATIO))
                        if t and not (isinstance(v, (int, float)) and v == v))
     if no_anchor:
