@@ -27,6 +27,9 @@
 #   scripts/benchmark.sh design    # the MJP design ablation (sweeps/mjp_design.toml), seeds 0-2
 #   scripts/benchmark.sh probe     # each MJP design's predictor after stage 2 only (on the det seed-0
 #                                  # anchor, r = 0.5): object voxels / tokens kept before stages 3-4
+#   scripts/benchmark.sh rebuild   # seed 2's control and best design trained again (sweeps/latency_rebuild.toml)
+#                                  # into a scratch store, for their saved models: checked against the committed
+#                                  # rows (results/lanes/rebuild-check.txt), then timed beside their anchor
 #   scripts/benchmark.sh finish    # one interleaved latency pass, then the report and the README's headline
 #   scripts/benchmark.sh keep      # before a session ends, beside the lanes still running: every finished
 #                                  # anchor, every anchor's and run's partial state into results/, and a
@@ -190,12 +193,19 @@ case "${1:-}" in
     .venv/bin/python benchmarks/keep_rules_zero_shot.py --rules none --runs "${designs[@]/#/runs/probe/}" \
       > results/lanes/predictor-probe-det-small-s0-r0.5.txt
     ;;
+  rebuild)  # the rebuilt models land in runs/runs/<run_id>/ (the committed rows' ids); their rows stay scratch
+    $mjp run sweeps/latency_rebuild.toml --jobs 2 --store runs/rebuild-store --work runs
+    .venv/bin/python benchmarks/rebuild_check.py --scratch runs/rebuild-store --store "$store" \
+      > results/lanes/rebuild-check.txt
+    $mjp latency --store "$store" --work runs
+    $mjp report --store "$store" --out results/report-small --readme README.md
+    ;;
   finish)
     $mjp latency --store "$store" --work runs
     $mjp report --store "$store" --out results/report-small --readme README.md
     ;;
   *)
-    echo "usage: $0 keep|anchors|core|seg-core|finetune-lr|ratio|seg|views|methods|design|probe|finish" >&2
+    echo "usage: $0 keep|anchors|core|seg-core|finetune-lr|ratio|seg|views|methods|design|probe|rebuild|finish" >&2
     exit 2
     ;;
 esac
