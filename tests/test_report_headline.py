@@ -56,19 +56,33 @@ def test_table_iii_gives_gflops_as_a_fraction_of_the_same_seeds_control():
 
 
 def test_headline_keeps_table_iii_det_rows_and_columns():
-    report = build_report(select(frame_of(*control_rows()), "store"))
-    table = headline_table(report)
+    sel = select(frame_of(*control_rows()), "store")
+    table = headline_table(sel)
     assert [c.key for c in table.columns] == ["method", "ratio", "gflops", "gflops_vs_control", "mAP", "d_mAP", "NDS",
                                               "object_kept", "object_tokens_kept", "runs"]
     assert [table.text(i, "method") for i in range(len(table.rows))] == [
         "MJP", "Anchor + finetune (control, nothing pruned)"]  # random has no det run
     assert table.text(0, "gflops_vs_control") == "0.650 ± 0.635" and table.text(0, "runs") == "2/0"
-    text = headline_markdown(report, "results/store-x")
+    text = headline_markdown(sel, "results/store-x")
     lines = text.splitlines()
     assert lines[0].startswith("| Method | r | GFLOPs (MACs) | GFLOPs / control | mAP | Δ mAP | NDS |")
     assert lines[2].startswith("| MJP | 0.50 | 10.00 ± 50.82 | 0.650 ± 0.635 | 41.0 ± 12.7 | -9.0 [-21.7, +3.7] |")
-    assert "Table III of `mjpbench report --store results/store-x`" in lines[-1]
-    assert headline_markdown(build_report(select(frame_of(make_row("det")), "s")), "s") is None  # no Table III
+    assert "Table III of `mjpbench report --store results/store-x` over its det runs alone" in lines[-1]
+    assert headline_markdown(select(frame_of(make_row("det")), "s"), "s") is None  # no Table III
+    assert headline_markdown(select(frame_of(make_row("seg", "anchor_ft", 0.5, sweep="methods")), "s"), "s") is None
+
+
+def test_a_seg_run_of_the_control_moves_table_iii_but_not_the_det_headline():
+    """Table III averages each seed's det and seg GFLOPs (the paper's convention); the headline is
+    the det rows' alone, so the control's seg run of seed 0 (4 GFLOPs) leaves it as it was."""
+    rows = control_rows() + [make_row("seg", "anchor_ft", 0.5, seed=0, sweep="methods", gflops=4.0, metric__mIoU=0.5)]
+    sel = select(frame_of(*rows), "store")
+    table = methods_table(sel)
+    control = [table.text(i, "method") for i in range(len(table.rows))].index("Anchor + finetune (control, nothing pruned)")
+    assert table.text(control, "gflops") == "13.50 ± 82.59" and table.text(control, "runs") == "2/1"  # (7 + 20) / 2
+    head = headline_table(sel)
+    assert head.text(1, "gflops") == "15.00 ± 63.53" and head.text(1, "runs") == "2/0"  # (10 + 20) / 2
+    assert headline_markdown(sel, "s") == headline_markdown(select(frame_of(*control_rows()), "s"), "s")
 
 
 def test_paste_replaces_only_the_block_between_the_markers():

@@ -1,4 +1,6 @@
-"""The README's headline table: Table III's detection columns, as `mjpbench report` computes them.
+"""The README's headline table: Table III's detection columns, as `mjpbench report` computes them
+from the det rows alone (Table III averages GFLOPs over det and seg as the paper does, so a seed
+with a seg run would otherwise move its det rows' GFLOPs cells).
 
 `headline.md` is written beside `tables.md`, and `mjpbench report --readme README.md` pastes it
 between two marker lines of the README, so the README's headline numbers are the report's and a
@@ -7,10 +9,12 @@ test can check that they still are (no number in the README is typed by hand).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from mjpbench.errors import InputError
-from mjpbench.report.aggregate import Stat
-from mjpbench.report.document import Report
+from mjpbench.report.aggregate import Selection, Stat, subset
 from mjpbench.report.markdown import markdown_rows
+from mjpbench.report.paper_tables import methods_table
 from mjpbench.report.table import Cell, Table
 
 HEADLINE_FILE = "headline.md"
@@ -22,16 +26,18 @@ BEGIN_MARKER = "<!-- headline: made by `mjpbench report --readme`, do not edit -
 END_MARKER = "<!-- end of headline -->"
 
 
-def headline_table(report: Report) -> Table | None:
-    """Table III's rows with det runs, in its columns of `HEADLINE_COLUMNS`; None without a Table III
-    (or with several configurations, where no one table is the headline)."""
-    methods = [t for t in report.tables if t.key == "methods"]
-    if not methods:
+def headline_table(sel: Selection) -> Table | None:
+    """Table III of `sel`'s det rows, in its columns of `HEADLINE_COLUMNS`; None without a Table III
+    (no det rows, or several configurations, where no one table is the headline)."""
+    det = replace(sel, ok=subset(sel.ok, task="det"))
+    if det.ok.empty:
         return None
-    table = methods[0]
+    table = methods_table(det)
+    if isinstance(table, str):  # why Table III is left out
+        return None
     keys = [key for key in HEADLINE_COLUMNS if any(col.key == key for col in table.columns)]
     rows = tuple(tuple(row[table.index(key)] for key in keys) for row in table.rows
-                 if _has_value(row[table.index("mAP")]))  # a method with det runs
+                 if _has_value(row[table.index("mAP")]))
     return Table("headline", table.title, table.caption, tuple(table.columns[table.index(k)] for k in keys), rows)
 
 
@@ -39,14 +45,14 @@ def _has_value(cell: Cell) -> bool:
     return isinstance(cell, Stat) and cell.mean is not None
 
 
-def headline_markdown(report: Report, store: str) -> str | None:
+def headline_markdown(sel: Selection, store: str) -> str | None:
     """The headline as a Markdown pipe table and one line naming the command that made it."""
-    table = headline_table(report)
+    table = headline_table(sel)
     if table is None or not table.rows:
         return None
     return ("\n".join(markdown_rows(table)) + "\n\n"
-            f"Table III of `mjpbench report --store {store}`, its det runs (preset `{report.preset}`; with 2-9 "
-            "seeds a cell is the mean ± its 95 % t-interval; Δ is paired against the same-budget control, * where "
+            f"Table III of `mjpbench report --store {store}` over its det runs alone (preset `{sel.preset}`; with "
+            "2-9 seeds a cell is the mean ± its 95 % t-interval; Δ is paired against the same-budget control, * where "
             "its interval excludes 0; the report's caption says how each column is computed).\n")
 
 

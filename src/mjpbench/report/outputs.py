@@ -53,7 +53,7 @@ def report_outputs(
     notes = list(report.omitted)
     if markdown:
         files[MARKDOWN_FILE] = render_markdown(report).encode()
-        headline = headline_markdown(report, source)
+        headline = headline_markdown(sel, source)
         if headline is not None:
             files[HEADLINE_FILE] = headline.encode()
     if latex:
