@@ -80,6 +80,8 @@ def test_a_seg_run_of_the_control_moves_table_iii_but_not_the_det_headline():
     table = methods_table(sel)
     control = [table.text(i, "method") for i in range(len(table.rows))].index("Anchor + finetune (control, nothing pruned)")
     assert table.text(control, "gflops") == "13.50 ± 82.59" and table.text(control, "runs") == "2/1"  # (7 + 20) / 2
+    assert "Anchor + finetune (control, nothing pruned): det runs on seeds 0, 1, seg runs on seed 0, so its " \
+           "GFLOPs, latency and drops average the two tasks only for the seeds with both." in table.notes
     head = headline_table(sel)
     assert head.text(1, "gflops") == "15.00 ± 63.53" and head.text(1, "runs") == "2/0"  # (10 + 20) / 2
     assert headline_markdown(sel, "s") == headline_markdown(select(frame_of(*control_rows()), "s"), "s")

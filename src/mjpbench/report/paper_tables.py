@@ -118,6 +118,18 @@ def _single_task_notes(rows: list[tuple[str, str]]) -> list[str]:
     ]
 
 
+def _uneven_tasks_note(label: str, det: pd.DataFrame, seg: pd.DataFrame) -> list[str]:
+    """A note for a row whose det and seg runs cover different seeds: its task-averaged cells mix
+    seeds with both tasks and seeds with one (the single-task rows have a note of their own)."""
+    det_seeds, seg_seeds = int_values(det, "seed"), int_values(seg, "seed")
+    if det.empty or seg.empty or det_seeds == seg_seeds:
+        return []
+    def names(seeds: list[int]) -> str:
+        return ("seed " if len(seeds) == 1 else "seeds ") + ", ".join(map(str, seeds))
+    return [f"{label}: det runs on {names(det_seeds)}, seg runs on {names(seg_seeds)}, so its GFLOPs, "
+            "latency and drops average the two tasks only for the seeds with both."]
+
+
 def ratio_blocks(sel: Selection, task: str) -> tuple[list[tuple[str, pd.DataFrame]], int | None]:
     """Tables I-II's blocks of rows: the paper's MJP at its primary predictor views, then every other
     MJP design that ran at two or more ratios (a ratio sweep of its own) at the same views, side by
@@ -377,6 +389,7 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
     notes: list[str] = []
     budget_notes: list[str] = []
     single_task: list[tuple[str, str]] = []
+    uneven: list[str] = []
     for method in method_order({str(m) for m in column(rows, "method")}):
         group = subset(rows, method=method)
         det, seg = subset(group, task="det"), subset(group, task="seg")
@@ -399,11 +412,12 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
         body.append(tuple(cells))
         if det.empty or seg.empty:
             single_task.append((METHOD_LABELS.get(method, method), "det" if seg.empty else "seg"))
+        uneven += _uneven_tasks_note(METHOD_LABELS.get(method, method), det, seg)
         if with_delta and not is_control:
             budget_notes += pairing_note(METHOD_LABELS.get(method, method), group, control)
             budget_notes += budget_note(METHOD_LABELS.get(method, method), group, control)
         notes += mix_notes(f"{method} r={ratio:.2f}" if ratio is not None else method, group)
-    notes = _single_task_notes(single_task) + list(lat.notes) + budget_notes + notes
+    notes = _single_task_notes(single_task) + uneven + list(lat.notes) + budget_notes + notes
     if twice:
         notes.append(f"{'; '.join(METHOD_LABELS.get(m, m) for m in method_order(set(twice)))}: run both at r = "
                      f"{ratio:.2f} and at MJP's GFLOPs (compare-methods); shown here at MJP's GFLOPs, in the design "
@@ -486,6 +500,7 @@ def views_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table
         body.append(tuple(cells))
         if det.empty or seg.empty:
             single_task.append((where, "det" if seg.empty else "seg"))
+        notes.extend(_uneven_tasks_note(where, det, seg))
         notes.extend(mix_notes(mix_label, group))
 
     for views in int_values(rows, "views"):
