@@ -11,7 +11,7 @@ from typer.testing import CliRunner
 
 from mjpbench.cli import app
 from mjpbench.final_model import final_model_path, load_final_model
-from mjpbench.measure.interleaved import _anchor_model, time_interleaved
+from mjpbench.measure.interleaved import _anchor_checkpoint, _anchor_model, time_interleaved
 from mjpbench.report import report_outputs
 from mjpbench.store import load_rows, read_row, row_path, write_row
 from mjpbench.sweep.runner import run_sweep
@@ -104,7 +104,7 @@ def test_pass_writes_rows_ratios_to_the_stage1_anchor_and_the_report_shows_them(
 def test_the_reference_is_the_seeds_stage1_anchor_unpruned_with_its_weights(sweep, tmp_path):
     _, work, ids = _copy(sweep, tmp_path)
     final = load_final_model(final_model_path(work, ids[PRUNED]))
-    reference = _anchor_model(final, work)
+    reference = _anchor_model(final, _anchor_checkpoint(final, work))
     assert reference.run_id == _anchor_folder(work)
     assert (reference.mode, reference.ratio, reference.task, reference.seed) == ("off", 0.0, "det", 0)
     assert not reference.model.training

@@ -141,20 +141,18 @@ def _input_group(final: FinalModel) -> tuple[str, int, str | None]:
     return (final.preset, final.seed, final.data)
 
 
-def _anchor_name(final: FinalModel, work: Path) -> str | None:
-    """The folder (under `work/anchors`) of the stage-1 anchor `final` was finetuned from; None
-    when its checkpoint is not there."""
-    path = anchor_path(work / "anchors", final.model.preset, final.task, final.seed)
-    return path.parent.name if path.exists() else None
+def _anchor_checkpoint(final: FinalModel, work: Path) -> Path:
+    """Where (under `work/anchors`) the stage-1 anchor `final` was finetuned from is kept."""
+    return anchor_path(work / "anchors", final.model.preset, final.task, final.seed)
 
 
-def _anchor_model(final: FinalModel, work: Path) -> FinalModel:
+def _anchor_model(final: FinalModel, checkpoint: Path) -> FinalModel:
     """That anchor rebuilt as an unpruned forward on the same held-out inputs as `final`."""
-    path = anchor_path(work / "anchors", final.model.preset, final.task, final.seed)
     model = MJPModel(final.model.preset, final.task, views=1)
-    load_anchor(model, path)
+    load_anchor(model, checkpoint)
     model.eval()
-    return FinalModel(path.parent.name, model, 0.0, "off", "topk", final.task, final.preset, 1, final.seed, final.data)
+    name = checkpoint.parent.name
+    return FinalModel(name, model, 0.0, "off", "topk", final.task, final.preset, 1, final.seed, final.data)
 
 
 def _forward(final: FinalModel, batches: list[Batch]) -> Callable[[int], object]:
@@ -198,9 +196,10 @@ def interleaved_pass(store: Path, work: Path, repeats: int = 20, warmup: int = 2
     anchors: dict[str, FinalModel] = {}
     anchor_of: dict[str, str | None] = {}
     for run_id, (_, final) in timed.items():
-        name = anchor_of[run_id] = _anchor_name(final, work)
+        checkpoint = _anchor_checkpoint(final, work)
+        name = anchor_of[run_id] = checkpoint.parent.name if checkpoint.exists() else None
         if name is not None and name not in anchors:
-            anchors[name] = _anchor_model(final, work)
+            anchors[name] = _anchor_model(final, checkpoint)
 
     pass_id = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     batches: dict[tuple[str, int, str | None], list[Batch]] = {}

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from mjpbench.report.aggregate import column, devices
+from mjpbench.report.aggregate import column, devices, is_number
 from mjpbench.report.table import Column
 from mjpbench.store import INTERLEAVED_DEVICE, INTERLEAVED_MEDIAN, INTERLEAVED_PASS, INTERLEAVED_RATIO, INTERLEAVED_THREADS
 
@@ -42,7 +42,7 @@ def _texts(frame: pd.DataFrame, name: str) -> list[str | None]:
 
 
 def _timed(frame: pd.DataFrame) -> list[bool]:
-    return [isinstance(v, (int, float)) and v == v for v in column(frame, INTERLEAVED_MEDIAN)]
+    return [is_number(v) for v in column(frame, INTERLEAVED_MEDIAN)]
 
 
 def sweep_caption(frame: pd.DataFrame) -> str:
@@ -80,7 +80,7 @@ def latency_source(frame: pd.DataFrame) -> LatencySource:
                      "alone (one run: no interval) and is blank without any; the sweep's under-load figures are not "
                      "mixed in.")
     no_anchor = sorted(r for r, t, v in zip(run_ids, timed, column(frame, INTERLEAVED_RATIO))
-                       if t and not (isinstance(v, (int, float)) and v == v))
+                       if t and not is_number(v))
     if no_anchor:
         notes.append(f"× anchor leaves out {', '.join(no_anchor)}: the pass found no stage-1 anchor checkpoint of "
                      "their task, preset and seed.")
