@@ -364,6 +364,9 @@ def test_matched_and_knob_rows_are_never_averaged_with_a_methods_plain_rows():
             "in the design tables at the same r.") in table.notes
     contrasts = design_contrasts_table(sel)  # the GFLOPs of each reference's run: the plain random's
     assert [contrasts.text(1, key) for key in ("vs_anchor_ft", "vs_random")] == ["10.00", "8.000"]
+    # ... and the matched random beside it, in a column of its own (issue 14's targets are at matched compute)
+    assert [c.key for c in contrasts.columns][3:] == ["vs_anchor_ft", "vs_random", "vs_random_matched"]
+    assert contrasts.text(1, "vs_random_matched") == "6.000" and "@ MJP's GFLOPs" in contrasts.caption
     report = build_report(sel)
     assert any(n.startswith("1 knob-curve rows (compare-methods --knobs) are in no table") for n in report.omitted)
     assert any("the Pareto figure's dashed lines" in n for n in report.omitted)

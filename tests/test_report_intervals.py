@@ -194,6 +194,15 @@ def test_the_design_contrasts_pair_each_design_with_each_reference_by_seed() -> 
     assert [table.text(1, k) for k in ("method", "vs_anchor_ft", "vs_random", "vs_geometric")] == [
         "(GFLOPs of the column's run)", "4.300 ± 0.000", "3.100 ± 0.000", "2.700 ± 0.000"]  # mean ± half-width over seeds
     assert "omitted" in design_contrasts_table(select(frame_of(*rows[:3]), "store"))  # no reference rows
+    # random thinning at MJP's GFLOPs (compare-methods) is a column of its own beside the plain run
+    matched = [make_row("det", "random", 0.5, seed=seed, sweep="methods", config="c0ffee00-matched",
+                        metric__mAP=value, gflops=2.9) for seed, value in enumerate((0.24, 0.23, 0.22))]
+    table = design_contrasts_table(select(frame_of(*rows, *matched), "store"))
+    assert [c.key for c in table.columns][3:] == ["vs_anchor_ft", "vs_random", "vs_random_matched", "vs_geometric"]
+    assert table.text(0, "vs_random") == "+7.0 [+2.0, +12.0] *"  # the plain run's column is unchanged
+    # vs matched random +6, +9, +12: mean +9, s = 3, half = 4.3027 * 3 / sqrt(3) = 7.45
+    assert table.text(0, "vs_random_matched") == "+9.0 [+1.5, +16.5] *"
+    assert table.text(1, "vs_random_matched") == "2.900 ± 0.000"
     # a second design: each is also contrasted with the other (the ingredient that differs)
     rows += [make_row("det", "mjp_heatmap", 0.5, seed=seed, sweep="mjp_design", metric__mAP=value, gflops=2.9)
              for seed, value in enumerate((0.29, 0.30, 0.31))]

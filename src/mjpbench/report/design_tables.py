@@ -95,6 +95,16 @@ def design_rows(sel: Selection) -> tuple[pd.DataFrame, float, int | None] | None
     return with_predictor_shares(rows), ratio, views
 
 
+def matched_reference_rows(sel: Selection, ratio: float, views: int | None) -> pd.DataFrame:
+    """The zero-cost references run by `compare-methods` at MJP's GFLOPs (their drop ratio searched
+    to within 5 % of the paper MJP's compute) at the design ablation's ratio and view count: issue
+    14 states its "+5 over random" targets at matched compute, which the plain rows do not spend."""
+    pool = subset(compared(sel.ok, "matched"), task="det", ratio=ratio)
+    pool = subset(pool, views=views) if views is not None else pool
+    wanted = set(DESIGN_REFERENCES) - {CONTROL_METHOD}
+    return pool[[str(m) in wanted for m in column(pool, "method")]].reset_index(drop=True)
+
+
 def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
     """Each MJP design against each reference of the design ablation (issue 14's targets: the
     control - 2, random and random cells + 5, above the geometric rule) and against each other
@@ -109,30 +119,43 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
     methods = {str(m) for m in column(rows, "method")}
     designs = method_order(methods & set(NAMED_DESIGNS))
     references = [m for m in DESIGN_REFERENCES if m in methods]
-    if not references:
+    matched = matched_reference_rows(sel, ratio, views)
+    matched_refs = [m for m in DESIGN_REFERENCES if m in {str(x) for x in column(matched, "method")}]
+    if not references and not matched_refs:
         return "Design contrasts omitted: no reference rows beside the MJP designs."
     short = {"anchor_ft": "control", "random_cells": "random cells", "lidar_density": "LiDAR density",
              "feature_magnitude": "feature magnitude"}
-    # Every reference, then every design when there are two or more: (method, header, LaTeX header).
-    against = [(ref, short.get(ref, ref), short.get(ref, ref)) for ref in references]
+    # Every reference, its run at MJP's GFLOPs where there is one, then every design when there are
+    # two or more: (column key, the column's rows, header, LaTeX header).
+    against = []
+    for ref in DESIGN_REFERENCES:
+        name = short.get(ref, ref)
+        if ref in references:
+            against.append((ref, subset(rows, method=ref), name, name))
+        if ref in matched_refs:
+            against.append((f"{ref}_matched", subset(matched, method=ref), f"{name} @ MJP's GFLOPs",
+                            f"{name} @ MJP's GFLOPs"))
     if len(designs) > 1:
-        against += [(d, d, r"\texttt{" + d.replace("_", r"\_") + "}") for d in designs]
+        against += [(d, subset(rows, method=d), d, r"\texttt{" + d.replace("_", r"\_") + "}") for d in designs]
     columns = [Column("method", "Method", "Method"), Column("mAP", "mAP", "mAP", "pct"), GFLOPS_COLUMN,
-               *(Column(f"vs_{other}", f"Δ vs {text}", rf"$\Delta$ vs {tex}", "delta") for other, text, tex in against)]
+               *(Column(f"vs_{key}", f"Δ vs {text}", rf"$\Delta$ vs {tex}", "delta") for key, _, text, tex in against)]
     body: list[tuple[Cell, ...]] = [
         (METHOD_LABELS.get(m, m), mean_cell(subset(rows, method=m), "metric.mAP", 100.0),
          mean_cell(subset(rows, method=m), "gflops"),
-         *(MISSING if other == m else delta_cell(sel, subset(rows, method=m), subset(rows, method=other), "metric.mAP")
-           for other, _, _ in against))
+         *(MISSING if key == m else delta_cell(sel, subset(rows, method=m), theirs, "metric.mAP")
+           for key, theirs, _, _ in against))
         for m in designs]
     # the columns' compute, as text: a delta column would sign it
     body.append(("(GFLOPs of the column's run)", MISSING, MISSING,
-                 *(format_cell(mean_cell(subset(rows, method=other), "gflops"), "sig") for other, _, _ in against)))
+                 *(format_cell(mean_cell(theirs, "gflops"), "sig") for _, theirs, _, _ in against)))
     caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design's mAP "
                "minus each reference's and each other design's, in points, paired as Δ is against the control "
                "(over two or more seeds by seed, with one seed by the paired scene bootstrap); * where the 95 % "
                "interval excludes 0. The references drop the same ratio of inputs but not the same compute: the "
                "last row gives the GFLOPs of each column's run.")
+    if matched_refs:
+        caption += (" A column \"@ MJP's GFLOPs\" is that rule run by compare-methods with its drop ratio "
+                    "searched so that its GFLOPs are within 5 % of the paper MJP's of the same seed.")
     return Table("design_contrasts", "MJP designs against the references", caption, tuple(columns), tuple(body))
 
 
