@@ -351,7 +351,8 @@ def test_matched_and_knob_rows_are_never_averaged_with_a_methods_plain_rows():
     rows = [make_row("det", "mjp", 0.5, sweep="mjp_design", metric__mAP=0.30),
             make_row("det", "anchor_ft", 0.5, sweep="mjp_design", metric__mAP=0.50),
             make_row("det", "random", 0.5, sweep="mjp_design", metric__mAP=0.40, gflops=8.0),
-            make_row("det", "random", 0.5, sweep="methods", config="c0ffee00-matched", metric__mAP=0.20, gflops=6.0),
+            make_row("det", "random", 0.5, sweep="methods", config="c0ffee00-matched", metric__mAP=0.20, gflops=6.0,
+                     knob=0.625),
             make_row("det", "random", 0.5, sweep="methods", config="c0ffee00-k0.300", metric__mAP=0.90, gflops=9.0),
             make_row("det", "filter", 0.5, sweep="methods", config="c0ffee00-matched", metric__mAP=0.45)]
     sel = select(frame_of(*rows), "store")
@@ -360,6 +361,11 @@ def test_matched_and_knob_rows_are_never_averaged_with_a_methods_plain_rows():
     assert cells == {"Filter": "45.0", "MJP": "30.0", "Random drop": "20.0",
                      "Anchor + finetune (control, nothing pruned)": "50.0"}
     assert table.text([*cells].index("Random drop"), "runs") == "1/0"
+    # the knob each matched run's search found, and "–" for the rows at r with their own compute
+    knobs = {table.text(i, "method"): table.text(i, "matched_knob") for i in range(len(table.rows))}
+    assert knobs["Random drop"] == "0.625" and knobs["MJP"] == "–" and knobs["Filter"] == "–"  # no knob recorded
+    assert "Knob @ MJP's GFLOPs: for a method run by compare-methods" in table.caption
+    assert all(c.key != "matched_knob" for c in methods_table(select(frame_of(*rows[:3]), "store")).columns)
     assert ("Random drop: run both at r = 0.50 and at MJP's GFLOPs (compare-methods); shown here at MJP's GFLOPs, "
             "in the design tables at the same r.") in table.notes
     contrasts = design_contrasts_table(sel)  # the GFLOPs of each reference's run: the plain random's

@@ -203,6 +203,10 @@ def test_the_design_contrasts_pair_each_design_with_each_reference_by_seed() -> 
     # vs matched random +6, +9, +12: mean +9, s = 3, half = 4.3027 * 3 / sqrt(3) = 7.45
     assert table.text(0, "vs_random_matched") == "+9.0 [+1.5, +16.5] *"
     assert table.text(1, "vs_random_matched") == "2.900 ± 0.000"
+    assert not table.notes  # every column has the designs' three seeds
+    table = design_contrasts_table(select(frame_of(*rows, matched[0]), "store"))  # seed 0 only so far
+    assert table.notes == ("Δ vs random @ MJP's GFLOPs: that run has seed 0 only so far, so each Δ in its column "
+                           "pairs just the seeds both runs have (one seed: the paired scene bootstrap).",)
     # a second design: each is also contrasted with the other (the ingredient that differs)
     rows += [make_row("det", "mjp_heatmap", 0.5, seed=seed, sweep="mjp_design", metric__mAP=value, gflops=2.9)
              for seed, value in enumerate((0.29, 0.30, 0.31))]

@@ -15,6 +15,7 @@ from mjpbench.report.aggregate import (
     Selection,
     column,
     compared,
+    int_values,
     primary_views,
     sorted_ratios,
     subset,
@@ -153,10 +154,20 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
                "(over two or more seeds by seed, with one seed by the paired scene bootstrap); * where the 95 % "
                "interval excludes 0. The references drop the same ratio of inputs but not the same compute: the "
                "last row gives the GFLOPs of each column's run.")
+    # Said once per column: a reference with fewer seeds than the designs pairs only the shared ones.
+    design_seeds = set(int_values(rows[[str(m) in designs for m in column(rows, "method")]], "seed"))
+    notes = []
+    for _, theirs, text, _ in against:
+        have = set(int_values(theirs, "seed"))
+        if have and design_seeds - have:
+            notes.append(f"Δ vs {text}: that run has seed{'s' if len(have) > 1 else ''} "
+                         f"{', '.join(map(str, sorted(have)))} only so far, so each Δ in its column pairs just "
+                         f"the seeds both runs have{' (one seed: the paired scene bootstrap)' if len(have) == 1 else ''}.")
     if matched_refs:
         caption += (" A column \"@ MJP's GFLOPs\" is that rule run by compare-methods with its drop ratio "
                     "searched so that its GFLOPs are within 5 % of the paper MJP's of the same seed.")
-    return Table("design_contrasts", "MJP designs against the references", caption, tuple(columns), tuple(body))
+    return Table("design_contrasts", "MJP designs against the references", caption, tuple(columns), tuple(body),
+                 (), tuple(notes))
 
 
 def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:

@@ -346,6 +346,12 @@ def _task_fraction(frame: pd.DataFrame, control: pd.DataFrame, name: str) -> Sta
     return stat(per_seed)
 
 
+MATCHED_KNOB_NOTE = ("Knob @ MJP's GFLOPs: for a method run by compare-methods, the knob its search found so that its "
+                     "GFLOPs are within 5 % of the paper MJP's of the same seed (a drop ratio for the input rules, "
+                     "a pruning ratio for the model-pruning baselines), mean over seeds; – where the row runs at r "
+                     "with its own compute (MJP, the control, the MJP designs, or a method not matched yet).")
+
+
 def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
     """Table III: each method at the comparison ratio (the "methods" sweep's ratio when the store
     has its rows, else the ratio at which most methods ran)."""
@@ -374,7 +380,13 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
     columns = [Column("method", "Method", "Method")]
     if options.with_paper:
         columns.append(SOURCE_COLUMN)
-    columns += [Column("ratio", "r", "$r$", "ratio"), Column("mAP", "mAP", "mAP", "pct")]
+    columns.append(Column("ratio", "r", "$r$", "ratio"))
+    # Which rows run at MJP's compute and which at r with their own: said in a column, not only a note,
+    # so that a table mixing the two (a lane part-way) cannot be read as all matched.
+    with_knob = not compared(rows, "matched").empty
+    if with_knob:
+        columns.append(Column("matched_knob", "Knob @ MJP's GFLOPs", "Knob @ MJP's GFLOPs", "err"))
+    columns.append(Column("mAP", "mAP", "mAP", "pct"))
     if with_delta:
         columns.append(Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta"))
     columns += [Column("NDS", "NDS", "NDS", "pct"), Column("mIoU", "mIoU", "mIoU", "pct")]
@@ -396,7 +408,11 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
         cells: list[Cell] = [METHOD_LABELS.get(method, method)]
         if options.with_paper:
             cells.append(_source(sel))
-        cells += [Stat(float(ratio), None, 1) if ratio is not None else MISSING, mean_cell(det, "metric.mAP", 100.0)]
+        cells.append(Stat(float(ratio), None, 1) if ratio is not None else MISSING)
+        if with_knob:
+            matched_runs = compared(group, "matched")
+            cells.append(mean_cell(matched_runs, "knob") if not matched_runs.empty else "–")
+        cells.append(mean_cell(det, "metric.mAP", 100.0))
         is_control = method == CONTROL_METHOD
         if with_delta:
             cells.append("(control)" if is_control else delta_cell(sel, det, subset(control, task="det"), "metric.mAP"))
@@ -429,7 +445,8 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
                "as the paper reports the average performance across them: for each seed the mean of its det and "
                "seg runs, then the mean over seeds. "
                f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {PREDICTOR_NOTE} {STATS_NOTE}"
-               + f" {ITERS_NOTE}" + (f" {DELTA_NOTE} {GFLOPS_FRACTION_NOTE}" if with_delta else ""))
+               + f" {ITERS_NOTE}" + (f" {DELTA_NOTE} {GFLOPS_FRACTION_NOTE}" if with_delta else "")
+               + (f" {MATCHED_KNOB_NOTE}" if with_knob else ""))
     if not counts:
         caption = ("No 'methods' sweep rows and no ratio with two or more methods here; "
                    "only the paper's reported rows.")
