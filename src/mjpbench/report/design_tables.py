@@ -121,7 +121,7 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
     designs = method_order(methods & set(NAMED_DESIGNS))
     references = [m for m in DESIGN_REFERENCES if m in methods]
     matched = matched_reference_rows(sel, ratio, views)
-    matched_refs = [m for m in DESIGN_REFERENCES if m in {str(x) for x in column(matched, "method")}]
+    matched_refs = {str(m) for m in column(matched, "method")}
     if not references and not matched_refs:
         return "Design contrasts omitted: no reference rows beside the MJP designs."
     short = {"anchor_ft": "control", "random_cells": "random cells", "lidar_density": "LiDAR density",

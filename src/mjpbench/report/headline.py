@@ -20,8 +20,8 @@ from mjpbench.report.table import Cell, Table
 HEADLINE_FILE = "headline.md"
 # The columns the headline keeps, in Table III's order; a column the table lacks (Δ without a
 # control) is left out.
-HEADLINE_COLUMNS: tuple[str, ...] = ("method", "ratio", "matched_knob", "gflops", "gflops_vs_control", "mAP", "d_mAP", "NDS",
-                                     "object_kept", "object_tokens_kept", "runs")
+HEADLINE_COLUMNS: tuple[str, ...] = ("method", "ratio", "matched_knob", "gflops", "gflops_vs_control", "mAP",
+                                     "d_mAP", "NDS", "object_kept", "object_tokens_kept", "runs")
 BEGIN_MARKER = "<!-- headline: made by `mjpbench report --readme`, do not edit -->"
 END_MARKER = "<!-- end of headline -->"
 

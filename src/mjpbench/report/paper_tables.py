@@ -409,9 +409,8 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
         if options.with_paper:
             cells.append(_source(sel))
         cells.append(Stat(float(ratio), None, 1) if ratio is not None else MISSING)
-        if with_knob:
-            matched_runs = compared(group, "matched")
-            cells.append(mean_cell(matched_runs, "knob") if not matched_runs.empty else "–")
+        if with_knob:  # blank for a method without matched runs
+            cells.append(mean_cell(compared(group, "matched"), "knob"))
         cells.append(mean_cell(det, "metric.mAP", 100.0))
         is_control = method == CONTROL_METHOD
         if with_delta:
