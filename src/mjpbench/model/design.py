@@ -54,6 +54,13 @@ The paper's MJP is one point of this space (`MJPDesign()`, every field at its de
   - "occupied": Ada3D's top-k among non-empty cells only: cells holding no LiDAR voxel rank
     below every occupied one (`mask_empty_cells`), so a camera token is kept for the occupied
     cells its frustum crosses, never for empty space; voxels are always in occupied cells.
+* `token_cells`: which cells score a camera token (`mjpbench.model.index_multiplier`).
+  - "ray": the max over every cell its frustum crosses (the paper's inverse camera-to-BEV
+    transform): a token matters if anything along its ray does.
+  - "ground": the cell where its centre ray meets the road, as inverse perspective mapping reads
+    a camera for the map; meant for segmentation, whose classes lie on the road. There the max
+    along the ray kept 52.5 % of the map's tokens at r = 0.5 (content-blind: 50 %), since nearly
+    every ray passes over some kept map cell in its 1-60 m of depth.
 
 Ground truth may supervise, never feed the inference path: an option that would read boxes or
 the map at inference is refused here, at construction.
@@ -77,12 +84,15 @@ from mjpbench.errors import InputError
 PREDICTOR_INPUTS: tuple[str, ...] = ("camera", "lidar", "camera+lidar")
 SUPERVISIONS: tuple[str, ...] = ("cons", "cons_fg", "heatmap", "distill")
 CELL_SCOPES: tuple[str, ...] = ("all", "occupied")
+TOKEN_CELLS: tuple[str, ...] = ("ray", "ground")
 SCHEDULES: tuple[str, ...] = ("paper", "ada3d")
 PREDICTOR_GRADS: tuple[str, ...] = ("all", "target")
 # The options that make one design another (the rest are their hyperparameters).
-DESIGN_INGREDIENTS: tuple[str, ...] = ("predictor_input", "supervision", "cells", "predictor_grad", "schedule")
+DESIGN_INGREDIENTS: tuple[str, ...] = ("predictor_input", "supervision", "cells", "token_cells", "predictor_grad",
+                                       "schedule")
 # Options added after runs were made, with their defaults (see `MJPDesign.to_dict`).
-LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0, "predictor_grad": "all", "schedule": "paper", "predictor_scale": 1}
+LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0, "predictor_grad": "all", "schedule": "paper", "predictor_scale": 1,
+                                 "token_cells": "ray"}
 # Predictor inputs that only ground truth provides: refused, with the reason, rather than
 # listed as unknown (they may supervise the predictor; they cannot feed it).
 GROUND_TRUTH_INPUTS: tuple[str, ...] = ("boxes", "gt", "ground_truth", "heatmap", "map", "oracle")
@@ -107,6 +117,7 @@ class MJPDesign:
     predictor_input: str = "camera"
     supervision: str = "cons"
     cells: str = "all"
+    token_cells: str = "ray"
     predictor_grad: str = "all"
     schedule: str = "paper"
     # Gaussian radius multiplier of the foreground heatmap (Ada3D enlarges CenterPoint's radius).
@@ -130,6 +141,7 @@ class MJPDesign:
         _choice("predictor_input", self.predictor_input, PREDICTOR_INPUTS)
         _choice("supervision", self.supervision, SUPERVISIONS)
         _choice("cells", self.cells, CELL_SCOPES)
+        _choice("token_cells", self.token_cells, TOKEN_CELLS)
         _choice("predictor_grad", self.predictor_grad, PREDICTOR_GRADS)
         _choice("schedule", self.schedule, SCHEDULES)
         if self.schedule == "ada3d" and self.predictor_grad != "all":

@@ -17,6 +17,13 @@ each input unit takes the score of the cells it occupies:
   let the many empty cells along a ray outvote the one that holds an object. Tokens with no
   sample in the grid (sky above 8 m, rays leaving the range) get `no_cell_score`, below every
   real score and negative, so top-k drops them first and the threshold drops them.
+* camera token, scored at the road (`ground_token_scores`, design option `token_cells="ground"`):
+  the cell where the ray through the token's centre meets the road, ego z = 0, as inverse
+  perspective mapping reads a camera for the map. What a map is about lies on the road, while
+  nearly every ray passes over some kept map cell somewhere along its 1-60 m of depth, so the max
+  along the frustum scores almost every ground-viewing token alike (seg, r = 0.5: 52.5 % of the
+  map's tokens kept, content-blind 50 %). A ray that meets the road outside the frustum's depth
+  range or the grid (sky, the horizon) gets `NO_CELL_LOGIT`.
 
 Voxel and token scores stay logits; `mjpbench.model.keep` turns them into keep masks.
 """
@@ -111,23 +118,52 @@ class IndexMultiplier(nn.Module):
         best = sampled.amax(dim=-1)
         return torch.where(inside.any(dim=-1), best, torch.full_like(best, NO_CELL_LOGIT))
 
+    def ground_token_scores(self, scores: Tensor, frustum_points: Tensor, lidar_to_ego: Tensor) -> Tensor:
+        """(B, N, T) logit of the cell where each token's centre ray meets the road (`NO_CELL_LOGIT`
+        where it does not, within the frustum's depth range and the grid).
+
+        `frustum_points` (B, N, T, D, 3) are the ray's points at increasing depth (LiDAR frame); the
+        road is ego z = 0, i.e. n . p + d = 0 with (n, d) the third row of `lidar_to_ego` (B, 4, 4).
+        """
+        near, far = frustum_points[..., 0, :].double(), frustum_points[..., -1, :].double()
+        plane = lidar_to_ego.double()[:, 2]  # (B, 4)
+        normal, offset = plane[:, None, None, :3], plane[:, None, None, 3]
+        h_near = (near * normal).sum(-1) + offset  # height above the road, (B, N, T)
+        h_far = (far * normal).sum(-1) + offset
+        # The ray goes down through the road between its first and last depth sample.
+        crosses = (h_near >= 0) & (h_far < 0)
+        along = torch.where(crosses, h_near / torch.where(crosses, h_near - h_far, torch.ones_like(h_near)),
+                            torch.zeros_like(h_near))
+        ground = (near + along[..., None] * (far - near)).float()
+        cells = point_cell_index(ground, self.point_range, self.predictor_grid)
+        cells = torch.where(crosses, cells, torch.full_like(cells, -1))
+        sampled = scores.reshape(-1)[cells.clamp(min=0)]
+        return torch.where(cells >= 0, sampled, torch.full_like(sampled, NO_CELL_LOGIT))
+
     def forward(
         self,
         scores: Tensor,
         voxel_coords: Tensor,
         frustum_points: Tensor | None = None,
         frustum_cells: Tensor | None = None,
+        road_from: Tensor | None = None,
     ) -> tuple[Tensor, Tensor]:
         """(voxel_scores (V,), token_scores (B, N, T)).
 
-        Pass either `frustum_points` (B, N, T, D, 3) or their precomputed `frustum_cells`.
+        Pass either `frustum_points` (B, N, T, D, 3) or their precomputed `frustum_cells`; tokens take
+        the max along their frustum, or, given `road_from` (the batch's `lidar_to_ego`, and then
+        `frustum_points`), the cell where their centre ray meets the road.
         """
         expected = tuple(reversed(self.predictor_grid))
         if scores.dim() != 4 or tuple(scores.shape[1:]) != expected:
             raise ValueError(f"scores must be (B, {expected[0]}, {expected[1]}, {expected[2]}), got {tuple(scores.shape)}")
+        voxel_scores = scores.reshape(-1)[self.voxel_cells(voxel_coords)]
+        if road_from is not None:
+            if frustum_points is None:
+                raise ValueError("scoring tokens at the road needs frustum_points")
+            return voxel_scores, self.ground_token_scores(scores, frustum_points, road_from)
         if frustum_cells is None:
             if frustum_points is None:
                 raise ValueError("give frustum_points or frustum_cells")
             frustum_cells = self.frustum_cells(frustum_points)
-        voxel_scores = scores.reshape(-1)[self.voxel_cells(voxel_coords)]
         return voxel_scores, self.token_scores(scores, frustum_cells)

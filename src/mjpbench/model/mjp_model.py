@@ -276,7 +276,9 @@ class MJPModel(nn.Module):
                 if self.design.cells == "occupied":
                     cells = self.index_multiplier.voxel_cells(voxels.coords)
                     unit_input = mask_empty_cells(unit_input, cell_occupancy(cells, bsz, self.cfg.predictor_grid))
-                voxel_scores, token_scores = self.index_multiplier(unit_input, voxels.coords, frustum_points=geometry.points)
+                road = batch.lidar_to_ego if self.design.token_cells == "ground" else None
+                voxel_scores, token_scores = self.index_multiplier(unit_input, voxels.coords, frustum_points=geometry.points,
+                                                                   road_from=road)
                 used = KeepMasks(
                     voxels=self._select(voxel_scores, ratio, mode, selection, voxels.coords[:, 0]),
                     tokens=self._select(token_scores, ratio, mode, selection, None),

@@ -53,7 +53,9 @@ DESIGN_REFERENCES: tuple[str, ...] = ("anchor_ft", "random", "random_cells", "ge
                                       "feature_magnitude", "oracle")
 DESIGN_NOTE = ("Input: what the predictor reads; Supervision: what trains it (L_cons, L_cons weighted by a "
                "box foreground map, a Gaussian box heatmap, or L_cons + KL to the unpruned head); Cells: which "
-               "cells top-k ranks (every cell, or occupied ones only); Pred. grad: what reaches the predictor in "
+               "cells top-k ranks (every cell, or occupied ones only); Token cells: which cells score a camera token "
+               "(ray: the max along its frustum, the paper's; ground: the cell where its centre ray meets the road); "
+               "Pred. grad: what reaches the predictor in "
                "stage 3 (every loss, or its own target only); Schedule: the paper's stages 2-4, or Ada3D's (the "
                "predictor alone, then the backbones under its hard masks on the control's budget and schedule); "
                "each as the run recorded it (? where the row predates that record); Pred. iters: the iterations "
@@ -181,7 +183,7 @@ def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tabl
     control = subset(rows, method=CONTROL_METHOD)
     columns = [Column("method", "Method", "Method"), Column("input", "Input", "Input"),
                Column("supervision", "Supervision", "Supervision"), Column("cells", "Cells", "Cells"),
-               Column("grad", "Pred. grad", "Pred.\\ grad"), Column("schedule", "Schedule", "Schedule"),
+               Column("token_cells", "Token cells", "Token cells"), Column("grad", "Pred. grad", "Pred.\\ grad"), Column("schedule", "Schedule", "Schedule"),
                Column("mAP", "mAP", "mAP", "pct"),
                Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta"), Column("NDS", "NDS", "NDS", "pct"),
                *DROP_COLUMNS_OUT[3:], PREDICTOR_COLUMNS[0], ITERS_COLUMN,
