@@ -4,12 +4,13 @@ Loads each run's final model (`<work>/runs/<run_id>/final_model.pt`, saved by th
 evaluates it on its held-out scenes at its own ratio twice: with the token scoring it trained
 with, and with the other `MJPDesign.token_cells` (the max over the frustum's cells, "ray", or the
 cell where the centre ray meets the road, "ground"), with no finetuning; then with the voxels the run keeps and no camera token, or every one, which
-shows how much the pruned model still reads its camera at all. It prints the task metric,
+shows how much the pruned model still reads its camera at all (`--anchors`: the same for the
+stage-1 anchor the run finetuned from, every voxel kept). It prints the task metric,
 the share of object tokens kept (seg: tokens that show a map element), and the share of all
 tokens that are object tokens, which bounds what any rule keeping 1 - r of the tokens can keep:
 min(1, (1 - r) / share).
 
-    .venv/bin/python benchmarks/token_cells.py runs/runs/seg-small-mjp_ada3d_long-r0.50-v1-s0-70e43de9
+    .venv/bin/python benchmarks/token_cells.py runs/runs/seg-small-mjp_ada3d_long-r0.50-v1-s0-70e43de9 --anchors
 """
 
 from __future__ import annotations
@@ -34,11 +35,15 @@ def main() -> None:
     from mjpbench.model.design import TOKEN_CELLS
     from mjpbench.sweep.runner import datasets
     from mjpbench.sweep.spec import SweepSpec
+    from mjpbench.train import checkpoints
+    from mjpbench.train.trainer import TrainSpec, build_model, load_anchor
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("runs", type=Path, nargs="+", help="finished run folders (holding final_model.pt)")
     parser.add_argument("--work", type=Path, default=Path("runs"), help="holds the scene cache (cache/)")
     parser.add_argument("--limit", type=int, default=0, help="evaluate only the first N held-out scenes (0: all)")
+    parser.add_argument("--anchors", action="store_true",
+                        help="also each run's stage-1 anchor, unpruned and with no camera token")
     args = parser.parse_args()
     finals = []
     for run in args.runs:
@@ -70,6 +75,21 @@ def main() -> None:
                   f"{100 * report.drop['object_tokens_kept']:>16.1f}% {share:>17} {time.perf_counter() - t0:>8.0f}",
                   flush=True)
         final.model.design = dataclasses.replace(final.model.design, token_cells=trained)
+        if args.anchors:
+            path = checkpoints.anchor_path(args.work / "anchors", final.model.preset, final.task, final.seed)
+            if not path.exists():
+                fail(f"no anchor at {path}")
+            anchor = build_model(TrainSpec(final.model.preset, final.task, 0.0, 1, final.seed, "topk"))
+            load_anchor(anchor, path)
+            for tokens in ("none", "every"):
+                t0 = time.perf_counter()
+                if tokens == "every":
+                    report = evaluate_model(anchor, val_set, mode="off")
+                else:  # r = 0 keeps every voxel; the override drops every token
+                    report = evaluate_model(_TokensOverridden(anchor, keep_every=False), val_set, ratio=0.0, mode="hard")
+                print(f"{'anchor ' + path.parent.name:>48} {tokens:>7} {100 * report.headline:>7.1f} "
+                      f"{100 * report.drop['object_tokens_kept']:>16.1f}% {'':>17} {time.perf_counter() - t0:>8.0f}",
+                      flush=True)
 
 
 class _TokensOverridden:
