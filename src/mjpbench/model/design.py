@@ -60,7 +60,9 @@ The paper's MJP is one point of this space (`MJPDesign()`, every field at its de
   - "ground": the cell where its centre ray meets the road, as inverse perspective mapping reads
     a camera for the map; meant for segmentation, whose classes lie on the road. There the max
     along the ray kept 52.5 % of the map's tokens at r = 0.5 (content-blind: 50 %), since nearly
-    every ray passes over some kept map cell in its 1-60 m of depth.
+    every ray passes over some kept map cell in its 1-60 m of depth. Measured on that finetuned
+    seg model (seed 0, `benchmarks/token_cells.py`): at the road 86.6 % kept, mIoU unchanged at
+    45.1; no run has trained with it yet.
 
 Ground truth may supervise, never feed the inference path: an option that would read boxes or
 the map at inference is refused here, at construction.

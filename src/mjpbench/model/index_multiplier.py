@@ -22,8 +22,9 @@ each input unit takes the score of the cells it occupies:
   perspective mapping reads a camera for the map. What a map is about lies on the road, while
   nearly every ray passes over some kept map cell somewhere along its 1-60 m of depth, so the max
   along the frustum scores almost every ground-viewing token alike (seg, r = 0.5: 52.5 % of the
-  map's tokens kept, content-blind 50 %). A ray that meets the road outside the frustum's depth
-  range or the grid (sky, the horizon) gets `NO_CELL_LOGIT`.
+  map's tokens kept, content-blind 50 %; scored at the road, 86.6 %, with the same mIoU: that
+  model barely reads its camera, `results/lanes/README.md`). A ray that meets the road outside the
+  frustum's depth range or the grid (sky, the horizon) gets `NO_CELL_LOGIT`.
 
 Voxel and token scores stay logits; `mjpbench.model.keep` turns them into keep masks.
 """
