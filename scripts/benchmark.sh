@@ -15,8 +15,9 @@
 #                                  # (Ada3D's recipe, the control, random cells / thinning, geometric, the
 #                                  # paper's MJP at r = 0.5; two runs at a time): issue 14's comparisons first
 #   scripts/benchmark.sh seg-core  # the seg anchor of seed 0 (two threads), then sweeps/seg_core.toml: the
-#                                  # control, the best design and the paper's MJP at r = 0.3 and 0.5
-#                                  # (issue 14's segmentation targets; Table II's r = 0.3 / 0.5 rows)
+#                                  # control, the best design at r = 0.3 and 0.5, random thinning at 0.5,
+#                                  # the paper's MJP at r = 0.3 and 0.5 (issue 14's segmentation targets;
+#                                  # Table II's r = 0.3 / 0.5 rows)
 #   scripts/benchmark.sh finetune-lr  # the control and Ada3D's recipe with finetuning at a tenth of
 #                                  # the schedule's learning rates (sweeps/mjp_finetune_lr.toml), seed by seed
 #   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2, the paper's MJP and mjp_ada3d_long
