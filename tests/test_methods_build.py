@@ -102,7 +102,7 @@ def test_controls_and_variants_build_from_the_anchor(tmp_path):
         if name == "mjp_std":  # an MJP run records the design it trained, for the report's design table
             assert {k: v for k, v in built.info.items() if k.startswith("design.")} == {
                 "design.predictor_input": "camera", "design.supervision": "cons", "design.cells": "all",
-                "design.predictor_grad": "all", "design.schedule": "paper"}
+                "design.token_cells": "ray", "design.predictor_grad": "all", "design.schedule": "paper"}
 
 
 class _Killed(Exception):
