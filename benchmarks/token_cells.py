@@ -1,14 +1,14 @@
 """Benchmark: how a finished MJP run scores its camera tokens, along the ray or at the road.
 
 Loads each run's final model (`<work>/runs/<run_id>/final_model.pt`, saved by the sweep) and
-evaluates it on its held-out scenes at its own ratio twice: with the token scoring it trained
-with, and with the other `MJPDesign.token_cells` (the max over the frustum's cells, "ray", or the
-cell where the centre ray meets the road, "ground"), with no finetuning; then with the voxels the run keeps and no camera token, or every one, which
-shows how much the pruned model still reads its camera at all (`--anchors`: the same for the
-stage-1 anchor the run finetuned from, every voxel kept). It prints the task metric,
-the share of object tokens kept (seg: tokens that show a map element), and the share of all
-tokens that are object tokens, which bounds what any rule keeping 1 - r of the tokens can keep:
-min(1, (1 - r) / share).
+evaluates it on its held-out scenes at its own ratio, with no finetuning: with the token scoring it
+trained with, with the other `MJPDesign.token_cells` (the max over the frustum's cells, "ray", or
+the cell where the centre ray meets the road, "ground"), and with the voxels the run keeps and no
+camera token, or every one, which shows how much the pruned model still reads its camera at all
+(`--anchors`: the same for the stage-1 anchor the run finetuned from, every voxel kept). It prints
+the task metric, the share of object tokens kept (seg: tokens that show a map element), and the
+share of all tokens that are object tokens, which bounds what any rule keeping 1 - r of the tokens
+can keep: min(1, (1 - r) / share).
 
     .venv/bin/python benchmarks/token_cells.py runs/runs/seg-small-mjp_ada3d_long-r0.50-v1-s0-70e43de9 --anchors
 """

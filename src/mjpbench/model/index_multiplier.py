@@ -133,8 +133,8 @@ class IndexMultiplier(nn.Module):
         h_far = (far * normal).sum(-1) + offset
         # The ray goes down through the road between its first and last depth sample.
         crosses = (h_near >= 0) & (h_far < 0)
-        along = torch.where(crosses, h_near / torch.where(crosses, h_near - h_far, torch.ones_like(h_near)),
-                            torch.zeros_like(h_near))
+        # Where it does not cross, the fraction is meaningless (or 0/0) and is replaced, never used.
+        along = torch.where(crosses, h_near / (h_near - h_far), torch.zeros_like(h_near))
         ground = (near + along[..., None] * (far - near)).float()
         cells = point_cell_index(ground, self.point_range, self.predictor_grid)
         cells = torch.where(crosses, cells, torch.full_like(cells, -1))

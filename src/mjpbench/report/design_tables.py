@@ -183,7 +183,8 @@ def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tabl
     control = subset(rows, method=CONTROL_METHOD)
     columns = [Column("method", "Method", "Method"), Column("input", "Input", "Input"),
                Column("supervision", "Supervision", "Supervision"), Column("cells", "Cells", "Cells"),
-               Column("token_cells", "Token cells", "Token cells"), Column("grad", "Pred. grad", "Pred.\\ grad"), Column("schedule", "Schedule", "Schedule"),
+               Column("token_cells", "Token cells", "Token cells"), Column("grad", "Pred. grad", "Pred.\\ grad"),
+               Column("schedule", "Schedule", "Schedule"),
                Column("mAP", "mAP", "mAP", "pct"),
                Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta"), Column("NDS", "NDS", "NDS", "pct"),
                *DROP_COLUMNS_OUT[3:], PREDICTOR_COLUMNS[0], ITERS_COLUMN,
