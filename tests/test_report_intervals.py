@@ -306,3 +306,39 @@ def test_the_class_by_class_table_gives_each_design_run_its_per_class_ap_over_se
     assert table.text(0, "AP.car") == "50.0 ± 0.0" and table.text(1, "seeds") == "0, 1, 2"
     # without a design sweep there is no such table, and its omission is the design table's to say
     assert design_classes_table(select(frame_of(*three_seed_rows()), "store")) == ""
+
+
+def test_the_seg_design_contrasts_compare_mIoU_with_the_seg_references() -> None:
+    from mjpbench.report.design_tables import seg_design_contrasts_table
+
+    values = {"mjp_ada3d_long": (0.45, 0.47, 0.46), "anchor_ft": (0.54, 0.55, 0.53), "random": (0.53, 0.52, 0.54)}
+    rows = [make_row("seg", method, 0.5, seed=seed, sweep="seg-core", metric__mIoU=value, gflops=2.7)
+            for method, per_seed in values.items() for seed, value in enumerate(per_seed)]
+    det = [make_row("det", "mjp_ada3d_long", 0.5, seed=0, sweep="mjp_design", metric__mAP=0.4)]
+    table = seg_design_contrasts_table(select(frame_of(*rows, *det), "store"))
+    assert table.key == "design_contrasts_seg"
+    assert [c.key for c in table.columns] == ["method", "mIoU", "gflops", "vs_anchor_ft", "vs_random"]
+    assert table.text(0, "mIoU") == "46.0 ± 2.5"
+    # vs control per seed -9, -8, -7: mean -8, s = 1, half = 4.3027 / sqrt(3) = 2.48
+    assert table.text(0, "vs_anchor_ft") == "-8.0 [-10.5, -5.5] *"
+    # vs random -8, -5, -8: mean -7, s = 1.732, half = 4.30
+    assert table.text(0, "vs_random") == "-7.0 [-11.3, -2.7] *"
+    assert table.caption.startswith("Segmentation at r = 0.50")
+    # det rows alone: no seg table, and nothing to report as omitted (the det table says its own)
+    assert seg_design_contrasts_table(select(frame_of(*det), "store")) == ""
+
+
+def test_table_iii_keeps_a_methods_plain_seg_rows_where_only_its_det_rows_are_matched() -> None:
+    rows = [make_row(task, method, 0.5, seed=0, sweep="methods", metric__mAP=0.40, metric__mIoU=0.50)
+            for task in ("det", "seg") for method in ("anchor_ft", "mjp", "random")]
+    rows.append(make_row("det", "random", 0.5, seed=0, sweep="methods", config="c0ffee00-matched",
+                         metric__mAP=0.30, knob=0.6))
+    table = methods_table(select(frame_of(*rows), "store"))
+    labels = [table.text(i, "method") for i in range(len(table.rows))]
+    random_ = labels.index("Random drop")
+    assert table.text(random_, "mAP") == "30.0"  # det: the matched run, not the average with the plain one
+    assert table.text(random_, "mIoU") == "50.0"  # seg: its plain run, not hidden
+    assert table.text(random_, "runs") == "1/1"
+    assert ("Random drop: det rows at MJP's GFLOPs, seg rows at r = 0.50 with their own compute (not matched on "
+            "seg yet), so its GFLOPs and drops average two budgets.") in table.notes
+    assert not any(n.startswith("MJP:") and "MJP's GFLOPs" in n for n in table.notes)

@@ -195,15 +195,23 @@ def compared(frame: pd.DataFrame, kind: str) -> pd.DataFrame:
 
 
 def preferring(frame: pd.DataFrame, kinds: tuple[str, ...]) -> pd.DataFrame:
-    """For each method, its rows of the first comparison kind in `kinds` it has: a method run both at
-    the comparison ratio and at MJP's GFLOPs is never averaged across the two."""
+    """For each method and task, its rows of the first comparison kind in `kinds` it has: a method
+    run both at the comparison ratio and at MJP's GFLOPs is never averaged across the two, and a
+    method matched on one task only keeps its plain rows of the other (see `kinds_chosen`)."""
+    chosen = kinds_chosen(frame, kinds)
     kinds_of = [comparison(h) for h in column(frame, "config_hash")]
-    chosen: dict[str, str] = {}
-    for method in {str(m) for m in column(frame, "method")}:
-        have = {k for k, m in zip(kinds_of, column(frame, "method")) if str(m) == method}
-        chosen[method] = next((k for k in kinds if k in have), "")
-    mask = [k == chosen[str(m)] for k, m in zip(kinds_of, column(frame, "method"))]
+    keys = zip(column(frame, "method"), column(frame, "task"))
+    mask = [k == chosen[(str(m), str(t))] for k, (m, t) in zip(kinds_of, keys)]
     return frame[mask].reset_index(drop=True)
+
+
+def kinds_chosen(frame: pd.DataFrame, kinds: tuple[str, ...]) -> dict[tuple[str, str], str]:
+    """(method, task) -> the first comparison kind in `kinds` that method has rows of on that task
+    ("" where it has none of them)."""
+    have: dict[tuple[str, str], set[str]] = {}
+    for h, m, t in zip(column(frame, "config_hash"), column(frame, "method"), column(frame, "task")):
+        have.setdefault((str(m), str(t)), set()).add(comparison(h))
+    return {key: next((k for k in kinds if k in got), "") for key, got in have.items()}
 
 
 def mixed_configs(frame: pd.DataFrame) -> list[str]:

@@ -80,11 +80,11 @@ def _recorded(group: pd.DataFrame, name: str) -> str:
     return "?" if not values else values.pop() if len(values) == 1 else "mixed"
 
 
-def design_rows(sel: Selection) -> tuple[pd.DataFrame, float, int | None] | None:
-    """The design ablation's rows (det, the MJP designs and `DESIGN_REFERENCES` only, at the
+def design_rows(sel: Selection, task: str = "det") -> tuple[pd.DataFrame, float, int | None] | None:
+    """The design ablation's rows (one task's, the MJP designs and `DESIGN_REFERENCES` only, at the
     "mjp_design" sweep ratio with the most of them, its primary view count), that ratio and view
     count; None without an MJP design."""
-    pool = subset(at_sweep_ratios(compared(sel.ok, "plain"), "mjp_design"), task="det")
+    pool = subset(at_sweep_ratios(compared(sel.ok, "plain"), "mjp_design"), task=task)
     views = primary_views(pool)
     pool = subset(pool, views=views) if views is not None else pool
     wanted = set(NAMED_DESIGNS) | set(DESIGN_REFERENCES)
@@ -98,34 +98,44 @@ def design_rows(sel: Selection) -> tuple[pd.DataFrame, float, int | None] | None
     return with_predictor_shares(rows), ratio, views
 
 
-def matched_reference_rows(sel: Selection, ratio: float, views: int | None) -> pd.DataFrame:
+def matched_reference_rows(sel: Selection, ratio: float, views: int | None, task: str = "det") -> pd.DataFrame:
     """The zero-cost references run by `compare-methods` at MJP's GFLOPs (their drop ratio searched
     to within 5 % of the paper MJP's compute) at the design ablation's ratio and view count: issue
     14 states its "+5 over random" targets at matched compute, which the plain rows do not spend."""
-    pool = subset(compared(sel.ok, "matched"), task="det", ratio=ratio)
+    pool = subset(compared(sel.ok, "matched"), task=task, ratio=ratio)
     pool = subset(pool, views=views) if views is not None else pool
     wanted = set(DESIGN_REFERENCES) - {CONTROL_METHOD}
     return pool[[str(m) in wanted for m in column(pool, "method")]].reset_index(drop=True)
 
 
-def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
+# Per task: the metric the contrasts compare, its header, the caption's noun, and the table's key and title.
+CONTRAST_TASKS = {
+    "det": ("metric.mAP", "mAP", "Detection", "design_contrasts", "MJP designs against the references"),
+    "seg": ("metric.mIoU", "mIoU", "Segmentation", "design_contrasts_seg",
+            "MJP designs against the references, segmentation"),
+}
+
+
+def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(), task: str = "det") -> Table | str:
     """Each MJP design against each reference of the design ablation (issue 14's targets: the
     control - 2, random and random cells + 5, above the geometric rule) and against each other
-    design (two designs one ingredient apart: what that ingredient buys): mAP differences with
-    their intervals, and each run's GFLOPs, since the references do not spend MJP's compute.
-    An empty string where the design table is omitted too (its reason is reported once)."""
+    design (two designs one ingredient apart: what that ingredient buys): mAP (seg: mIoU)
+    differences with their intervals, and each run's GFLOPs, since the references do not spend
+    MJP's compute. An empty string where the design table is omitted too (its reason is reported
+    once), and for seg where no seg design row has a reference beside it."""
     del options  # the paper has no such table
-    chosen = design_rows(sel)
+    metric, metric_label, noun, key, title = CONTRAST_TASKS[task]
+    chosen = design_rows(sel, task)
     if chosen is None:
-        return ""  # the design table's own omission says why, once
+        return ""  # the design table's own omission says why, once (seg: no seg design rows, nothing to say)
     rows, ratio, views = chosen
     methods = {str(m) for m in column(rows, "method")}
     designs = method_order(methods & set(NAMED_DESIGNS))
     references = [m for m in DESIGN_REFERENCES if m in methods]
-    matched = matched_reference_rows(sel, ratio, views)
+    matched = matched_reference_rows(sel, ratio, views, task)
     matched_refs = {str(m) for m in column(matched, "method")}
     if not references and not matched_refs:
-        return "Design contrasts omitted: no reference rows beside the MJP designs."
+        return "" if task != "det" else "Design contrasts omitted: no reference rows beside the MJP designs."
     short = {"anchor_ft": "control", "random_cells": "random cells", "lidar_density": "LiDAR density",
              "feature_magnitude": "feature magnitude"}
     # Every reference, its run at MJP's GFLOPs where there is one, then every design when there are
@@ -140,18 +150,19 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
                             f"{name} @ MJP's GFLOPs"))
     if len(designs) > 1:
         against += [(d, subset(rows, method=d), d, r"\texttt{" + d.replace("_", r"\_") + "}") for d in designs]
-    columns = [Column("method", "Method", "Method"), Column("mAP", "mAP", "mAP", "pct"), GFLOPS_COLUMN,
+    columns = [Column("method", "Method", "Method"), Column(metric_label, metric_label, metric_label, "pct"),
+               GFLOPS_COLUMN,
                *(Column(f"vs_{key}", f"Δ vs {text}", rf"$\Delta$ vs {tex}", "delta") for key, _, text, tex in against)]
     body: list[tuple[Cell, ...]] = [
-        (METHOD_LABELS.get(m, m), mean_cell(subset(rows, method=m), "metric.mAP", 100.0),
+        (METHOD_LABELS.get(m, m), mean_cell(subset(rows, method=m), metric, 100.0),
          mean_cell(subset(rows, method=m), "gflops"),
-         *(MISSING if key == m else delta_cell(sel, subset(rows, method=m), theirs, "metric.mAP")
-           for key, theirs, _, _ in against))
+         *(MISSING if against_key == m else delta_cell(sel, subset(rows, method=m), theirs, metric)
+           for against_key, theirs, _, _ in against))
         for m in designs]
     # the columns' compute, as text: a delta column would sign it
     body.append(("(GFLOPs of the column's run)", MISSING, MISSING,
                  *(format_cell(mean_cell(theirs, "gflops"), "sig") for _, theirs, _, _ in against)))
-    caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design's mAP "
+    caption = (f"{noun} at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design's {metric_label} "
                "minus each reference's and each other design's, in points, paired as Δ is against the control "
                "(over two or more seeds by seed, with one seed by the paired scene bootstrap); * where the 95 % "
                "interval excludes 0. The references drop the same ratio of inputs but not the same compute: the "
@@ -168,8 +179,14 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
     if matched_refs:
         caption += (" A column \"@ MJP's GFLOPs\" is that rule run by compare-methods with its drop ratio "
                     "searched so that its GFLOPs are within 5 % of the paper MJP's of the same seed.")
-    return Table("design_contrasts", "MJP designs against the references", caption, tuple(columns), tuple(body),
-                 (), tuple(notes))
+    return Table(key, title, caption, tuple(columns), tuple(body), (), tuple(notes))
+
+
+def seg_design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
+    """The design contrasts on segmentation (mIoU): issue 14's seg targets are against the same
+    control, and a seg reference (random thinning at r) is compared here at its own ratio, where
+    Table III shows it beside that method's det rows at MJP's GFLOPs."""
+    return design_contrasts_table(sel, options, task="seg")
 
 
 def design_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:

@@ -17,7 +17,12 @@ from mjpbench.metrics.evidence import Bootstrap
 from mjpbench.report import paper_reference as paper
 from mjpbench.report.aggregate import Selection, base_config, compared, select_rows
 from mjpbench.report.cells import BuildOptions
-from mjpbench.report.design_tables import design_classes_table, design_contrasts_table, design_table
+from mjpbench.report.design_tables import (
+    design_classes_table,
+    design_contrasts_table,
+    design_table,
+    seg_design_contrasts_table,
+)
 from mjpbench.report.learning_curves import curve_table
 from mjpbench.report.paper_tables import (
     detection_table,
@@ -74,7 +79,7 @@ def build_report(sel: Selection, with_paper: bool = False) -> Report:
                        f"{', '.join(label for label, _ in parts)}; each has tables of its own, never averaged together.")
     for label, part in parts:
         for build in (detection_table, segmentation_table, methods_table, design_table, design_contrasts_table,
-                      design_classes_table, views_table, curve_table):
+                      seg_design_contrasts_table, design_classes_table, views_table, curve_table):
             result = build(part, options)
             if isinstance(result, str):
                 if result:  # empty: another table's omission already gives the reason

@@ -31,6 +31,7 @@ from mjpbench.report.aggregate import (
     column,
     compared,
     int_values,
+    kinds_chosen,
     preferring,
     primary_views,
     sorted_ratios,
@@ -367,12 +368,14 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
     if not counts and not options.with_paper:
         return "Table III (methods) omitted: no 'methods' sweep rows and no ratio with two or more methods."
     ratio = pick_ratio(counts) if counts else None
-    twice = sorted({str(m) for m in column(subset(compared(pool, "matched"), ratio=ratio), "method")}
-                   & {str(m) for m in column(subset(compared(pool, "plain"), ratio=ratio), "method")}
-                   ) if ratio is not None else []
+    at_ratio = subset(pool, ratio=ratio) if ratio is not None else pool.iloc[0:0]
+    twice = sorted({str(m) for m, t in _method_tasks(compared(at_ratio, "matched"))}
+                   & {str(m) for m, t in _method_tasks(compared(at_ratio, "plain"))})
     # A method run at the comparison ratio and again at MJP's GFLOPs appears here at MJP's GFLOPs
-    # (the table's question), never as the average of the two.
-    rows = preferring(subset(pool, ratio=ratio), ("matched", "plain")) if ratio is not None else pool.iloc[0:0]
+    # (the table's question), never as the average of the two; on a task it was not matched on yet,
+    # its plain rows stand in, and a note says so.
+    chosen = kinds_chosen(at_ratio, ("matched", "plain"))
+    rows = preferring(at_ratio, ("matched", "plain"))
     rows = with_predictor_shares(rows)
     lat = latency_source(rows)
     control = subset(rows, method=CONTROL_METHOD)
@@ -437,6 +440,7 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
         notes.append(f"{'; '.join(METHOD_LABELS.get(m, m) for m in method_order(set(twice)))}: run both at r = "
                      f"{ratio:.2f} and at MJP's GFLOPs (compare-methods); shown here at MJP's GFLOPs, in the design "
                      "tables at the same r.")
+    notes += _part_matched_notes(chosen, ratio)
     where = "the 'methods' sweep" if from_sweep else "the ratio at which the most methods ran"
     ratio_text = f"r = {ratio:.2f}" if ratio is not None else "no ratio"
     caption = (f"Methods at {ratio_text} (preset {sel.preset}, predictor views {views}; rows from {where}). "
@@ -452,6 +456,25 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
     value_keys = {"gflops": "gflops", "latency": "latency_ms_median", "mAP": "mAP", "mIoU": "mIoU"}
     return _assemble("methods", "Table III: pruning methods", caption, columns, body, paper.METHODS, value_keys,
                      options, notes)
+
+
+def _method_tasks(frame: pd.DataFrame) -> set[tuple[str, str]]:
+    return {(str(m), str(t)) for m, t in zip(column(frame, "method"), column(frame, "task"))}
+
+
+def _part_matched_notes(chosen: dict[tuple[str, str], str], ratio: float | None) -> list[str]:
+    """A note for each method shown at MJP's GFLOPs on one task and at r with its own compute on
+    the other (compare-methods has not matched it there yet): its mAP and mIoU are not of one budget."""
+    notes = []
+    for method in method_order({m for m, _ in chosen}):
+        kinds = {task: chosen.get((method, task), "") for task in ("det", "seg")}
+        matched = [t for t, k in kinds.items() if k == "matched"]
+        plain = [t for t, k in kinds.items() if k == "plain"]
+        if matched and plain and ratio is not None:
+            notes.append(f"{METHOD_LABELS.get(method, method)}: {'/'.join(matched)} rows at MJP's GFLOPs, "
+                         f"{'/'.join(plain)} rows at r = {ratio:.2f} with their own compute (not matched on "
+                         f"{'/'.join(plain)} yet), so its GFLOPs and drops average two budgets.")
+    return notes
 
 
 def views_rows(sel: Selection) -> tuple[pd.DataFrame, float | None]:
