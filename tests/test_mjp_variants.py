@@ -299,10 +299,14 @@ def test_cli_rejects_an_unknown_variant_with_exit_2(tmp_path):
 def test_the_design_sweep_spec_loads():
     from mjpbench.sweep.spec import load_spec
 
-    spec = load_spec(Path(__file__).resolve().parents[1] / "sweeps" / "mjp_design.toml")
-    runs = spec.runs()
-    assert {k.method for k in runs} >= {"mjp", "anchor_ft", "random_cells", *VARIANT_NAMES}
+    sweeps = Path(__file__).resolve().parents[1] / "sweeps"
+    runs = load_spec(sweeps / "mjp_design.toml").runs()
+    # the coverage floor is a segmentation design: the seg core sweep runs it
+    assert {k.method for k in runs} >= {"mjp", "anchor_ft", "random_cells", *VARIANT_NAMES} - {"mjp_ada3d_floor"}
     assert {k.seed for k in runs} == {0, 1, 2} and {k.ratio for k in runs} == {0.5} and {k.task for k in runs} == {"det"}
+    seg = load_spec(sweeps / "seg_core.toml").runs()
+    assert {(k.method, k.ratio) for k in seg} >= {("mjp_ada3d_floor", 0.5), ("mjp_ada3d_floor", 0.3)}
+    assert {k.task for k in seg} == {"seg"}
 
 
 @pytest.mark.parametrize("name", ["mjp_camheat", "mjp_heatmap"])

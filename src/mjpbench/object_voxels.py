@@ -8,7 +8,6 @@ pruning keeps (1 - r) of them in expectation; a content-aware method keeps more.
 
 from __future__ import annotations
 
-import hashlib
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -20,6 +19,7 @@ from torch import Tensor
 from mjpbench.data.sample import Sample
 from mjpbench.model.batch import box_targets
 from mjpbench.model.lidar.voxelize import Voxels
+from mjpbench.model.unit_draw import cloud_key
 
 
 @dataclass
@@ -29,12 +29,6 @@ class Truth:
     boxes: Tensor  # (M, 9) LiDAR frame
     map_layers: np.ndarray | None  # (L, H, W) bool, or None
     map_origin: tuple[float, float, float] = (0.0, 0.0, 1.0)  # x_min, y_min, resolution
-
-
-def cloud_key(points: Tensor | np.ndarray) -> str:
-    """A content key of one point cloud (float32 bytes), equal for a sample and its batch copy."""
-    arr = points.detach().cpu().numpy() if isinstance(points, Tensor) else np.asarray(points)
-    return hashlib.sha1(np.ascontiguousarray(arr, dtype=np.float32).tobytes()).hexdigest()
 
 
 def build_truth(samples: Iterable[Sample], point_range: Sequence[float]) -> dict[str, Truth]:

@@ -42,6 +42,7 @@ from mjpbench.model.keep import select_keep
 from mjpbench.model.lidar.voxelize import Voxels
 from mjpbench.model.lidar_predictor import lidar_density
 from mjpbench.model.mjp_model import KeepMasks, MJPModel
+from mjpbench.model.unit_draw import sample_generator, uniform_unit_draws
 from mjpbench.object_tokens import box_corners, project
 from mjpbench.object_voxels import Truth, build_truth, cloud_key, object_points
 from mjpbench.object_voxels import voxel_centres as _centres
@@ -87,23 +88,10 @@ class RandomKeep:
 
     def __call__(self, batch: Batch, voxels: Voxels, ratio: float) -> KeepMasks:
         n_tok = self.model.camera_backbone.num_tokens
-        bsz, n_cam = batch.images.shape[:2]
-        vox_scores = torch.empty(len(voxels), dtype=torch.float64)
-        tok_scores = torch.empty(bsz, n_cam, n_tok, dtype=torch.float64)
-        owner = voxels.coords[:, 0].cpu()
-        for b, pts in enumerate(batch.points):
-            gen = _sample_generator(self.seed, pts)
-            mine = owner == b
-            vox_scores[mine] = torch.rand(int(mine.sum()), generator=gen, dtype=torch.float64)
-            tok_scores[b] = torch.rand(n_cam, n_tok, generator=gen, dtype=torch.float64)
+        vox_scores, tok_scores = uniform_unit_draws(batch.points, voxels.coords[:, 0], batch.images.shape[1], n_tok,
+                                                    self.seed)
         dev = batch.images.device
         return _masks(vox_scores.to(dev), tok_scores.to(dev), voxels, ratio)
-
-
-def _sample_generator(seed: int, points: Tensor) -> torch.Generator:
-    """A generator seeded by (seed, the sample's cloud): one sample, one mask, in every pass."""
-    digest = int(cloud_key(points)[:12], 16)
-    return torch.Generator().manual_seed(hash((seed, digest)) & 0x7FFF_FFFF_FFFF)
 
 
 def cell_masks(model: MJPModel, batch: Batch, voxels: Voxels, cells: Tensor, ratio: float) -> KeepMasks:
@@ -137,7 +125,7 @@ class RandomCellsKeep:
 
     def __call__(self, batch: Batch, voxels: Voxels, ratio: float) -> KeepMasks:
         width, height, slabs = self.model.cfg.predictor_grid
-        cells = torch.stack([torch.rand(slabs, height, width, generator=_sample_generator(self.seed, pts))
+        cells = torch.stack([torch.rand(slabs, height, width, generator=sample_generator(self.seed, pts))
                              for pts in batch.points]).to(batch.images.device)
         return cell_masks(self.model, batch, voxels, cells, ratio)
 

@@ -146,6 +146,8 @@ MJP_VARIANTS: tuple[MJPVariant, ...] = tuple(
                       "finetuned under its hard masks on the control's budget and schedule"),
         ("mjp_ada3d_long", "mjp_ada3d with its predictor trained 4x the preset's stage-2 iterations (to its plateau); "
                            "the backbones' budget unchanged"),
+        ("mjp_ada3d_floor", "mjp_ada3d_long with a coverage floor: half of the kept voxels and tokens drawn "
+                            "uniformly, the other half by the predictor (for segmentation)"),
     )
 )
 

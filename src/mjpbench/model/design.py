@@ -64,6 +64,15 @@ The paper's MJP is one point of this space (`MJPDesign()`, every field at its de
     seg model (seed 0, `benchmarks/token_cells.py`): at the road 86.6 % kept, mIoU unchanged at
     45.1; no run has trained with it yet.
 
+* `coverage_floor`: the share of the kept units (voxels, camera tokens) drawn uniformly at random
+  before the predictor ranks the rest (`mjpbench.model.unit_draw`, one fixed draw per sample); 0
+  (the paper) gives the whole 1 - r budget to the top-scoring cells, 1 would be random thinning.
+  In between every region keeps at least a share `coverage_floor * (1 - r)` of its units, so a
+  head that must see the whole BEV (segmentation's map covers most of it) is never blind in a
+  dropped cell. Measured first (seg seed 0, r = 0.5, `benchmarks/coverage_floor.py`, the anchor
+  under `mjp_ada3d_long`'s stage-2 predictor, no finetuning): 39.1 / 46.3 / 49.0 mIoU at floors
+  0 / 0.5 / 0.8 of the kept budget; random thinning 49.9, the oracle's cells 30.7.
+
 Ground truth may supervise, never feed the inference path: an option that would read boxes or
 the map at inference is refused here, at construction.
 
@@ -94,7 +103,7 @@ DESIGN_INGREDIENTS: tuple[str, ...] = ("predictor_input", "supervision", "cells"
                                        "schedule")
 # Options added after runs were made, with their defaults (see `MJPDesign.to_dict`).
 LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0, "predictor_grad": "all", "schedule": "paper", "predictor_scale": 1,
-                                 "token_cells": "ray"}
+                                 "token_cells": "ray", "coverage_floor": 0.0}
 # Predictor inputs that only ground truth provides: refused, with the reason, rather than
 # listed as unknown (they may supervise the predictor; they cannot feed it).
 GROUND_TRUTH_INPUTS: tuple[str, ...] = ("boxes", "gt", "ground_truth", "heatmap", "map", "oracle")
@@ -133,6 +142,8 @@ class MJPDesign:
     distill_weight: float = 1.0
     # Stage 2's iterations, in multiples of the preset's `stage_iters[1]`.
     predictor_scale: int = 1
+    # Share of the kept units drawn uniformly before the predictor's ranking, in [0, 1).
+    coverage_floor: float = 0.0
 
     def __post_init__(self) -> None:
         if self.predictor_input in GROUND_TRUTH_INPUTS:
@@ -159,6 +170,11 @@ class MJPDesign:
         if isinstance(self.predictor_scale, bool) or not isinstance(self.predictor_scale, int) or self.predictor_scale < 1:
             raise InputError(f"predictor_scale: must be a whole number >= 1 (stage 2 in multiples of the preset's "
                              f"budget), got {self.predictor_scale!r}")
+
+        floor = self.coverage_floor
+        if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not 0.0 <= floor < 1.0:
+            raise InputError(f"coverage_floor: must be a share of the kept units in [0, 1) (1 would be random "
+                             f"thinning, method 'random'), got {floor!r}")
 
     @property
     def is_paper(self) -> bool:
@@ -222,6 +238,10 @@ NAMED_DESIGNS: dict[str, MJPDesign] = {
     # 0.6 % of the objects against 5.0 % at 750 (`benchmarks/object_coverage.py`, det seed 0).
     "mjp_ada3d_long": MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied", schedule="ada3d",
                                 predictor_scale=4),
+    # mjp_ada3d_long with half of its kept units drawn uniformly (a coverage floor): for segmentation,
+    # where dropping whole cells blinds the map head (module docstring, `coverage_floor`).
+    "mjp_ada3d_floor": MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied", schedule="ada3d",
+                                 predictor_scale=4, coverage_floor=0.5),
 }
 
 # The best MJP design so far, the one the README names (issue 14): the views ablation shows it beside

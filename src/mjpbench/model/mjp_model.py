@@ -53,7 +53,13 @@ from mjpbench.model.lidar.sparse_encoder import SparseEncoder
 from mjpbench.model.lidar.vfe import MeanVFE
 from mjpbench.model.lidar.voxelize import Voxels, voxelize
 from mjpbench.model.predictor import PruningIndexPredictor, check_views
+from mjpbench.model.unit_draw import uniform_unit_draws
 from mjpbench.presets import Preset
+
+# The coverage floor's draw seed: with the sample's cloud it fixes which units a sample's floor
+# keeps (`mjpbench.model.unit_draw`), the same in every pass and for every run seed, so two runs
+# of a floored design differ only in what they learned.
+COVERAGE_FLOOR_SEED = 0
 
 Task = Literal["det", "seg"]
 Mode = Literal["hard", "soft", "off"]
@@ -231,6 +237,23 @@ class MJPModel(nn.Module):
         unit_noise = self.training and self.noise_at == "unit"
         return straight_through_keep(scores, ratio, mode=selection, groups=groups, gumbel=unit_noise)  # type: ignore[arg-type]
 
+    def _with_coverage_floor(self, batch: Batch, voxels: Voxels, voxel_scores: Tensor, token_scores: Tensor,
+                             ratio: float) -> tuple[Tensor, Tensor]:
+        """The unit scores with each sample's floor units (`MJPDesign.coverage_floor` of its 1 - r
+        kept units, by a fixed uniform draw) raised above every other unit, so the selection keeps
+        them first and gives the rest of the budget to the predictor's ranking. The floor units'
+        scores become a constant: they are kept whatever the predictor says, so it gets no
+        gradient through them."""
+        share = self.design.coverage_floor * (1.0 - ratio)
+        if share <= 0:
+            return voxel_scores, token_scores
+        owner = voxels.coords[:, 0]
+        n_cam, n_tok = token_scores.shape[1:]
+        vox_draw, tok_draw = uniform_unit_draws(batch.points, owner, n_cam, n_tok, COVERAGE_FLOOR_SEED)
+        vox_floor = select_keep(vox_draw, 1.0 - share, "topk", owner.cpu()).to(voxel_scores.device)
+        tok_floor = select_keep(tok_draw, 1.0 - share, "topk", None).to(token_scores.device)
+        return _raised(voxel_scores, vox_floor), _raised(token_scores, tok_floor)
+
     def cell_scores(self, batch: Batch) -> Tensor:
         """The predictor's (B, Z, H, W) cell logits for `batch` (inputs only, never its targets)."""
         if self.design.predictor_input == "camera":
@@ -279,6 +302,9 @@ class MJPModel(nn.Module):
                 road = batch.lidar_to_ego if self.design.token_cells == "ground" else None
                 voxel_scores, token_scores = self.index_multiplier(unit_input, voxels.coords, frustum_points=geometry.points,
                                                                    road_from=road)
+                if self.design.coverage_floor > 0:
+                    voxel_scores, token_scores = self._with_coverage_floor(batch, voxels, voxel_scores, token_scores,
+                                                                           ratio)
                 used = KeepMasks(
                     voxels=self._select(voxel_scores, ratio, mode, selection, voxels.coords[:, 0]),
                     tokens=self._select(token_scores, ratio, mode, selection, None),
@@ -381,6 +407,14 @@ class MJPModel(nn.Module):
         if self.task == "det":
             return self.head.decode(output.preds)  # type: ignore[operator, arg-type]
         return output.preds.sigmoid()  # type: ignore[union-attr]
+
+
+def _raised(scores: Tensor, chosen: Tensor) -> Tensor:
+    """`scores` with the `chosen` units set one above the largest score (the ranking's top)."""
+    if not bool(chosen.any()):
+        return scores
+    top = scores.detach().max() + 1.0
+    return torch.where(chosen, top, scores)
 
 
 def _points_in(voxels: Voxels, keep: Tensor) -> int:
