@@ -301,8 +301,7 @@ def test_the_design_sweep_spec_loads():
 
     sweeps = Path(__file__).resolve().parents[1] / "sweeps"
     runs = load_spec(sweeps / "mjp_design.toml").runs()
-    # the coverage floor is a segmentation design: the seg core sweep runs it
-    assert {k.method for k in runs} >= {"mjp", "anchor_ft", "random_cells", *VARIANT_NAMES} - {"mjp_ada3d_floor"}
+    assert {k.method for k in runs} >= {"mjp", "anchor_ft", "random_cells", *VARIANT_NAMES}
     assert {k.seed for k in runs} == {0, 1, 2} and {k.ratio for k in runs} == {0.5} and {k.task for k in runs} == {"det"}
     seg = load_spec(sweeps / "seg_core.toml").runs()
     assert {(k.method, k.ratio) for k in seg} >= {("mjp_ada3d_floor", 0.5), ("mjp_ada3d_floor", 0.3)}
