@@ -70,8 +70,8 @@ The paper's MJP is one point of this space (`MJPDesign()`, every field at its de
   In between every region keeps at least a share `coverage_floor * (1 - r)` of its units, so a
   head that must see the whole BEV (segmentation's map covers most of it) is never blind in a
   dropped cell. Measured first (seg seed 0, r = 0.5, `benchmarks/coverage_floor.py`, the anchor
-  under `mjp_ada3d_long`'s stage-2 predictor, no finetuning): 39.1 / 46.3 / 49.0 mIoU at floors
-  0 / 0.5 / 0.8 of the kept budget; random thinning 49.9, the oracle's cells 30.7.
+  under `mjp_ada3d_long`'s stage-2 predictor, no finetuning): 39.1 / 46.6 / 48.8 mIoU at floors
+  0 / 0.5 / 0.8; random thinning 49.9, the oracle's cells 30.7.
 
 Ground truth may supervise, never feed the inference path: an option that would read boxes or
 the map at inference is refused here, at construction.
