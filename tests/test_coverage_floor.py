@@ -91,3 +91,47 @@ def test_the_floor_is_a_later_option_and_bad_values_are_refused():
     for bad in (-0.1, 1.0, "half", True):
         with pytest.raises(InputError, match=r"^coverage_floor: must be a share of the kept units in \[0, 1\)"):
             MJPDesign(coverage_floor=bad)
+
+
+# ---------------------------------------------------------------------------- Gumbel-top-k sampling
+def _sampled(temperature: float) -> MJPModel:
+    torch.manual_seed(0)
+    design = MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied",
+                       sampling_temperature=temperature)
+    return MJPModel(TINY, "seg", design=design).eval()
+
+
+def test_gumbel_top_k_runs_from_the_cells_top_k_to_the_noise_alone():
+    from mjpbench.model.mjp_model import SAMPLING_NOISE_SEED
+
+    batch = collate([synthetic_sample(0)], TINY, with_targets=False)
+    plain = _model(0.0)
+    voxels = plain.voxelize(batch)
+    cells = plain.index_multiplier.voxel_cells(voxels.coords)
+    with torch.no_grad():
+        logit = plain.cell_scores(batch).reshape(-1)[cells]  # each voxel's cell logit
+    n_tok = plain.camera_backbone.num_tokens
+    u, tok_u = uniform_unit_draws(batch.points, voxels.coords[:, 0], 6, n_tok, SAMPLING_NOISE_SEED)
+    # T very large: the logits vanish beside the noise, so the kept units are the noise's top-k
+    hot = _selected(_sampled(1e6), batch, 0.5).keep
+    assert torch.equal(hot.voxels, select_keep(u, 0.5, "topk", voxels.coords[:, 0]))
+    assert torch.equal(hot.tokens, select_keep(tok_u, 0.5, "topk", None))
+    # T very small: the cells' top-k (the noise only orders the voxels of the boundary cell)
+    cold = _selected(_sampled(1e-6), batch, 0.5).keep.voxels
+    assert logit[cold].min() >= logit[~cold].max() - 1e-5  # cells within float error of each other may swap
+    assert int(cold.sum()) == int(hot.voxels.sum()) == round(0.5 * len(voxels))
+    # in between: a cell keeps a share of its voxels, more of them the higher its logit
+    mid = _selected(_sampled(1.0), batch, 0.5).keep.voxels
+    touched = {name: len(torch.unique(cells[mask])) for name, mask in (("cold", cold), ("mid", mid))}
+    assert touched["mid"] > touched["cold"]
+    assert logit[mid].mean() > logit[~mid].mean()
+    assert not torch.equal(mid, hot.voxels) and not torch.equal(mid, cold)
+
+
+def test_the_sampling_temperature_is_a_later_option_and_bad_values_are_refused():
+    assert "sampling_temperature" not in MJPDesign().to_dict()
+    tuned = MJPDesign(sampling_temperature=0.5)
+    assert MJPDesign.from_dict(tuned.to_dict()) == tuned and tuned.to_dict()["sampling_temperature"] == 0.5
+    for bad in (-1.0, float("nan"), float("inf"), "hot", True):
+        with pytest.raises(InputError, match=r"^sampling_temperature: must be a number >= 0"):
+            MJPDesign(sampling_temperature=bad)

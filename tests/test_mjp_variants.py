@@ -304,7 +304,7 @@ def test_the_design_sweep_spec_loads():
     assert {k.method for k in runs} >= {"mjp", "anchor_ft", "random_cells", *VARIANT_NAMES}
     assert {k.seed for k in runs} == {0, 1, 2} and {k.ratio for k in runs} == {0.5} and {k.task for k in runs} == {"det"}
     seg = load_spec(sweeps / "seg_core.toml").runs()
-    assert {(k.method, k.ratio) for k in seg} >= {("mjp_ada3d_floor", 0.5), ("mjp_ada3d_floor", 0.3)}
+    assert {(k.method, k.ratio) for k in seg} >= {(m, r) for m in ("mjp_ada3d_floor", "mjp_ada3d_sample") for r in (0.3, 0.5)}
     assert {k.task for k in seg} == {"seg"}
 
 

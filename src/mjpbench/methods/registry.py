@@ -148,6 +148,8 @@ MJP_VARIANTS: tuple[MJPVariant, ...] = tuple(
                            "the backbones' budget unchanged"),
         ("mjp_ada3d_floor", "mjp_ada3d_long with a coverage floor: half of the kept voxels and tokens drawn "
                             "uniformly, the other half by the predictor (for segmentation)"),
+        ("mjp_ada3d_sample", "mjp_ada3d_long keeping a Gumbel-top-k sample at temperature 1: each cell keeps a share "
+                             "of its units that grows with its score (for segmentation)"),
     )
 )
 

@@ -71,7 +71,19 @@ The paper's MJP is one point of this space (`MJPDesign()`, every field at its de
   head that must see the whole BEV (segmentation's map covers most of it) is never blind in a
   dropped cell. Measured first (seg seed 0, r = 0.5, `benchmarks/coverage_floor.py`, the anchor
   under `mjp_ada3d_long`'s stage-2 predictor, no finetuning): 39.1 / 46.6 / 48.8 mIoU at floors
-  0 / 0.5 / 0.8; random thinning 49.9, the oracle's cells 30.7.
+  0 / 0.5 / 0.8 (map voxels kept 84.4 / 69.8 / 58.2 %); random thinning 49.9, the oracle's cells
+  30.7.
+
+* `sampling_temperature`: Gumbel-top-k over the predictor's cell logits in place of plain top-k
+  (0, the paper: plain top-k, whole cells). Each sample's cell logits are standardised (zero
+  mean, unit std), divided by the temperature, and every voxel and token adds its own Gumbel
+  noise (one fixed draw per sample, `mjpbench.model.unit_draw`) before top-k: the kept units are
+  a sample without replacement with probabilities proportional to exp(logit / T), so a cell
+  keeps a share of its units that grows with its score instead of all or none. T -> 0 is the
+  cells' top-k, T -> infinity random thinning; T is in units of the logits' spread. Empty cells
+  stay below every occupied one (`cells = "occupied"`): the noise is far smaller than their offset.
+  Measured first (as for the floor): 45.5 / 48.2 / 49.6 mIoU at T = 0.5 / 1 / 2, keeping 82.2 /
+  77.0 / 67.9 % of the map voxels, where the floor kept 69.8 % for 46.6.
 
 Ground truth may supervise, never feed the inference path: an option that would read boxes or
 the map at inference is refused here, at construction.
@@ -103,7 +115,7 @@ DESIGN_INGREDIENTS: tuple[str, ...] = ("predictor_input", "supervision", "cells"
                                        "schedule")
 # Options added after runs were made, with their defaults (see `MJPDesign.to_dict`).
 LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0, "predictor_grad": "all", "schedule": "paper", "predictor_scale": 1,
-                                 "token_cells": "ray", "coverage_floor": 0.0}
+                                 "token_cells": "ray", "coverage_floor": 0.0, "sampling_temperature": 0.0}
 # Predictor inputs that only ground truth provides: refused, with the reason, rather than
 # listed as unknown (they may supervise the predictor; they cannot feed it).
 GROUND_TRUTH_INPUTS: tuple[str, ...] = ("boxes", "gt", "ground_truth", "heatmap", "map", "oracle")
@@ -144,6 +156,8 @@ class MJPDesign:
     predictor_scale: int = 1
     # Share of the kept units drawn uniformly before the predictor's ranking, in [0, 1).
     coverage_floor: float = 0.0
+    # Gumbel-top-k temperature over the standardised cell logits (0: plain top-k).
+    sampling_temperature: float = 0.0
 
     def __post_init__(self) -> None:
         if self.predictor_input in GROUND_TRUTH_INPUTS:
@@ -175,6 +189,10 @@ class MJPDesign:
         if isinstance(floor, bool) or not isinstance(floor, (int, float)) or not 0.0 <= floor < 1.0:
             raise InputError(f"coverage_floor: must be a share of the kept units in [0, 1) (1 would be random "
                              f"thinning, method 'random'), got {floor!r}")
+        temperature = self.sampling_temperature
+        if (isinstance(temperature, bool) or not isinstance(temperature, (int, float)) or not math.isfinite(temperature)
+                or temperature < 0):
+            raise InputError(f"sampling_temperature: must be a number >= 0 (0: plain top-k), got {temperature!r}")
 
     @property
     def is_paper(self) -> bool:
@@ -242,6 +260,10 @@ NAMED_DESIGNS: dict[str, MJPDesign] = {
     # where dropping whole cells blinds the map head (module docstring, `coverage_floor`).
     "mjp_ada3d_floor": MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied", schedule="ada3d",
                                  predictor_scale=4, coverage_floor=0.5),
+    # mjp_ada3d_long with Gumbel-top-k at temperature 1 (the standardised logits' own unit, chosen
+    # before any run): a cell keeps a share of its voxels and tokens that grows with its logit.
+    "mjp_ada3d_sample": MJPDesign(predictor_input="lidar", supervision="heatmap", cells="occupied", schedule="ada3d",
+                                  predictor_scale=4, sampling_temperature=1.0),
 }
 
 # The best MJP design so far, the one the README names (issue 14): the views ablation shows it beside

@@ -60,6 +60,9 @@ from mjpbench.presets import Preset
 # keeps (`mjpbench.model.unit_draw`), the same in every pass and for every run seed, so two runs
 # of a floored design differ only in what they learned.
 COVERAGE_FLOOR_SEED = 0
+# The Gumbel noise's draw seed (`MJPDesign.sampling_temperature`): another draw than the floor's,
+# so a design with both does not keep the units with the largest noise as its floor.
+SAMPLING_NOISE_SEED = 1
 
 Task = Literal["det", "seg"]
 Mode = Literal["hard", "soft", "off"]
@@ -254,6 +257,15 @@ class MJPModel(nn.Module):
         tok_floor = select_keep(tok_draw, 1.0 - share, "topk", None).to(token_scores.device)
         return _raised(voxel_scores, vox_floor), _raised(token_scores, tok_floor)
 
+    def _with_gumbel_noise(self, batch: Batch, voxels: Voxels, voxel_scores: Tensor,
+                           token_scores: Tensor) -> tuple[Tensor, Tensor]:
+        """The unit scores plus standard Gumbel noise, one fixed draw per sample and unit: top-k of
+        the sum keeps a sample without replacement with probabilities proportional to
+        exp(score) (the Gumbel-top-k trick), so units of one cell no longer stand or fall together."""
+        n_cam, n_tok = token_scores.shape[1:]
+        vox_u, tok_u = uniform_unit_draws(batch.points, voxels.coords[:, 0], n_cam, n_tok, SAMPLING_NOISE_SEED)
+        return (voxel_scores + _gumbel(vox_u).to(voxel_scores), token_scores + _gumbel(tok_u).to(token_scores))
+
     def cell_scores(self, batch: Batch) -> Tensor:
         """The predictor's (B, Z, H, W) cell logits for `batch` (inputs only, never its targets)."""
         if self.design.predictor_input == "camera":
@@ -291,17 +303,20 @@ class MJPModel(nn.Module):
                 cell_scores = self.cell_scores(batch)
                 unit_input = cell_scores
                 if mode == "soft" and selection == "topk" and self.standardize_soft_scores:
-                    flat = cell_scores.flatten(1)
-                    mean, std = flat.mean(1), flat.std(1).clamp(min=1e-6)
-                    unit_input = (cell_scores - mean.view(-1, 1, 1, 1)) / std.view(-1, 1, 1, 1)
+                    unit_input = standardized(cell_scores)
                 if mode == "soft" and self.training and self.noise_at == "cell":
                     unit_input = unit_input + logistic_noise(unit_input)
+                temperature = self.design.sampling_temperature
+                if temperature > 0:
+                    unit_input = standardized(unit_input) / temperature
                 if self.design.cells == "occupied":
                     cells = self.index_multiplier.voxel_cells(voxels.coords)
                     unit_input = mask_empty_cells(unit_input, cell_occupancy(cells, bsz, self.cfg.predictor_grid))
                 road = batch.lidar_to_ego if self.design.token_cells == "ground" else None
                 voxel_scores, token_scores = self.index_multiplier(unit_input, voxels.coords, frustum_points=geometry.points,
                                                                    road_from=road)
+                if temperature > 0:
+                    voxel_scores, token_scores = self._with_gumbel_noise(batch, voxels, voxel_scores, token_scores)
                 if self.design.coverage_floor > 0:
                     voxel_scores, token_scores = self._with_coverage_floor(batch, voxels, voxel_scores, token_scores,
                                                                            ratio)
@@ -407,6 +422,19 @@ class MJPModel(nn.Module):
         if self.task == "det":
             return self.head.decode(output.preds)  # type: ignore[operator, arg-type]
         return output.preds.sigmoid()  # type: ignore[union-attr]
+
+
+def standardized(cell_logits: Tensor) -> Tensor:
+    """Each sample's (B, Z, H, W) cell logits at zero mean and unit std (top-k's order unchanged)."""
+    flat = cell_logits.flatten(1)
+    mean, std = flat.mean(1), flat.std(1).clamp(min=1e-6)
+    return (cell_logits - mean.view(-1, 1, 1, 1)) / std.view(-1, 1, 1, 1)
+
+
+def _gumbel(uniform: Tensor) -> Tensor:
+    """Standard Gumbel noise from uniform draws in [0, 1)."""
+    u = uniform.clamp(1e-12, 1.0 - 1e-12)
+    return -torch.log(-torch.log(u))
 
 
 def _raised(scores: Tensor, chosen: Tensor) -> Tensor:

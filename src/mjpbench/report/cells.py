@@ -27,7 +27,7 @@ from mjpbench.report.table import Column
 
 MAIN_METHOD = "mjp"
 # Table III's order: the paper's four baselines, MJP, then the input-pruning baselines it lacks.
-METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "mjp_lidar", "mjp_fusedin", "mjp_consfg", "mjp_camheat", "mjp_distill", "mjp_occupied", "mjp_heatmap", "mjp_ada3d", "mjp_ada3d_long", "mjp_ada3d_floor", "random", "random_cells", "geometric", "lidar_density", "feature_magnitude", "oracle", "anchor_ft")
+METHOD_ORDER: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "mjp_lidar", "mjp_fusedin", "mjp_consfg", "mjp_camheat", "mjp_distill", "mjp_occupied", "mjp_heatmap", "mjp_ada3d", "mjp_ada3d_long", "mjp_ada3d_floor", "mjp_ada3d_sample", "random", "random_cells", "geometric", "lidar_density", "feature_magnitude", "oracle", "anchor_ft")
 METHOD_LABELS: dict[str, str] = {
     "weight": "Weight",
     "filter": "Filter",
@@ -48,6 +48,7 @@ METHOD_LABELS: dict[str, str] = {
     "mjp_ada3d": "MJP, Ada3D's recipe and schedule (predictor alone, then hard finetune)",
     "mjp_ada3d_long": "MJP, Ada3D's recipe and schedule, predictor to its plateau (4x stage 2)",
     "mjp_ada3d_floor": "MJP, Ada3D's recipe and schedule, predictor to its plateau, half the kept units uniform",
+    "mjp_ada3d_sample": "MJP, Ada3D's recipe and schedule, predictor to its plateau, Gumbel-top-k sample (T = 1)",
     "random": "Random drop",
     "random_cells": "Random cells",
     "geometric": "Geometric ROI",
