@@ -102,7 +102,8 @@ def test_controls_and_variants_build_from_the_anchor(tmp_path):
         if name == "mjp_std":  # an MJP run records the design it trained, for the report's design table
             assert {k: v for k, v in built.info.items() if k.startswith("design.")} == {
                 "design.predictor_input": "camera", "design.supervision": "cons", "design.cells": "all",
-                "design.token_cells": "ray", "design.predictor_grad": "all", "design.schedule": "paper"}
+                "design.token_cells": "ray", "design.predictor_grad": "all", "design.schedule": "paper",
+                "design.coverage_floor": 0.0, "design.sampling_temperature": 0.0}
 
 
 class _Killed(Exception):

@@ -11,7 +11,7 @@ import torch
 
 from mjpbench.data.sample import Sample
 from mjpbench.errors import InputError
-from mjpbench.model.design import DESIGN_INGREDIENTS, NAMED_DESIGNS, MJPDesign
+from mjpbench.model.design import DESIGN_INGREDIENTS, NAMED_DESIGNS, RECORDED_SELECTION, MJPDesign
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.presets import Preset
 from mjpbench.train.distributed import DistInfo
@@ -109,7 +109,7 @@ class MJPPruner:
         info = {"anchor": str(result.anchor), "finetune_iters": s2 + s3 + s4, "backbone_iters": s3 + s4,
                 "predictor_iters": s2 + s3, "learning_curve": anchor_curve(result.learning_curve),
                 # the design as trained, in the row (`info.design.*`): the report never infers it from the name
-                **{f"design.{k}": getattr(self.design, k) for k in DESIGN_INGREDIENTS}}
+                **{f"design.{k}": getattr(self.design, k) for k in DESIGN_INGREDIENTS + RECORDED_SELECTION}}
         return PrunedModel(model, ctx.ratio, mode, ctx.selection, info=info)
 
 

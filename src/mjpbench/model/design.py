@@ -113,6 +113,9 @@ PREDICTOR_GRADS: tuple[str, ...] = ("all", "target")
 # The options that make one design another (the rest are their hyperparameters).
 DESIGN_INGREDIENTS: tuple[str, ...] = ("predictor_input", "supervision", "cells", "token_cells", "predictor_grad",
                                        "schedule")
+# The keep rule's options beside the ingredients, recorded in an MJP run's row too (`info.design.*`),
+# so a row says how its masks were drawn; rows made before they were recorded lack them.
+RECORDED_SELECTION: tuple[str, ...] = ("coverage_floor", "sampling_temperature")
 # Options added after runs were made, with their defaults (see `MJPDesign.to_dict`).
 LATER_OPTIONS: dict[str, Any] = {"distill_weight": 1.0, "predictor_grad": "all", "schedule": "paper", "predictor_scale": 1,
                                  "token_cells": "ray", "coverage_floor": 0.0, "sampling_temperature": 0.0}
