@@ -342,3 +342,10 @@ def test_table_iii_keeps_a_methods_plain_seg_rows_where_only_its_det_rows_are_ma
     assert ("Random drop: det rows at MJP's GFLOPs, seg rows at r = 0.50 with their own compute (not matched on "
             "seg yet), so its GFLOPs and drops average two budgets.") in table.notes
     assert not any(n.startswith("MJP:") and "MJP's GFLOPs" in n for n in table.notes)
+    assert any(n.startswith("Random drop: run both at r = 0.50 and at MJP's GFLOPs") for n in table.notes)
+    # matched on det, run plainly on seg only: not "run both" (that is on one task), only the budget note
+    without = [r for r in rows
+               if not (r["method"] == "random" and r["task"] == "det" and "matched" not in r["config_hash"])]
+    notes = methods_table(select(frame_of(*without), "store")).notes
+    assert not any("run both" in n for n in notes)
+    assert any(n.startswith("Random drop: det rows at MJP's GFLOPs, seg rows at r = 0.50") for n in notes)

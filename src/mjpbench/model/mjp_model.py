@@ -247,9 +247,7 @@ class MJPModel(nn.Module):
         them first and gives the rest of the budget to the predictor's ranking. The floor units'
         scores become a constant: they are kept whatever the predictor says, so it gets no
         gradient through them."""
-        share = self.design.coverage_floor * (1.0 - ratio)
-        if share <= 0:
-            return voxel_scores, token_scores
+        share = self.design.coverage_floor * (1.0 - ratio)  # > 0: the floor is set and r < 1
         owner = voxels.coords[:, 0]
         n_cam, n_tok = token_scores.shape[1:]
         vox_draw, tok_draw = uniform_unit_draws(batch.points, owner, n_cam, n_tok, COVERAGE_FLOOR_SEED)

@@ -3,7 +3,7 @@
 A sample's draw is seeded by (seed, the content of its point cloud), so a sample gets the same
 draw in every pass, in training and evaluation, whatever batch it is in: random thinning
 (`mjpbench.methods.input_refs.RandomKeep`) and MJP's coverage floor (`MJPDesign.coverage_floor`)
-both keep units by it.
+keep units by it, and MJP's Gumbel-top-k (`MJPDesign.sampling_temperature`) draws its noise from it.
 """
 
 from __future__ import annotations

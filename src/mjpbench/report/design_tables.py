@@ -124,7 +124,7 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
     MJP's compute. An empty string where the design table is omitted too (its reason is reported
     once), and for seg where no seg design row has a reference beside it."""
     del options  # the paper has no such table
-    metric, metric_label, noun, key, title = CONTRAST_TASKS[task]
+    metric, metric_label, noun, table_key, title = CONTRAST_TASKS[task]
     chosen = design_rows(sel, task)
     if chosen is None:
         return ""  # the design table's own omission says why, once (seg: no seg design rows, nothing to say)
@@ -156,8 +156,8 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
     body: list[tuple[Cell, ...]] = [
         (METHOD_LABELS.get(m, m), mean_cell(subset(rows, method=m), metric, 100.0),
          mean_cell(subset(rows, method=m), "gflops"),
-         *(MISSING if against_key == m else delta_cell(sel, subset(rows, method=m), theirs, metric)
-           for against_key, theirs, _, _ in against))
+         *(MISSING if key == m else delta_cell(sel, subset(rows, method=m), theirs, metric)
+           for key, theirs, _, _ in against))
         for m in designs]
     # the columns' compute, as text: a delta column would sign it
     body.append(("(GFLOPs of the column's run)", MISSING, MISSING,
@@ -179,7 +179,7 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
     if matched_refs:
         caption += (" A column \"@ MJP's GFLOPs\" is that rule run by compare-methods with its drop ratio "
                     "searched so that its GFLOPs are within 5 % of the paper MJP's of the same seed.")
-    return Table(key, title, caption, tuple(columns), tuple(body), (), tuple(notes))
+    return Table(table_key, title, caption, tuple(columns), tuple(body), (), tuple(notes))
 
 
 def seg_design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:

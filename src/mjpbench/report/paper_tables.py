@@ -369,8 +369,9 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
         return "Table III (methods) omitted: no 'methods' sweep rows and no ratio with two or more methods."
     ratio = pick_ratio(counts) if counts else None
     at_ratio = subset(pool, ratio=ratio) if ratio is not None else pool.iloc[0:0]
-    twice = sorted({str(m) for m, t in _method_tasks(compared(at_ratio, "matched"))}
-                   & {str(m) for m, t in _method_tasks(compared(at_ratio, "plain"))})
+    # run both ways on the same task (a method matched on det and run plainly on seg only is not)
+    both_ways = _method_tasks(compared(at_ratio, "matched")) & _method_tasks(compared(at_ratio, "plain"))
+    twice = sorted({m for m, _ in both_ways})
     # A method run at the comparison ratio and again at MJP's GFLOPs appears here at MJP's GFLOPs
     # (the table's question), never as the average of the two; on a task it was not matched on yet,
     # its plain rows stand in, and a note says so.
@@ -440,7 +441,8 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
         notes.append(f"{'; '.join(METHOD_LABELS.get(m, m) for m in method_order(set(twice)))}: run both at r = "
                      f"{ratio:.2f} and at MJP's GFLOPs (compare-methods); shown here at MJP's GFLOPs, in the design "
                      "tables at the same r.")
-    notes += _part_matched_notes(chosen, ratio)
+    if ratio is not None:  # else no row was chosen
+        notes += _part_matched_notes(chosen, ratio)
     where = "the 'methods' sweep" if from_sweep else "the ratio at which the most methods ran"
     ratio_text = f"r = {ratio:.2f}" if ratio is not None else "no ratio"
     caption = (f"Methods at {ratio_text} (preset {sel.preset}, predictor views {views}; rows from {where}). "
@@ -462,7 +464,7 @@ def _method_tasks(frame: pd.DataFrame) -> set[tuple[str, str]]:
     return {(str(m), str(t)) for m, t in zip(column(frame, "method"), column(frame, "task"))}
 
 
-def _part_matched_notes(chosen: dict[tuple[str, str], str], ratio: float | None) -> list[str]:
+def _part_matched_notes(chosen: dict[tuple[str, str], str], ratio: float) -> list[str]:
     """A note for each method shown at MJP's GFLOPs on one task and at r with its own compute on
     the other (compare-methods has not matched it there yet): its mAP and mIoU are not of one budget."""
     notes = []
@@ -470,7 +472,7 @@ def _part_matched_notes(chosen: dict[tuple[str, str], str], ratio: float | None)
         kinds = {task: chosen.get((method, task), "") for task in ("det", "seg")}
         matched = [t for t, k in kinds.items() if k == "matched"]
         plain = [t for t, k in kinds.items() if k == "plain"]
-        if matched and plain and ratio is not None:
+        if matched and plain:
             notes.append(f"{METHOD_LABELS.get(method, method)}: {'/'.join(matched)} rows at MJP's GFLOPs, "
                          f"{'/'.join(plain)} rows at r = {ratio:.2f} with their own compute (not matched on "
                          f"{'/'.join(plain)} yet), so its GFLOPs and drops average two budgets.")
