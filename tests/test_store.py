@@ -77,6 +77,15 @@ def test_unwritable_store_is_an_input_error(tmp_path):
         check_writable(blocker / "store")
 
 
+def test_the_write_check_leaves_another_sweeps_files_alone(tmp_path):
+    # Two sweeps starting at once on one store: one's probe must survive the other's check.
+    rows = tmp_path / "rows"
+    rows.mkdir()
+    (rows / ".write-probe").write_text("")
+    check_writable(tmp_path)
+    assert sorted(p.name for p in rows.iterdir()) == [".write-probe"]
+
+
 def test_corrupt_row_names_the_file(tmp_path):
     write_row(tmp_path, _row("a"))
     row_path(tmp_path, "a").write_text("{not json")

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,9 +81,9 @@ def check_writable(store: Path) -> Path:
     store = Path(store)
     try:
         (store / ROWS_DIR).mkdir(parents=True, exist_ok=True)
-        probe = store / ROWS_DIR / ".write-probe"
-        probe.write_text("")
-        probe.unlink()
+        # A probe of its own: sweeps started together on one store must not delete each other's.
+        with tempfile.NamedTemporaryFile(dir=store / ROWS_DIR, prefix=".write-probe-"):
+            pass
     except OSError as err:
         raise InputError(f"{store}: results folder is not writable ({err.strerror or err})") from None
     return store
