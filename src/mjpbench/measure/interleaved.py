@@ -122,7 +122,7 @@ def time_interleaved(forwards: Sequence[Callable[[int], object]], repeats: int, 
     return times
 
 
-def _held_out_batches(final: FinalModel, count: int, work: Path) -> list[Batch]:
+def held_out_batches(final: FinalModel, count: int, work: Path) -> list[Batch]:
     """The first `count` held-out samples of the run's seed (or dataroot), as batch-1 inputs."""
     from mjpbench.data.dataset import SceneDataset
 
@@ -207,7 +207,7 @@ def interleaved_pass(store: Path, work: Path, repeats: int = 20, warmup: int = 2
     for final in models:
         group = _input_group(final)
         if group not in batches:
-            batches[group] = _held_out_batches(final, samples, work)
+            batches[group] = held_out_batches(final, samples, work)
     forwards = [_forward(final, batches[_input_group(final)]) for final in models]
     threads_before = torch.get_num_threads()
     torch.set_num_threads(THREADS)
