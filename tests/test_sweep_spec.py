@@ -5,6 +5,33 @@ import pytest
 from mjpbench.errors import InputError
 from mjpbench.sweep.spec import load_spec, parse_spec, ratio_range
 
+def test_with_methods_keeps_the_specs_order_and_run_ids_and_drops_emptied_grids() -> None:
+    spec = parse_spec({"name": "x", "methods": ["anchor_ft", "random", "mjp"],
+                       "grid": [{"seeds": [0]}, {"seeds": [1], "methods": ["anchor_ft"]}]}, "x.toml")
+    sub = spec.with_methods(("mjp", "random"))
+    assert [(r.method, r.seed) for r in sub.runs()] == [("random", 0), ("mjp", 0)]
+    whole = {r.run_id for r in spec.runs()}
+    assert {r.run_id for r in sub.runs()} <= whole
+    with pytest.raises(InputError, match=r"--methods: 'mjp_std' is not in sweep 'x' \(it runs anchor_ft, mjp, random\)"):
+        spec.with_methods(("mjp_std",))
+
+
+@pytest.mark.parametrize("methods, message", [
+    ("nope", "--methods: 'nope' is not in sweep"), ("anchor_ft,,mjp", "--methods: expected comma-separated names"),
+    ("mjp,mjp", "--methods: has duplicates"),
+])
+def test_run_with_bad_methods_exits_2_naming_the_option(tmp_path: Path, methods: str, message: str) -> None:
+    from typer.testing import CliRunner
+
+    from mjpbench.cli import app
+
+    args = ["run", "sweeps/ci.toml", f"--methods={methods}", "--store", str(tmp_path / "s"), "--work", str(tmp_path / "w")]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2, result.output
+    assert message in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "s").exists()
+
+
 SWEEPS = Path(__file__).resolve().parents[1] / "sweeps"
 
 

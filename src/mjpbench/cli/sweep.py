@@ -54,6 +54,16 @@ def _seeds(text: str) -> tuple[int, ...]:
     return seeds
 
 
+def _names(text: str, option: str) -> tuple[str, ...]:
+    """Distinct non-empty comma-separated names; anything else is an error naming the option."""
+    names = tuple(p.strip() for p in text.split(","))
+    if not all(names):
+        raise InputError(f"{option}: expected comma-separated names, got {text!r}")
+    if len(set(names)) != len(names):
+        raise InputError(f"{option}: has duplicates: {text!r}")
+    return names
+
+
 def _floats(text: str, option: str) -> tuple[float, ...]:
     try:
         return tuple(float(v) for v in text.split(",") if v.strip())
@@ -220,7 +230,7 @@ def compare_methods(
     """Table III: every method at the comparison ratio, at MJP's compute unless --no-match-gflops."""
     from mjpbench.methods import METHODS
 
-    names = (tuple(m.strip() for m in methods.split(",")) if methods
+    names = (_names(methods, "--methods") if methods
              else tuple(n for n, m in METHODS.items() if not getattr(m, "ablation", False)))
     knob_values = _floats(knobs, "--knobs") if knobs else ()
     for value in knob_values:
@@ -244,6 +254,8 @@ def run_spec(
     jobs: int = JobsOpt,
     shard: str = ShardOpt,
     seeds: str = typer.Option(None, "--seeds", help="Comma-separated seeds replacing the spec's, in every grid."),
+    methods: str = typer.Option(None, "--methods", help="Comma-separated methods of the spec: run only theirs "
+                                "(the same run ids as the whole spec)."),
 ) -> None:
     """Run any grid from a TOML spec (see `mjpbench.sweep.spec` for the format)."""
     from mjpbench.sweep.spec import load_spec
@@ -251,6 +263,8 @@ def run_spec(
     spec = load_spec(spec_path)
     if seeds is not None:
         spec = spec.with_seeds(_seeds(seeds))
+    if methods is not None:
+        spec = spec.with_methods(_names(methods, "--methods"))
     execute(spec, store, work, jobs, shard)
 
 

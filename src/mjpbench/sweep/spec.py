@@ -124,6 +124,18 @@ class SweepSpec:
         """The same sweep over other seeds (in every sub-grid)."""
         return replace(self, seeds=seeds, grids=tuple(replace(g, seeds=seeds) for g in self.grids))
 
+    def with_methods(self, methods: tuple[str, ...]) -> SweepSpec:
+        """The same sweep over only `methods` (each one the spec runs), in the spec's order; a
+        sub-grid left with none of them is dropped. The run ids are those of the whole spec."""
+        listed = {m for g in self.all_grids() for m in g.methods}
+        for m in methods:
+            if m not in listed:
+                raise InputError(f"--methods: {m!r} is not in sweep {self.name!r} (it runs {', '.join(sorted(listed))})")
+        wanted = set(methods)
+        grids = tuple(replace(g, methods=tuple(m for m in g.methods if m in wanted)) for g in self.all_grids())
+        kept = tuple(g for g in grids if g.methods)
+        return replace(self, methods=kept[0].methods, grids=kept)
+
     def all_grids(self) -> tuple[Grid, ...]:
         return self.grids or (Grid(self.tasks, self.methods, self.ratios, self.views, self.seeds),)
 
