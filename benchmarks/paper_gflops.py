@@ -7,26 +7,36 @@ which input units are kept, so the anchor's count is exact, and the pruned count
 region-wise top-k masks from an untrained predictor (exactly r of the voxels and tokens, but not
 the cells a trained predictor would pick; see results/README.md).
 
-    .venv/bin/python benchmarks/paper_gflops.py --out results/paper_gflops \\
-        --real ../shared/nuscenes-sample
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/paper_gflops.py --out results/paper_gflops \\
+        --real ../shared/nuscenes-sample --latency-rounds 3
 
-writes `paper_gflops.md` (tables) and `paper_gflops.json` (every figure) atomically.
+writes `paper_gflops.md` (tables) and `paper_gflops.json` (every figure; the format
+`mjpbench report --paper-scale` reads, `mjpbench.report.paper_scale`) atomically. With
+`--latency-rounds N` it also times, on the synthetic samples (every input with `--latency-on
+all`), the anchor and each ratio of a task interleaved in one process on one thread: each round
+one batch-1 forward of every configuration, N rounds after the warm-up ones, so the ratio to the
+anchor holds on a machine whose speed drifts.
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 
 import torch
 
 from mjpbench.fileio import atomic_write_text, dumps
 from mjpbench.measure.flops import MODULE_NAMES
-from mjpbench.measure.run import load_samples, measure_model
+from mjpbench.measure.latency import measure_latency
+from mjpbench.measure.run import forward_mode, load_samples, measure_model
+from mjpbench.model.batch import collate
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.presets import get_preset
 from mjpbench.report import paper_reference as paper
+from mjpbench.runtime import tune_allocator
 
 MODULES = (*MODULE_NAMES, "other")
 
@@ -39,17 +49,42 @@ def paper_total(task: str, ratio: float) -> float | None:
     return None
 
 
-def measure_source(preset_name: str, task: str, ratios: list[float], samples) -> list[dict]:
+def interleaved_latency(model: MJPModel, preset_name: str, ratios: list[float], samples, rounds: int,
+                        warmup: int, pass_name: str) -> list[dict]:
+    """Each ratio's batch-1 latency (the anchor, r = 0, without the predictor), all timed in one
+    interleaved loop; the rows' common "pass" says so to the report."""
+    preset = get_preset(preset_name)
+    batches = [collate([s], preset, with_targets=False) for s in samples]
+    modes = [forward_mode(ratio, False) for ratio in ratios]
+    runs = []
+    for ratio, mode in zip(ratios, modes):
+        cycle = itertools.cycle(batches)
+        runs.append(lambda cycle=cycle, ratio=ratio, mode=mode: model(next(cycle), ratio, mode=mode))
+    reports = measure_latency(model, runs, repeats=rounds, warmup=warmup,
+                              includes_predictor=[mode != "off" for mode in modes])
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    return [{"median_ms": r.median_ms, "p90_ms": r.p90_ms, "rounds": r.repeats, "warmup": r.warmup,
+             "device": r.device, "pass": f"{pass_name} {stamp}",
+             "by_module_median_ms": r.by_module_median_ms} for r in reports]
+
+
+def measure_source(preset_name: str, task: str, ratios: list[float], samples, source: str = "",
+                   latency_rounds: int = 0, latency_warmup: int = 1) -> list[dict]:
     torch.manual_seed(0)
     model = MJPModel(get_preset(preset_name), task).eval()
     out = []
     for ratio in ratios:
         started = time.perf_counter()
         r = measure_model(preset_name, task, ratio, model=model, loaded=samples, latency=False)
-        out.append({"task": task, "ratio": ratio, "gflops": r.flops.gflops,
+        out.append({"preset": preset_name, "task": task, "ratio": ratio, "gflops": r.flops.gflops,
                     "by_module": {m: r.flops.by_module.get(m, 0.0) / 1e9 for m in MODULES},
                     "drop": r.drop, "samples": len(samples), "seconds": round(time.perf_counter() - started, 1),
-                    "paper_gflops": paper_total(task, ratio)})
+                    "paper_gflops": paper_total(task, ratio), "latency": None})
+    if latency_rounds > 0:
+        timed = interleaved_latency(model, preset_name, ratios, samples, latency_rounds, latency_warmup,
+                                    f"{source} {task}")
+        for row, latency in zip(out, timed):
+            row["latency"] = latency
     return out
 
 
@@ -64,13 +99,16 @@ def markdown(results: dict[str, list[dict]]) -> str:
             if not mine:
                 continue
             lines += [f"## {task}, {source} ({mine[0]['samples']} sample(s))", ""]
-            head = ["r", *MODULES, "total", "vs anchor", "paper", "drop vox.", "drop tok."]
+            head = ["r", *MODULES, "total", "vs anchor", "paper", "drop vox.", "drop tok.", "latency (ms)",
+                    "latency / anchor"]
             lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-            base = mine[0]["gflops"]
+            base, base_ms = mine[0]["gflops"], (mine[0].get("latency") or {}).get("median_ms")
             for r in mine:
+                ms = (r.get("latency") or {}).get("median_ms")
                 cells = [f"{r['ratio']:.1f}", *(f"{r['by_module'][m]:.1f}" for m in MODULES), f"{r['gflops']:.1f}",
                          f"{r['gflops'] / base - 1:+.1%}", "-" if r["paper_gflops"] is None else f"{r['paper_gflops']:.1f}",
-                         f"{r['drop']['voxels']:.3f}", f"{r['drop']['tokens']:.3f}"]
+                         f"{r['drop']['voxels']:.3f}", f"{r['drop']['tokens']:.3f}",
+                         "-" if ms is None else f"{ms:.0f}", "-" if ms is None or base_ms is None else f"{ms / base_ms:.3f}"]
                 lines.append("| " + " | ".join(cells) + " |")
             lines.append("")
     return "\n".join(lines)
@@ -83,14 +121,24 @@ def main() -> None:
     parser.add_argument("--samples", type=int, default=1, help="synthetic samples to average over")
     parser.add_argument("--real", type=Path, default=None, help="a nuScenes dataroot (e.g. ../shared/nuscenes-sample)")
     parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--latency-rounds", type=int, default=0, help="interleaved timing rounds (0: GFLOPs only)")
+    parser.add_argument("--latency-warmup", type=int, default=1, help="untimed rounds before them")
+    parser.add_argument("--latency-on", choices=("synthetic", "all"), default="synthetic",
+                        help="which inputs are timed (a paper-preset forward takes seconds on a CPU)")
     args = parser.parse_args()
+    if args.latency_rounds < 0 or args.latency_warmup < 0:
+        parser.error("--latency-rounds and --latency-warmup must not be negative")
+    tune_allocator()  # as the CLI does before any work
     torch.set_num_threads(1)
     ratios = [float(r) for r in args.ratios.split(",")]
     preset = get_preset(args.preset)
     sources = {"synthetic": load_samples(preset, args.samples)}
     if args.real is not None:
         sources["real nuScenes sample"] = load_samples(preset, 1, data=args.real)
-    results = {name: [row for task in ("det", "seg") for row in measure_source(args.preset, task, ratios, samples)]
+    results = {name: [row for task in ("det", "seg")
+                      for row in measure_source(args.preset, task, ratios, samples, name,
+                                                args.latency_rounds if args.latency_on == "all" or name == "synthetic"
+                                                else 0, args.latency_warmup)]
                for name, samples in sources.items()}
     args.out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(args.out / "paper_gflops.json", dumps(results, indent=1) + "\n")

@@ -152,7 +152,7 @@ case "${1:-}" in
     # this machine still holds it (the x anchor ratio compares with other machines' passes).
     if compgen -G "runs/runs/*/final_model.pt" > /dev/null; then
       $mjp latency --store "$store" --work runs
-      $mjp report --store "$store" --out results/report-small --readme README.md
+      $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     fi
     ;;
   anchors)
@@ -199,11 +199,11 @@ case "${1:-}" in
     .venv/bin/python benchmarks/rebuild_check.py --scratch runs/rebuild-store --store "$store" \
       > results/lanes/rebuild-check.txt
     $mjp latency --store "$store" --work runs
-    $mjp report --store "$store" --out results/report-small --readme README.md
+    $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     ;;
   finish)
     $mjp latency --store "$store" --work runs
-    $mjp report --store "$store" --out results/report-small --readme README.md
+    $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     ;;
   *)
     echo "usage: $0 keep|anchors|core|seg-core|finetune-lr|ratio|seg|views|methods|design|probe|rebuild|finish" >&2

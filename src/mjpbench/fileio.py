@@ -1,4 +1,5 @@
-"""Atomic file writes and JSON that survives NaN: the two ways every output is written.
+"""Atomic file writes and JSON that survives NaN: the two ways every output is written; and a
+JSON input read with a one-line error naming the file.
 
 A reader (or a killed process) never sees half a file: we write a temporary file in the same
 folder, flush it to disk, and rename it over the target (atomic on POSIX filesystems).
@@ -14,6 +15,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from mjpbench.errors import InputError
 
 
 def _umask() -> int:
@@ -64,3 +67,17 @@ def json_ready(obj: Any) -> Any:
 def dumps(obj: Any, indent: int | None = None) -> str:
     """Deterministic JSON: NaN → null, keys sorted, so equal data gives equal bytes."""
     return json.dumps(json_ready(obj), indent=indent, sort_keys=True, allow_nan=False)
+
+
+def read_json(path: str | Path) -> Any:
+    """The parsed content of a JSON input file; `InputError` naming the file when it cannot be
+    read or is not JSON."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise InputError(f"{path}: cannot read ({err.strerror or err})") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as err:
+        raise InputError(f"{path}: malformed JSON ({err.msg} at line {err.lineno} column {err.colno})") from None

@@ -41,20 +41,28 @@ def report_cli(
     sweep: str | None = typer.Option(None, "--sweep", help="Only rows of this sweep (e.g. ratio, views, methods)."),
     readme: Path | None = typer.Option(None, "--readme", help="Also paste headline.md (Table III's det columns) "
                                        "between the headline marker lines of this file (the README)."),
+    paper_scale: Path | None = typer.Option(None, "--paper-scale", help="Add the paper preset's GFLOPs and CPU latency "
+                                            "from this file (benchmarks/paper_gflops.py's paper_gflops.json)."),
 ) -> None:
     """Tables I-III, the views table, the ratio / views / Pareto figures; all three formats unless
     --latex, --markdown or --figures picks some."""
-    from mjpbench.fileio import atomic_write_bytes
+    from mjpbench.fileio import atomic_write_bytes, read_json
     from mjpbench.report import report_outputs
+    from mjpbench.report.paper_scale import paper_scale_table, parse_paper_scale
     from mjpbench.report.headline import HEADLINE_FILE, paste_headline
     from mjpbench.store import load_bootstraps, load_rows
 
     if not (latex or markdown or figures):
         latex = markdown = figures = True
+    scale = None
+    if paper_scale is not None:  # read and checked before anything is written
+        scale = paper_scale_table(parse_paper_scale(read_json(paper_scale), f"--paper-scale {paper_scale}"),
+                                  paper_scale.as_posix())
     rows = load_rows(store)
     ok_ids = [str(r) for r, s in zip(rows.get("run_id", []), rows.get("status", [])) if s == "ok"]
     result = report_outputs(rows, str(store), preset=preset, sweep=sweep, with_paper=with_paper,
-                            markdown=markdown, latex=latex, figures=figures, bootstraps=load_bootstraps(store, ok_ids))
+                            markdown=markdown, latex=latex, figures=figures, bootstraps=load_bootstraps(store, ok_ids),
+                            paper_scale=scale)
     pasted = None
     if readme is not None:  # checked before anything is written
         if HEADLINE_FILE not in result.files:

@@ -30,7 +30,7 @@ import numpy as np
 
 from mjpbench.data.classes import ATTRIBUTES, DETECTION_CLASSES
 from mjpbench.errors import InputError
-from mjpbench.fileio import atomic_write_text, json_ready  # noqa: F401 - re-exported
+from mjpbench.fileio import atomic_write_text, json_ready, read_json  # noqa: F401 - re-exported
 from mjpbench.metrics.detection.boxes import NO_ATTRIBUTE, UNKNOWN_NUM_PTS, DetectionBoxes
 from mjpbench.metrics.detection.utils import quaternion_yaw, yaw_to_quaternion
 from mjpbench.metrics.segmentation import SegmentationMeter
@@ -260,16 +260,7 @@ def _parse_checked(results: dict, source: str, is_gt: bool) -> DetectionBoxes:
 
 def read_detection_results(path: str | Path, is_gt: bool) -> DetectionBoxes:
     """Read and validate a detection-results JSON file."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as err:
-        raise InputError(f"{path}: cannot read ({err.strerror})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise InputError(f"{path}: malformed JSON ({err.msg} at line {err.lineno} column {err.colno})") from None
-    return parse_detection_results(data, str(path), is_gt=is_gt)
+    return parse_detection_results(read_json(path), str(path), is_gt=is_gt)
 
 
 def detection_results_dict(boxes: DetectionBoxes, meta: dict | None = None, include_ego: bool = True) -> dict:

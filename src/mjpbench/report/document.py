@@ -59,8 +59,9 @@ def canonical(frame: pd.DataFrame) -> pd.DataFrame:
     return frame.iloc[order].reset_index(drop=True)
 
 
-def build_report(sel: Selection, with_paper: bool = False) -> Report:
-    """Tables I, II, III and the views table from the selected rows (omitted ones get a note).
+def build_report(sel: Selection, with_paper: bool = False, paper_scale: Table | None = None) -> Report:
+    """Tables I, II, III and the views table from the selected rows (omitted ones get a note);
+    `paper_scale` (`report.paper_scale`: measured apart from the store's runs) goes last.
 
     Rows of different configurations (budgets, options: `config_hash`) or evaluated on different
     held-out scenes (`eval_scenes`) are never averaged together: each such variant gets tables of
@@ -88,6 +89,8 @@ def build_report(sel: Selection, with_paper: bool = False) -> Report:
                 tables.append(result)
             else:
                 tables.append(replace(result, key=f"{result.key}-{variant_slug(label)}", title=f"{result.title} [{label}]"))
+    if paper_scale is not None:
+        tables.append(paper_scale)
     return Report(sel.preset, tuple(tables), tuple(omitted), failed_table(sel), len(sel.ok), len(sel.failed),
                   with_paper, paper.RATIO_STATEMENTS if with_paper else ())
 

@@ -18,6 +18,7 @@ from mjpbench.report.figures import FIGURES, png_bytes
 from mjpbench.report.headline import HEADLINE_FILE, headline_markdown
 from mjpbench.report.latex import render_latex, render_main
 from mjpbench.report.markdown import render_markdown
+from mjpbench.report.table import Table
 
 MARKDOWN_FILE = "tables.md"
 LATEX_FILE = "tables.tex"
@@ -42,13 +43,15 @@ def report_outputs(
     latex: bool = True,
     figures: bool = True,
     bootstraps: Mapping[str, Bootstrap] | None = None,
+    paper_scale: Table | None = None,
 ) -> ReportOutputs:
     """The report's files. `source` names the rows' origin in error messages (the store path);
-    `bootstraps` are the runs' scene-bootstrap replicates by run id (`store.load_bootstraps`).
+    `bootstraps` are the runs' scene-bootstrap replicates by run id (`store.load_bootstraps`);
+    `paper_scale` is the paper-preset cost table (`report.paper_scale`), added to the tables.
 
     Raises `InputError` when there are no rows (or none of the chosen preset / sweep)."""
     sel = select(frame, source, preset, sweep, bootstraps)
-    report = build_report(sel, with_paper)
+    report = build_report(sel, with_paper, paper_scale)
     files: dict[str, bytes] = {}
     notes = list(report.omitted)
     if markdown:
