@@ -13,17 +13,19 @@ from typer.testing import CliRunner
 from mjpbench.cli import app
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
-PAIRS = [("store", "report"), ("store-small", "report-small")]
+# The rerun's report carries the paper preset's cost table (benchmark.sh's report lines pass it).
+PAIRS = [("store", "report", ()), ("store-small", "report-small",
+                                   ("--paper-scale", "results/paper_gflops/paper_gflops.json"))]
 
 
-@pytest.mark.parametrize("store, report", PAIRS)
-def test_the_committed_report_is_the_report_of_the_committed_store(tmp_path, monkeypatch, store, report):
+@pytest.mark.parametrize("store, report, extra", PAIRS)
+def test_the_committed_report_is_the_report_of_the_committed_store(tmp_path, monkeypatch, store, report, extra):
     committed = RESULTS / report
     if not (RESULTS / store).is_dir():
         pytest.skip(f"results/{store} is not committed")
     out = tmp_path / report
     monkeypatch.chdir(RESULTS.parent)  # headline.md names the store as the command was given it
-    result = CliRunner().invoke(app, ["report", "--store", f"results/{store}", "--out", str(out)])
+    result = CliRunner().invoke(app, ["report", "--store", f"results/{store}", "--out", str(out), *extra])
     assert result.exit_code == 0, result.output
     made = sorted(p.relative_to(out) for p in out.rglob("*") if p.is_file())
     kept = sorted(p.relative_to(committed) for p in committed.rglob("*") if p.is_file())

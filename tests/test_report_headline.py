@@ -125,4 +125,5 @@ def test_the_committed_readme_holds_the_committed_reports_headline():
     committed = ROOT / "results" / "report-small" / HEADLINE_FILE
     assert pasted_headline(readme) == committed.read_text(encoding="utf-8"), (
         "README's headline differs from results/report-small/headline.md: run `mjpbench report --store "
-        "results/store-small --out results/report-small --readme README.md`")
+        "results/store-small --out results/report-small --readme README.md --paper-scale "
+        "results/paper_gflops/paper_gflops.json`")
