@@ -18,6 +18,8 @@
 #                                  # control, the best design at r = 0.3 and 0.5, random thinning at 0.5,
 #                                  # the paper's MJP at r = 0.3 and 0.5 (issue 14's segmentation targets;
 #                                  # Table II's r = 0.3 / 0.5 rows)
+#   scripts/benchmark.sh sample-seeds  # mjp_ada3d_sample on det seeds 1-2 (one worker): the runs the
+#                                  # pre-registered best-design rule put ahead of the baselines
 #   scripts/benchmark.sh finetune-lr  # the control and Ada3D's recipe with finetuning at a tenth of
 #                                  # the schedule's learning rates (sweeps/mjp_finetune_lr.toml), seed by seed
 #   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2, the paper's MJP and mjp_ada3d_long
@@ -170,6 +172,9 @@ case "${1:-}" in
     persist_anchors
     OMP_NUM_THREADS=2 $mjp run sweeps/seg_core.toml --jobs 2 --store "$store" --work runs
     ;;
+  sample-seeds)  # the best-design rule's first step held (results/lanes/README.md): the det sample on seeds 1-2
+    $mjp run sweeps/mjp_core.toml --seeds 1,2 --methods mjp_ada3d_sample --jobs 1 --store "$store" --work runs
+    ;;
   finetune-lr) OMP_NUM_THREADS=2 $mjp run sweeps/mjp_finetune_lr.toml --jobs 2 --store "$store" --work runs ;;
   ratio)   # the paper's MJP, then the best design (issue 14: side by side in Table I and the ratio figure)
     # (the best design from r = 0.1: at r = 0 it prunes nothing, so it would be the control again)
@@ -206,7 +211,7 @@ case "${1:-}" in
     $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     ;;
   *)
-    echo "usage: $0 keep|anchors|core|seg-core|finetune-lr|ratio|seg|views|methods|design|probe|rebuild|finish" >&2
+    echo "usage: $0 keep|anchors|core|seg-core|sample-seeds|finetune-lr|ratio|seg|views|methods|design|probe|rebuild|finish" >&2
     exit 2
     ;;
 esac
