@@ -621,6 +621,32 @@ def test_pareto_figure_draws_knob_curves_dashed_beside_the_methods_ratio_points(
     assert det["Structural"].get_color() == curve.get_color()
 
 
+def test_pareto_figure_keeps_its_panels_wide_under_a_long_legend():
+    """The design labels run to ninety characters: one legend under both panels (every method
+    once, det and seg alike), and the panels keep their width (a legend under each panel once
+    squeezed them to nothing)."""
+    designs = ("mjp_heatmap", "mjp_ada3d", "mjp_ada3d_long", "mjp_ada3d_floor", "mjp_ada3d_sample")
+    rows = ratio_store_rows() + [make_row(task, m, 0.5, sweep="design", gflops=7.0 + i)
+                                 for i, m in enumerate(designs) for task in ("det", "seg")]
+    fig = pareto_figure(select(frame_of(*rows), "store"))
+    fig.canvas.draw()
+    (legend,) = fig.legends
+    labels = [t.get_text() for t in legend.get_texts()]
+    assert len(labels) == len(set(labels)) == 2 + len(designs)  # MJP, random drop and the designs
+    assert all(ax.get_legend() is None for ax in fig.axes)
+    assert all(ax.get_position().width > 0.3 for ax in fig.axes)
+
+
+def test_pareto_figure_never_draws_two_methods_alike():
+    """Twelve methods (Table III's), ten colours: no two share both colour and marker."""
+    methods = ("weight", "filter", "structural", "learned", "magnitude", "mjp", "mjp_std", "random", "random_cells",
+               "geometric", "oracle", "anchor_ft")
+    rows = [make_row("det", m, 0.5, sweep="methods", gflops=5.0 + i) for i, m in enumerate(methods)]
+    lines = pareto_figure(select(frame_of(*rows), "store")).axes[0].get_lines()
+    styles = {(ln.get_color(), ln.get_marker()) for ln in lines}
+    assert len(lines) == len(methods) == len(styles)
+
+
 # --- purity: the same rows give the same bytes ---------------------------------------------------
 
 def test_outputs_are_byte_identical_for_equal_rows_in_any_order(tmp_path):

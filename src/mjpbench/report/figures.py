@@ -34,7 +34,9 @@ from mjpbench.report.cells import MAIN_METHOD, METHOD_LABELS, method_order
 from mjpbench.report.paper_tables import best_design_rows, ratio_blocks, views_rows
 
 DPI = 100
-MARKERS: tuple[str, ...] = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">")
+# Eleven markers against matplotlib's ten colours: method i and i + 10 (Table III has a dozen) get
+# the same colour, so they must differ in marker; every (colour, marker) pair is unique up to 110.
+MARKERS: tuple[str, ...] = ("o", "s", "^", "D", "v", "P", "X", "*", "<", ">", "h")
 TASK_METRIC: dict[str, tuple[str, str]] = {"det": ("metric.mAP", "mAP (%)"), "seg": ("metric.mIoU", "mIoU (%)")}
 
 
@@ -175,9 +177,12 @@ def pareto_figure(sel: Selection) -> Figure | str:
     knob_rows = subset(knob_rows, views=views) if views is not None else knob_rows
     if rows.empty:
         return "Pareto figure omitted: no successful rows."
-    fig = _new_figure(10.0, 6.0)
-    axes = fig.subplots(1, 2)
     methods = method_order({str(m) for m in column(rows, "method")} | {str(m) for m in column(knob_rows, "method")})
+    # One legend for both panels, below them and as wide as the figure: the design labels are long,
+    # and a legend under each panel squeezed the axes to nothing (the figure grows with the legend).
+    fig = _new_figure(10.0, 5.0 + 0.2 * len(methods))
+    axes = fig.subplots(1, 2)
+    entries: dict[str, object] = {}
     for ax, (task, (metric, name)) in zip(axes, TASK_METRIC.items()):
         drawn = 0
         for i, method in enumerate(methods):
@@ -185,26 +190,30 @@ def pareto_figure(sel: Selection) -> Figure | str:
             style = dict(marker=MARKERS[i % len(MARKERS)], color=f"C{i % 10}")
             points = _mean_points(subset(rows, task=task, method=method), "ratio", metric)
             if points:
-                ax.plot([p[0] for p in points], [p[1] for p in points], label=METHOD_LABELS.get(method, method), **style)
+                label = METHOD_LABELS.get(method, method)
+                (line,) = ax.plot([p[0] for p in points], [p[1] for p in points], label=label, **style)
+                entries.setdefault(label, line)
                 for gx, ay, ratio in points:
                     ax.annotate(f"{ratio:g}", (gx, ay), textcoords="offset points", xytext=(4, 4), fontsize=7)
                 drawn += 1
             knobs = _mean_points(subset(knob_rows, task=task, method=method), "knob", metric)
             if len(knobs) >= 2:
-                ax.plot([p[0] for p in knobs], [p[1] for p in knobs], linestyle="--", fillstyle="none",
-                        label=f"{METHOD_LABELS.get(method, method)} (knobs)", **style)
+                label = f"{METHOD_LABELS.get(method, method)} (knobs)"
+                (line,) = ax.plot([p[0] for p in knobs], [p[1] for p in knobs], linestyle="--", fillstyle="none",
+                                  label=label, **style)
+                entries.setdefault(label, line)
                 for gx, ay, knob in knobs:
                     ax.annotate(f"k{knob:g}", (gx, ay), textcoords="offset points", xytext=(4, -9), fontsize=7)
                 drawn += 1
-        if drawn:
-            # Below the panel: with a dozen methods an in-axes legend hides the points.
-            ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
-        else:
+        if not drawn:
             _empty(ax, f"no {task} rows")
         ax.set_xlabel("GFLOPs (MACs)")
         ax.set_ylabel(name)
         ax.set_title(f"{task}: {name.split(' ')[0]} vs GFLOPs")
         ax.grid(True, alpha=0.3)
+    if entries:
+        fig.legend(list(entries.values()), list(entries), loc="outside lower center", ncol=1, fontsize=7,
+                   frameon=False)
     fig.suptitle(f"Accuracy vs compute (preset {sel.preset}, views {views}; means over seeds; labels: ratio r, "
                  "or knob k on dashed knob curves)")
     return fig
