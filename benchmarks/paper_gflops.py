@@ -41,14 +41,6 @@ from mjpbench.runtime import tune_allocator
 MODULES = (*MODULE_NAMES, "other")
 
 
-def paper_total(task: str, ratio: float) -> float | None:
-    rows = paper.DETECTION if task == "det" else paper.SEGMENTATION
-    for row in rows:
-        if row.ratio == ratio:
-            return row.values.get("gflops")
-    return None
-
-
 def interleaved_latency(model: MJPModel, preset_name: str, ratios: list[float], samples, rounds: int,
                         warmup: int, pass_name: str) -> list[dict]:
     """Each ratio's batch-1 latency (the anchor, r = 0, without the predictor), all timed in one
@@ -79,7 +71,7 @@ def measure_source(preset_name: str, task: str, ratios: list[float], samples, so
         out.append({"preset": preset_name, "task": task, "ratio": ratio, "gflops": r.flops.gflops,
                     "by_module": {m: r.flops.by_module.get(m, 0.0) / 1e9 for m in MODULES},
                     "drop": r.drop, "samples": len(samples), "seconds": round(time.perf_counter() - started, 1),
-                    "paper_gflops": paper_total(task, ratio), "latency": None})
+                    "paper_gflops": paper.reported_value(task, ratio, "gflops"), "latency": None})
     if latency_rounds > 0:
         timed = interleaved_latency(model, preset_name, ratios, samples, latency_rounds, latency_warmup,
                                     f"{source} {task}")

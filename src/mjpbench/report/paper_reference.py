@@ -51,6 +51,18 @@ SEGMENTATION: tuple[PaperRow, ...] = (
              "Table II"),
 )
 
+# Tables I and II by task.
+BY_TASK: dict[str, tuple[PaperRow, ...]] = {"det": DETECTION, "seg": SEGMENTATION}
+
+
+def reported_value(task: str, ratio: float, name: str) -> float | None:
+    """What Table I (det) or II (seg) reports as `name` at `ratio`; None where it reports no such row or value."""
+    for row in BY_TASK[task]:
+        if row.ratio == ratio:
+            return row.values.get(name)
+    return None
+
+
 # Table III (table:deletion_method). The paper does not state the ratio of this comparison (its
 # MJP GFLOPs, 423.4, sit next to Table I's 50 % row), so `ratio` is None. GFLOPs and latency are
 # "the average performance across the specified tasks" (§Effect of Different Pruning Methods).

@@ -31,8 +31,6 @@ CAMERA = ("camera_backbone", "view_transform")
 LIDAR = ("voxel_encoder", "sparse_encoder")
 PREDICTOR = ("predictor", "index_multiplier")
 DENSE = ("fuser", "bev_encoder", "head")
-# The paper's reported rows by task: the tasks a row may have, and where its paper columns come from.
-REPORTED = {"det": paper.DETECTION, "seg": paper.SEGMENTATION}
 PRESET = "paper"
 
 
@@ -115,8 +113,8 @@ def parse_paper_scale(data: object, source: str) -> tuple[PaperScaleRow, ...]:
             if row.get("preset", PRESET) != PRESET:
                 raise InputError(f"{where}.preset: this table is the {PRESET} preset's, got {row.get('preset')!r}")
             task = row.get("task")
-            if task not in REPORTED:
-                raise InputError(f"{where}.task: expected one of {', '.join(REPORTED)}, got {task!r}")
+            if task not in paper.BY_TASK:  # the tasks the paper's Tables I and II report
+                raise InputError(f"{where}.task: expected one of {', '.join(paper.BY_TASK)}, got {task!r}")
             ratio = _number(row.get("ratio"), f"{where}.ratio")
             if ratio >= 1:
                 raise InputError(f"{where}.ratio: must be below 1, got {ratio!r}")
@@ -148,15 +146,8 @@ def latency_vs_anchor(rows: tuple[PaperScaleRow, ...], row: PaperScaleRow) -> fl
     return row.latency.median_ms / anchor.latency.median_ms
 
 
-def _paper_value(task: str, ratio: float, name: str) -> float | None:
-    for reported in REPORTED[task]:
-        if reported.ratio == ratio:
-            return reported.values.get(name)
-    return None
-
-
 def _paper_ratio(task: str, ratio: float, name: str) -> float | None:
-    value, anchor = _paper_value(task, ratio, name), _paper_value(task, 0.0, name)
+    value, anchor = paper.reported_value(task, ratio, name), paper.reported_value(task, 0.0, name)
     return None if value is None or anchor is None else value / anchor
 
 
@@ -198,8 +189,9 @@ def paper_scale_table(rows: tuple[PaperScaleRow, ...], file_name: str) -> Table:
             Stat(row.module_sum(PREDICTOR), None, 1), Stat(row.module_sum(DENSE), None, 1),
             Stat(100.0 * row.drop_voxels, None, 1), Stat(100.0 * row.drop_tokens, None, 1),
             _cell(None if row.latency is None else row.latency.median_ms), _cell(latency_vs_anchor(rows, row)),
-            _cell(_paper_value(row.task, row.ratio, "gflops")), _cell(_paper_ratio(row.task, row.ratio, "gflops")),
-            _cell(_paper_value(row.task, row.ratio, "latency_ms_median")),
+            _cell(paper.reported_value(row.task, row.ratio, "gflops")),
+            _cell(_paper_ratio(row.task, row.ratio, "gflops")),
+            _cell(paper.reported_value(row.task, row.ratio, "latency_ms_median")),
             _cell(_paper_ratio(row.task, row.ratio, "latency_ms_median")),
         ))
     timed = [r.latency for r in rows if r.latency is not None]
