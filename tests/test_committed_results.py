@@ -34,3 +34,18 @@ def test_the_committed_report_is_the_report_of_the_committed_store(tmp_path, mon
     assert tables
     differ = [str(p) for p in tables if (out / p).read_bytes() != (committed / p).read_bytes()]
     assert differ == [], f"results/{report} differs from the report of results/{store}: {differ}"
+
+
+def test_best_design_is_what_the_rule_reads_off_the_committed_store():
+    """BEST_DESIGN (model/design.py) follows the best-design rule fixed before its rows: once the
+    committed det rows decide it, the code must name the design the rule picks."""
+    from mjpbench.model.design import BEST_DESIGN
+    from mjpbench.report import select
+    from mjpbench.report.design_targets import rule_outcome
+    from mjpbench.store import load_rows, rows_frame
+
+    store = RESULTS / "store-small"
+    if not store.is_dir():
+        pytest.skip("results/store-small is not committed")
+    outcome = rule_outcome(select(rows_frame(load_rows(store)), str(store)))
+    assert outcome.design == BEST_DESIGN, outcome.reason

@@ -34,6 +34,8 @@ _SPECIAL = {
     "…": r"\ldots{}",
     "→": r"$\rightarrow$",
     "§": r"\S{}",
+    "≥": r"$\geq$",
+    "≤": r"$\leq$",
 }
 
 

@@ -1,0 +1,188 @@
+"""Issue 14's detection targets, design by design, and the best-design rule fixed before the rows
+that decide it (results/lanes/README.md, "Which design is the best").
+
+Every MJP design of the design ablation is checked against each target with the same paired
+differences the contrasts table prints; the rule then says whether its challenger replaces its
+incumbent, so the choice of `BEST_DESIGN` is read off the store by a command rather than by hand.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pandas as pd
+
+from mjpbench.model.design import BEST_DESIGN, NAMED_DESIGNS
+from mjpbench.report.aggregate import MISSING, Selection, Stat, column, int_values, subset
+from mjpbench.report.cells import CONTROL_METHOD, METHOD_LABELS, delta_cell, mean_cell, method_order, seeds_text
+from mjpbench.report.design_tables import design_rows, matched_reference_rows
+from mjpbench.report.table import Cell, Column, Table
+
+# Issue 14 states its targets over seeds 0-2.
+TARGET_SEEDS: tuple[int, ...] = (0, 1, 2)
+
+# The rule, as written down before the challenger's first row (2026-12-22): the challenger replaces
+# the incumbent when, over the target seeds, its mean mAP is at least the incumbent's minus
+# `RULE_MARGIN` points with the seed-paired interval of the difference reaching 0 or above, and it
+# meets the targets in `RULE_TARGETS`.
+RULE_INCUMBENT = "mjp_ada3d_long"
+RULE_CHALLENGER = "mjp_ada3d_sample"
+RULE_MARGIN = 1.0
+
+
+@dataclass(frozen=True)
+class Target:
+    """One of issue 14's det targets: a measure of a design, its bound, and whether the difference
+    it bounds must also be significant (interval above 0)."""
+
+    key: str
+    header: str
+    latex: str  # the header in LaTeX
+    kind: str  # the column kind of its value
+    reference: str | None  # the method a difference is taken against; None for a design's own measure
+    at_least: float | None = None
+    at_most: float | None = None
+    significant: bool = False
+
+    def met(self, value: Stat) -> bool | None:
+        """Whether `value` meets the target; None where there is no value."""
+        if value.mean is None:
+            return None
+        if self.at_least is not None and value.mean < self.at_least:
+            return False
+        if self.at_most is not None and value.mean > self.at_most:
+            return False
+        if self.significant:
+            return value.spread is not None and value.spread.low > 0
+        return True
+
+
+TARGETS: tuple[Target, ...] = (
+    Target("voxels", "Obj. vox. kept (%) ≥ 85", r"Obj.\ vox.\ kept (\%) $\geq$ 85", "pct", None, at_least=85.0),
+    Target("predictor", "Pred. MACs (%) ≤ 5", r"Pred.\ MACs (\%) $\leq$ 5", "pct", None, at_most=5.0),
+    Target("control", "Δ vs control ≥ -2", r"$\Delta$ vs control $\geq -2$", "delta", CONTROL_METHOD, at_least=-2.0),
+    Target("random", "Δ vs random ≥ +5, > 0", r"$\Delta$ vs random $\geq +5$, $> 0$", "delta", "random",
+           at_least=5.0, significant=True),
+    Target("random_cells", "Δ vs random cells ≥ +5, > 0", r"$\Delta$ vs random cells $\geq +5$, $> 0$", "delta",
+           "random_cells", at_least=5.0, significant=True),
+    Target("geometric", "Δ vs geometric > 0", r"$\Delta$ vs geometric $> 0$", "delta", "geometric", significant=True),
+)
+RULE_TARGETS: tuple[str, ...] = ("voxels", "predictor", "random", "random_cells")
+
+
+@dataclass(frozen=True)
+class RuleOutcome:
+    """What the rule says: the design it picks, whether the rows decide it yet, and why."""
+
+    design: str
+    decided: bool
+    reason: str
+
+
+def _reference(rows: pd.DataFrame, matched: pd.DataFrame, method: str) -> tuple[pd.DataFrame, bool]:
+    """A reference's rows, at MJP's GFLOPs where compare-methods ran it (issue 14 states its targets
+    at matched compute), else at the same ratio; and whether they are the matched ones."""
+    theirs = subset(matched, method=method)
+    if not theirs.empty:
+        return theirs, True
+    return subset(rows, method=method), False
+
+
+def _measure(sel: Selection, rows: pd.DataFrame, matched: pd.DataFrame, design: str, target: Target) -> Stat:
+    group = subset(rows, method=design)
+    if target.key == "voxels":
+        return mean_cell(group, "object_voxels_kept", 100.0)
+    if target.key == "predictor":
+        return mean_cell(group, "predictor_macs", 100.0)
+    theirs, _ = _reference(rows, matched, str(target.reference))
+    if theirs.empty:
+        return MISSING
+    return delta_cell(sel, group, theirs, "metric.mAP")
+
+
+def _on_target_seeds(frame: pd.DataFrame) -> bool:
+    return set(TARGET_SEEDS) <= set(int_values(frame, "seed"))
+
+
+def rule_outcome(sel: Selection) -> RuleOutcome:
+    """The best-design rule applied to the selected rows: the challenger where it qualifies over
+    every target seed, the incumbent otherwise (undecided while either lacks a target seed)."""
+    chosen = design_rows(sel)
+    if chosen is None:
+        return RuleOutcome(RULE_INCUMBENT, False, "no det rows of the design ablation")
+    rows, ratio, views = chosen
+    rows = rows[[int(s) in TARGET_SEEDS for s in column(rows, "seed")]].reset_index(drop=True)
+    challenger, incumbent = subset(rows, method=RULE_CHALLENGER), subset(rows, method=RULE_INCUMBENT)
+    missing = [f"{name} has seed{'s' if len(have) != 1 else ''} {', '.join(map(str, have)) or 'none'}"
+               for name, frame in ((RULE_CHALLENGER, challenger), (RULE_INCUMBENT, incumbent))
+               if not _on_target_seeds(frame) for have in [int_values(frame, "seed")]]
+    if missing:
+        return RuleOutcome(RULE_INCUMBENT, False, f"undecided: {'; '.join(missing)} of {', '.join(map(str, TARGET_SEEDS))}")
+    gap = delta_cell(sel, challenger, incumbent, "metric.mAP")
+    failed = []
+    if gap.mean is None or gap.spread is None:
+        failed.append(f"no seed-paired difference from {RULE_INCUMBENT}")
+    else:
+        if gap.mean < -RULE_MARGIN:
+            failed.append(f"its mAP is {gap.mean:+.1f} from {RULE_INCUMBENT}'s, below -{RULE_MARGIN:g}")
+        if gap.spread.high < 0:
+            failed.append(f"the interval of its difference from {RULE_INCUMBENT} lies below 0 "
+                          f"([{gap.spread.low:+.1f}, {gap.spread.high:+.1f}])")
+    matched = matched_reference_rows(sel, ratio, views)
+    by_key = {t.key: t for t in TARGETS}
+    for key in RULE_TARGETS:
+        if by_key[key].met(_measure(sel, rows, matched, RULE_CHALLENGER, by_key[key])) is not True:
+            failed.append(f"it misses {by_key[key].header}")
+    if failed:
+        return RuleOutcome(RULE_INCUMBENT, True, f"{RULE_CHALLENGER} does not replace it: {'; '.join(failed)}")
+    spread = gap.spread
+    return RuleOutcome(RULE_CHALLENGER, True,
+                       f"{RULE_CHALLENGER} replaces {RULE_INCUMBENT}: {gap.mean:+.1f} [{spread.low:+.1f}, "
+                       f"{spread.high:+.1f}] mAP from it and every rule target met")
+
+
+def design_targets_table(sel: Selection, options: object = None) -> Table | str:
+    """Each MJP design of the ablation against issue 14's det targets (values with their intervals,
+    and which it meets), with the best-design rule's outcome beside `BEST_DESIGN`. An empty string
+    where the design table is omitted (its reason is reported once)."""
+    del options  # the paper has no such table
+    chosen = design_rows(sel)
+    if chosen is None:
+        return ""
+    rows, ratio, views = chosen
+    matched = matched_reference_rows(sel, ratio, views)
+    designs = method_order({str(m) for m in column(rows, "method")} & set(NAMED_DESIGNS))
+    columns = [Column("method", "Method", "Method"), Column("seeds", "Seeds", "Seeds"),
+               *(Column(t.key, t.header, t.latex, t.kind) for t in TARGETS),
+               Column("met", "Targets met", "Targets met")]
+    body: list[tuple[Cell, ...]] = []
+    for design in designs:
+        values = [_measure(sel, rows, matched, design, t) for t in TARGETS]
+        verdicts = [t.met(v) for t, v in zip(TARGETS, values)]
+        missed = [t.header for t, ok in zip(TARGETS, verdicts) if ok is False]
+        known = sum(ok is not None for ok in verdicts)
+        met = f"{sum(ok is True for ok in verdicts)} of {known}" + (f"; missed: {', '.join(missed)}" if missed else "")
+        if not _on_target_seeds(subset(rows, method=design)):
+            met += " (not every target seed yet)"
+        body.append((METHOD_LABELS.get(design, design), seeds_text(subset(rows, method=design)), *values, met))
+    refs = {t.reference for t in TARGETS if t.reference and t.reference != CONTROL_METHOD}
+    at_matched = sorted(r for r in refs if _reference(rows, matched, r)[1])
+    outcome = rule_outcome(sel)
+    by_key = {t.key: t for t in TARGETS}
+    caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design "
+               f"against issue 14's targets, stated over seeds {', '.join(map(str, TARGET_SEEDS))}. Values as in the "
+               "design ablation (means, ± over seeds); Δ in mAP points paired as the contrasts are. A bound is met "
+               "by the mean; a target marked > 0 also needs the interval of its difference to lie above 0. "
+               + (f"Against {', '.join(at_matched)}: the run at MJP's GFLOPs (compare-methods), as issue 14 states "
+                  "its targets at matched compute; against the others: the run at the same r. " if at_matched else
+                  "Every reference here is its run at the same r (none at MJP's GFLOPs yet). ")
+               + f"The best-design rule (results/lanes/README.md): {RULE_CHALLENGER} replaces {RULE_INCUMBENT} if "
+               f"over those seeds its mAP is within {RULE_MARGIN:g} of it, the seed-paired interval of the "
+               f"difference reaching 0 or above, and it meets {'; '.join(by_key[k].header for k in RULE_TARGETS)}. "
+               f"Outcome: {outcome.design} ({outcome.reason}).")
+    notes = []
+    if outcome.decided and outcome.design != BEST_DESIGN:
+        notes.append(f"Warning: the rule picks {outcome.design} but BEST_DESIGN (model/design.py) is {BEST_DESIGN}; "
+                     "the ratio sweep, the views ablation and Table III's best-design row follow BEST_DESIGN.")
+    return Table("design_targets", "MJP designs against issue 14's targets", caption, tuple(columns), tuple(body),
+                 (), tuple(notes))

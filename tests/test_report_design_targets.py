@@ -1,0 +1,104 @@
+"""Issue 14's targets design by design, and the best-design rule read off the store: hand-built
+three-seed rows with hand-computed paired t-intervals; the rule's challenger replaces its
+incumbent only when every condition holds over seeds 0-2."""
+
+from __future__ import annotations
+
+from test_report import frame_of, make_row
+
+from mjpbench.model.design import BEST_DESIGN
+from mjpbench.report import select
+from mjpbench.report.design_targets import (
+    RULE_CHALLENGER,
+    RULE_INCUMBENT,
+    design_targets_table,
+    rule_outcome,
+)
+from mjpbench.report.latex import latex_escape
+
+# seed -> det mAP. Against the incumbent the challenger is +1.0, -1.0, +1.5 (mean +0.5, s = 1.32,
+# half = 4.3027 * 1.32 / sqrt(3) = 3.29): within 1 point, its interval spanning 0.
+MAP = {RULE_INCUMBENT: (0.47, 0.46, 0.49), RULE_CHALLENGER: (0.48, 0.45, 0.505),
+       "anchor_ft": (0.48, 0.47, 0.50), "random": (0.40, 0.39, 0.41), "random_cells": (0.30, 0.29, 0.31),
+       "geometric": (0.20, 0.21, 0.22)}
+
+
+def design_rows(values: dict[str, tuple[float, ...]] = MAP, voxels: float = 0.95, predictor_gflops: float = 0.01,
+                seeds: tuple[int, ...] = (0, 1, 2)) -> list[dict]:
+    rows = []
+    for method, per_seed in values.items():
+        designed = method.startswith("mjp")
+        for seed in seeds:
+            extra = {"object_voxels_kept": voxels, "gflops__predictor": predictor_gflops} if designed else {}
+            rows.append(make_row("det", method, 0.5, seed=seed, sweep="mjp_design", metric__mAP=per_seed[seed],
+                                 gflops=1.0, **extra))
+    return rows
+
+
+def test_each_design_gets_its_targets_with_paired_intervals_and_a_verdict() -> None:
+    table = design_targets_table(select(frame_of(*design_rows()), "store"))
+    assert len(table.rows) == 2  # the designs only; the references are the columns
+    i = next(r for r in range(2) if "Gumbel" in table.text(r, "method"))
+    assert table.text(i, "seeds") == "0, 1, 2"
+    assert table.text(i, "voxels") == "95.0 ± 0.0" and table.text(i, "predictor") == "1.0 ± 0.0"
+    # vs control 0.0, -2.0, +0.5: mean -0.5, s = 1.32, half = 3.29 -> met (mean >= -2)
+    assert table.text(i, "control") == "-0.5 [-3.8, +2.8]"
+    # vs random +8.0, +6.0, +9.5: mean +7.83, s = 1.76, half = 4.36 -> [+3.5, +12.2], met
+    assert table.text(i, "random") == "+7.8 [+3.5, +12.2] *"
+    assert table.text(i, "met") == "6 of 6"
+
+
+def test_a_bound_met_by_the_mean_but_not_significant_counts_as_missed() -> None:
+    values = dict(MAP, random=(0.40, 0.39, 0.48))  # vs random +8.0, +6.0, +2.5: mean 5.5, interval spans 0
+    table = design_targets_table(select(frame_of(*design_rows(values)), "store"))
+    i = next(r for r in range(len(table.rows)) if "Gumbel" in table.text(r, "method"))
+    assert table.text(i, "random").startswith("+5.5 [-1.4, ")
+    assert not table.text(i, "random").endswith("*")
+    assert table.text(i, "met") == "5 of 6; missed: Δ vs random ≥ +5, > 0"
+
+
+def test_the_rule_picks_the_challenger_only_when_every_condition_holds() -> None:
+    outcome = rule_outcome(select(frame_of(*design_rows()), "store"))
+    assert (outcome.design, outcome.decided) == (RULE_CHALLENGER, True)
+    assert outcome.reason.startswith(f"{RULE_CHALLENGER} replaces {RULE_INCUMBENT}: +0.5 [-2.8, +3.8]")
+
+    # more than a point below the incumbent
+    lower = dict(MAP, **{RULE_CHALLENGER: (0.46, 0.43, 0.48)})  # -1, -3, -1: mean -1.67
+    outcome = rule_outcome(select(frame_of(*design_rows(lower)), "store"))
+    assert (outcome.design, outcome.decided) == (RULE_INCUMBENT, True)
+    assert "its mAP is -1.7 from mjp_ada3d_long's, below -1" in outcome.reason
+
+    # within a point, but the interval of the difference lies below 0: -0.5, -0.6, -0.55
+    below = dict(MAP, **{RULE_CHALLENGER: (0.465, 0.454, 0.4845)})
+    outcome = rule_outcome(select(frame_of(*design_rows(below)), "store"))
+    assert outcome.design == RULE_INCUMBENT and "lies below 0" in outcome.reason
+
+    # a target missed: too few object voxels kept
+    outcome = rule_outcome(select(frame_of(*design_rows(voxels=0.80)), "store"))
+    assert outcome.design == RULE_INCUMBENT and "it misses Obj. vox. kept (%) ≥ 85" in outcome.reason
+
+
+def test_the_rule_is_undecided_until_both_designs_have_every_target_seed() -> None:
+    rows = [r for r in design_rows() if not (r["method"] == RULE_CHALLENGER and r["seed"] == 2)]
+    outcome = rule_outcome(select(frame_of(*rows), "store"))
+    assert (outcome.design, outcome.decided) == (RULE_INCUMBENT, False)
+    assert outcome.reason == f"undecided: {RULE_CHALLENGER} has seeds 0, 1 of 0, 1, 2"
+    table = design_targets_table(select(frame_of(*rows), "store"))
+    assert "Outcome: mjp_ada3d_long (undecided" in table.caption and not table.notes
+
+
+def test_a_decided_rule_that_disagrees_with_best_design_is_flagged() -> None:
+    table = design_targets_table(select(frame_of(*design_rows()), "store"))
+    if BEST_DESIGN == RULE_CHALLENGER:
+        assert not table.notes
+    else:
+        assert table.notes == (f"Warning: the rule picks {RULE_CHALLENGER} but BEST_DESIGN (model/design.py) is "
+                               f"{BEST_DESIGN}; the ratio sweep, the views ablation and Table III's best-design row "
+                               "follow BEST_DESIGN.",)
+
+
+def test_no_design_rows_no_table_and_the_bounds_escape_in_latex() -> None:
+    assert design_targets_table(select(frame_of(make_row("det")), "store")) == ""
+    assert latex_escape("≥ 85, ≤ 5") == r"$\geq$ 85, $\leq$ 5"
+    table = design_targets_table(select(frame_of(*design_rows()), "store"))
+    assert table.columns[table.index("voxels")].latex == r"Obj.\ vox.\ kept (\%) $\geq$ 85"
