@@ -22,7 +22,7 @@
 #                                  # pre-registered best-design rule put ahead of the baselines
 #   scripts/benchmark.sh finetune-lr  # the control and Ada3D's recipe with finetuning at a tenth of
 #                                  # the schedule's learning rates (sweeps/mjp_finetune_lr.toml), seed by seed
-#   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2, the paper's MJP and mjp_ada3d_long
+#   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2, the paper's MJP and the best design
 #   scripts/benchmark.sh seg       # Table II: seg r = 0 ... 0.6, seed 0
 #   scripts/benchmark.sh views     # views 1, 2, 4, 6 at r = 0.5, seed 0
 #   scripts/benchmark.sh methods   # Table III at matched GFLOPs, det, seeds 0-2 (two processes; the control
@@ -179,7 +179,10 @@ case "${1:-}" in
   ratio)   # the paper's MJP, then the best design (issue 14: side by side in Table I and the ratio figure)
     # (the best design from r = 0.1: at r = 0 it prunes nothing, so it would be the control again)
     $mjp sweep ratio --task det --method mjp --from 0 --to 0.6 --seeds 0,1,2 --jobs 2 --store "$store"
-    $mjp sweep ratio --task det --method mjp_ada3d_long --from 0.1 --to 0.6 --seeds 0,1,2 --jobs 2 --store "$store"
+    # (which design is the best is the code's BEST_DESIGN, set by the pre-registered rule: the report's
+    # "MJP designs against issue 14's targets" reads that rule off the store)
+    best=$(.venv/bin/python -c 'from mjpbench.model.design import BEST_DESIGN; print(BEST_DESIGN)')
+    $mjp sweep ratio --task det --method "$best" --from 0.1 --to 0.6 --seeds 0,1,2 --jobs 2 --store "$store"
     ;;
   seg)     $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --jobs 2 --store "$store" ;;
   views)   $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --jobs 2 --store "$store" ;;
