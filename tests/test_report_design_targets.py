@@ -102,3 +102,26 @@ def test_no_design_rows_no_table_and_the_bounds_escape_in_latex() -> None:
     assert latex_escape("≥ 85, ≤ 5") == r"$\geq$ 85, $\leq$ 5"
     table = design_targets_table(select(frame_of(*design_rows()), "store"))
     assert table.columns[table.index("voxels")].latex == r"Obj.\ vox.\ kept (\%) $\geq$ 85"
+
+
+def test_the_seg_targets_compare_each_ratio_with_the_one_control() -> None:
+    from mjpbench.report.design_targets import seg_design_targets_table
+
+    # the control ran once per seed (at r = 0.5); it prunes nothing, so it serves r = 0.3 too
+    miou = {("anchor_ft", 0.5): (0.54, 0.52, 0.53), (RULE_CHALLENGER, 0.3): (0.535, 0.515, 0.52),
+            (RULE_CHALLENGER, 0.5): (0.52, 0.49, 0.50), (RULE_INCUMBENT, 0.5): (0.45, 0.44, 0.46)}
+    rows = [make_row("seg", method, ratio, seed=seed, sweep="seg_core", metric__mIoU=value)
+            for (method, ratio), per_seed in miou.items() for seed, value in enumerate(per_seed)]
+    table = seg_design_targets_table(select(frame_of(*rows), "store"))
+    labels = [table.text(i, "method") for i in range(len(table.rows))]
+    sample = next(i for i, label in enumerate(labels) if "Gumbel" in label)
+    long = 1 - sample
+    # r = 0.3: -0.5, -0.5, -1.0: mean -0.67, s = 0.289, half = 4.3027 * 0.289 / sqrt(3) = 0.72
+    assert table.text(sample, "r0.30") == "-0.7 [-1.4, +0.1]"
+    # r = 0.5: -2, -3, -3: mean -2.67 (met, >= -3)
+    assert table.text(sample, "r0.50").startswith("-2.7 [")
+    assert table.text(sample, "met") == "2 of 2"
+    assert table.text(long, "r0.30") == "–"  # no row at r = 0.3
+    assert table.text(long, "met") == "0 of 1; missed: Δ mIoU at r = 0.5 ≥ -3"
+    assert seg_design_targets_table(select(frame_of(*rows[:3]), "store")) == ""  # the control alone
+    assert seg_design_targets_table(select(frame_of(*rows[3:]), "store")) == ""  # no control: no Δ

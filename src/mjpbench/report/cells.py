@@ -14,6 +14,7 @@ from mjpbench.report.aggregate import (
     Selection,
     Stat,
     column,
+    compared,
     delta_stat,
     int_values,
     is_number,
@@ -167,6 +168,18 @@ def delta_cell(sel: Selection, runs: pd.DataFrame, control: pd.DataFrame, name: 
             delta = scene_delta(boot_a.metrics[metric], boot_b.metrics[metric], boot_a.replicates[metric],
                                 boot_b.replicates[metric])
     return delta_stat(None if delta is None else delta.scaled(100.0))
+
+
+def control_at(sel: Selection, task: str, views: int | None, ratio: float) -> pd.DataFrame:
+    """The same-budget control's rows for a comparison at `ratio`: its rows at that ratio, else those
+    at the ratio where it has the most seeds (ties: the smallest). It prunes nothing, so its ratio
+    only names the comparison it was run for; one control serves a whole ratio sweep."""
+    rows = subset(compared(sel.ok, "plain"), task=task, method=CONTROL_METHOD)
+    rows = subset(rows, views=views) if views is not None else rows
+    if rows.empty or not subset(rows, ratio=ratio).empty:
+        return subset(rows, ratio=ratio)
+    seeds = {r: len(int_values(subset(rows, ratio=r), "seed")) for r in sorted_ratios(rows)}
+    return subset(rows, ratio=min(r for r, n in seeds.items() if n == max(seeds.values())))
 
 
 def budget_pairs(frame: pd.DataFrame) -> set[tuple[int, int]]:

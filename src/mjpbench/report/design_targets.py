@@ -13,8 +13,16 @@ from dataclasses import dataclass
 import pandas as pd
 
 from mjpbench.model.design import BEST_DESIGN, NAMED_DESIGNS
-from mjpbench.report.aggregate import MISSING, Selection, Stat, column, int_values, subset
-from mjpbench.report.cells import CONTROL_METHOD, METHOD_LABELS, delta_cell, mean_cell, method_order, seeds_text
+from mjpbench.report.aggregate import MISSING, Selection, Stat, column, compared, int_values, primary_views, subset
+from mjpbench.report.cells import (
+    CONTROL_METHOD,
+    METHOD_LABELS,
+    control_at,
+    delta_cell,
+    mean_cell,
+    method_order,
+    seeds_text,
+)
 from mjpbench.report.design_tables import design_rows, matched_reference_rows
 from mjpbench.report.table import Cell, Column, Table
 
@@ -69,6 +77,12 @@ TARGETS: tuple[Target, ...] = (
 )
 RULE_TARGETS: tuple[str, ...] = ("voxels", "predictor", "random", "random_cells")
 
+# Issue 14's segmentation targets: mIoU within 1 point of the control at r = 0.3, within 3 at 0.5.
+SEG_TARGETS: tuple[tuple[float, Target], ...] = tuple(
+    (ratio, Target(f"r{ratio:.2f}", f"Δ mIoU at r = {ratio:.1f} ≥ {bound:g}",
+                   rf"$\Delta$ mIoU at r = {ratio:.1f} $\geq {bound:g}$", "delta", CONTROL_METHOD, at_least=bound))
+    for ratio, bound in ((0.3, -1.0), (0.5, -3.0)))
+
 
 @dataclass(frozen=True)
 class RuleOutcome:
@@ -86,6 +100,14 @@ def _reference(rows: pd.DataFrame, matched: pd.DataFrame, method: str) -> tuple[
     if not theirs.empty:
         return theirs, True
     return subset(rows, method=method), False
+
+
+def _met_text(targets: tuple[Target, ...], values: list[Stat]) -> str:
+    """"k of n" targets met (n: those with a value), and the missed ones by name."""
+    verdicts = [t.met(v) for t, v in zip(targets, values)]
+    missed = [t.header for t, ok in zip(targets, verdicts) if ok is False]
+    known = sum(ok is not None for ok in verdicts)
+    return f"{sum(ok is True for ok in verdicts)} of {known}" + (f"; missed: {', '.join(missed)}" if missed else "")
 
 
 def _measure(sel: Selection, rows: pd.DataFrame, matched: pd.DataFrame, design: str, target: Target) -> Stat:
@@ -158,10 +180,7 @@ def design_targets_table(sel: Selection, options: object = None) -> Table | str:
     body: list[tuple[Cell, ...]] = []
     for design in designs:
         values = [_measure(sel, rows, matched, design, t) for t in TARGETS]
-        verdicts = [t.met(v) for t, v in zip(TARGETS, values)]
-        missed = [t.header for t, ok in zip(TARGETS, verdicts) if ok is False]
-        known = sum(ok is not None for ok in verdicts)
-        met = f"{sum(ok is True for ok in verdicts)} of {known}" + (f"; missed: {', '.join(missed)}" if missed else "")
+        met = _met_text(TARGETS, values)
         if not _on_target_seeds(subset(rows, method=design)):
             met += " (not every target seed yet)"
         body.append((METHOD_LABELS.get(design, design), seeds_text(subset(rows, method=design)), *values, met))
@@ -186,3 +205,40 @@ def design_targets_table(sel: Selection, options: object = None) -> Table | str:
                      "the ratio sweep, the views ablation and Table III's best-design row follow BEST_DESIGN.")
     return Table("design_targets", "MJP designs against issue 14's targets", caption, tuple(columns), tuple(body),
                  (), tuple(notes))
+
+
+def seg_design_targets_table(sel: Selection, options: object = None) -> Table | str:
+    """Each MJP design with seg rows against issue 14's segmentation targets: its mIoU minus the
+    same-budget control's at r = 0.3 and at r = 0.5 (paired as Tables I-II pair them). An empty
+    string without a seg row of an MJP design at those ratios, or without a control to take Δ from."""
+    del options  # the paper has no such table
+    pool = subset(compared(sel.ok, "plain"), task="seg")
+    views = primary_views(pool)
+    pool = subset(pool, views=views) if views is not None else pool
+    pool = pool[[any(abs(float(r) - ratio) < 1e-9 for ratio, _ in SEG_TARGETS) for r in column(pool, "ratio")]]
+    designs = method_order({str(m) for m in column(pool, "method")} & set(NAMED_DESIGNS))
+    if not designs:
+        return ""
+    targets = tuple(t for _, t in SEG_TARGETS)
+    columns = [Column("method", "Method", "Method"), Column("seeds", "Seeds", "Seeds"),
+               *(Column(t.key, t.header, t.latex, t.kind) for t in targets),
+               Column("met", "Targets met", "Targets met")]
+    body: list[tuple[Cell, ...]] = []
+    measured = False
+    for design in designs:
+        values = []
+        for ratio, _ in SEG_TARGETS:
+            group = subset(pool, method=design, ratio=ratio)
+            control = control_at(sel, "seg", views, ratio)
+            values.append(MISSING if group.empty or control.empty else delta_cell(sel, group, control, "metric.mIoU"))
+        measured = measured or any(v.mean is not None for v in values)
+        body.append((METHOD_LABELS.get(design, design), seeds_text(subset(pool, method=design)), *values,
+                     _met_text(targets, values)))
+    if not measured:
+        return ""  # no control beside the designs: Table II says as much
+    caption = (f"Segmentation (preset {sel.preset}, predictor views {views}): each MJP design's mIoU minus the "
+               "same-budget control's, in points, at the two ratios issue 14 sets targets for (within 1 point at "
+               "r = 0.3, within 3 at r = 0.5), paired as in Table II; a bound is met by the mean. – where the design "
+               "has no row at that ratio.")
+    return Table("seg_design_targets", "MJP designs against issue 14's segmentation targets", caption,
+                 tuple(columns), tuple(body))

@@ -55,6 +55,7 @@ from mjpbench.report.cells import (
     STATS_NOTE,
     at_sweep_ratios,
     budget_note,
+    control_at,
     delta_cell,
     iters_text,
     mean_cell,
@@ -152,21 +153,9 @@ def ratio_blocks(sel: Selection, task: str) -> tuple[list[tuple[str, pd.DataFram
     return blocks, views
 
 
-def _control_at(sel: Selection, task: str, views: int | None, ratio: float) -> pd.DataFrame:
-    """The same-budget control's rows for a comparison at `ratio`: its rows at that ratio, else those
-    at the ratio where it has the most seeds (ties: the smallest). It prunes nothing, so its ratio
-    only names the comparison it was run for; one control serves a whole ratio sweep."""
-    rows = subset(compared(sel.ok, "plain"), task=task, method=CONTROL_METHOD)
-    rows = subset(rows, views=views) if views is not None else rows
-    if rows.empty or not subset(rows, ratio=ratio).empty:
-        return subset(rows, ratio=ratio)
-    seeds = {r: len(int_values(subset(rows, ratio=r), "seed")) for r in sorted_ratios(rows)}
-    return subset(rows, ratio=min(r for r, n in seeds.items() if n == max(seeds.values())))
-
-
 def _ratio_delta(sel: Selection, task: str, views: int | None, group: pd.DataFrame, name: str) -> Stat:
     """Tables I-II's Δ cell: `name` of one ratio's rows minus the same-budget control's."""
-    return delta_cell(sel, group, _control_at(sel, task, views, sorted_ratios(group)[0]), name)
+    return delta_cell(sel, group, control_at(sel, task, views, sorted_ratios(group)[0]), name)
 
 
 def _without_empty(columns: list[Column], body: list[tuple[Cell, ...]], key: str) -> tuple[list[Column], list[tuple[Cell, ...]], bool]:
@@ -261,7 +250,7 @@ def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> T
     columns = [Column("model", "Model", "Model")]
     if options.with_paper:
         columns.append(SOURCE_COLUMN)
-    with_delta = not rows.empty and not _control_at(sel, "det", views, PAPER_COMPARISON_RATIO).empty
+    with_delta = not rows.empty and not control_at(sel, "det", views, PAPER_COMPARISON_RATIO).empty
     columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, *lat.columns, Column("mAP", "mAP", "mAP", "pct"),
                 *([Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta")] if with_delta else []),
                 Column("NDS", "NDS", "NDS", "pct"),
@@ -292,7 +281,7 @@ def segmentation_table(sel: Selection, options: BuildOptions = BuildOptions()) -
     columns = [Column("model", "Model", "Model")]
     if options.with_paper:
         columns.append(SOURCE_COLUMN)
-    with_delta = not rows.empty and not _control_at(sel, "seg", views, PAPER_COMPARISON_RATIO).empty
+    with_delta = not rows.empty and not control_at(sel, "seg", views, PAPER_COMPARISON_RATIO).empty
     columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, *lat.columns,
                 Column("mIoU", "mIoU", "mIoU", "pct"),
                 *([Column("d_mIoU", "Δ mIoU", r"$\Delta$ mIoU", "delta")] if with_delta else []),
