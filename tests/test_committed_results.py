@@ -42,10 +42,11 @@ def test_best_design_is_what_the_rule_reads_off_the_committed_store():
     from mjpbench.model.design import BEST_DESIGN
     from mjpbench.report import select
     from mjpbench.report.design_targets import rule_outcome
-    from mjpbench.store import load_rows, rows_frame
+    from mjpbench.store import load_rows
 
     store = RESULTS / "store-small"
     if not store.is_dir():
         pytest.skip("results/store-small is not committed")
-    outcome = rule_outcome(select(rows_frame(load_rows(store)), str(store)))
+    outcome = rule_outcome(select(load_rows(store), str(store)))
+    assert outcome.decided, outcome.reason  # seeds 0-2 of both designs are committed
     assert outcome.design == BEST_DESIGN, outcome.reason

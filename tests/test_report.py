@@ -389,20 +389,20 @@ def test_views_table_shows_the_best_design_below_a_rule_at_the_views_ratio():
                      latency_ms_median=82.0),
             make_row("det", BEST_DESIGN, 0.3, sweep="ratio", metric__mAP=0.99)]  # not at the views ratio
     table = views_table(select(frame_of(*views_rows_list(), *best), "store"))
-    assert [table.text(i, "views") for i in range(len(table.rows))] == ["1", "2", "6", "– (mjp_ada3d_long, lidar BEV)"]
+    assert [table.text(i, "views") for i in range(len(table.rows))] == ["1", "2", "6", f"– ({BEST_DESIGN}, lidar BEV)"]
     assert table.blocks == (3,)
     assert table.text(3, "mAP") == "51.0 ± 12.7" and table.text(3, "mIoU") == "–"  # t(1) = 12.706, s.e. 1.0
     assert table.text(3, "gflops") == "5.000 ± 0.000" and table.text(3, "runs") == "2/0" and table.text(3, "ratio") == "0.50"
-    assert "Below the rule: the best MJP design, mjp_ada3d_long" in table.caption
+    assert f"Below the rule: the best MJP design, {BEST_DESIGN}" in table.caption
     assert "one level, not a curve" in table.caption
-    assert table.notes == ("mjp_ada3d_long: only det rows, so GFLOPs, latency and drops are the det task's alone.",)
+    assert table.notes == (f"{BEST_DESIGN}: only det rows, so GFLOPs, latency and drops are the det task's alone.",)
     with_paper = views_table(select(frame_of(*views_rows_list(), *best), "store"), BuildOptions(with_paper=True))
     assert with_paper.blocks == (3, 4) and with_paper.text(4, "source") == paper.PAPER_SOURCE
     without = views_table(select(frame_of(*views_rows_list(), best[2]), "store"))
     assert len(without.rows) == 3 and without.blocks == () and "Below the rule" not in without.caption
     fig = views_figure(select(frame_of(*views_rows_list(), *best), "store"))
     map_ax, miou_ax = fig.axes[:2]
-    level = next(ln for ln in map_ax.get_lines() if ln.get_label() == "det: mjp_ada3d_long")
+    level = next(ln for ln in map_ax.get_lines() if ln.get_label() == f"det: {BEST_DESIGN}")
     assert list(level.get_ydata()) == pytest.approx([51.0, 51.0]) and level.get_linestyle() == "--"
     assert [ln.get_label() for ln in miou_ax.get_lines()] == ["seg"]  # no seg row of the best design
 

@@ -269,7 +269,10 @@ NAMED_DESIGNS: dict[str, MJPDesign] = {
                                   predictor_scale=4, sampling_temperature=1.0),
 }
 
-# The best MJP design so far, the one the README names (issue 14): the views ablation shows it beside
-# the paper's MJP. Measured over det seeds 0-1 at r = 0.5 (`results/report-small`): the closest to the
-# same-budget control and the furthest above random thinning of the designs that ran.
-BEST_DESIGN = "mjp_ada3d_long"
+# The best MJP design, the one the README names (issue 14): the ratio sweep and the views ablation
+# show it beside the paper's MJP. Chosen by the rule written down before its deciding rows
+# (results/lanes/README.md, "Which design is the best"; `report.design_targets.rule_outcome` reads it
+# off the store, and a test keeps this name equal to its outcome): over det seeds 0-2 at r = 0.5
+# `mjp_ada3d_sample` is +0.9 [+0.2, +1.6] mAP over `mjp_ada3d_long`, the incumbent, and meets every
+# det target of issue 14; on seg seed 0 it also scores 51.9 mIoU at r = 0.5 against 45.1.
+BEST_DESIGN = "mjp_ada3d_sample"
