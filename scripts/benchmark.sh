@@ -43,9 +43,13 @@ export OMP_NUM_THREADS=1
 mjp=.venv/bin/mjpbench
 store=results/store-small
 kept=results/anchors
-# Held-out samples a latency pass cycles through: a pruned model's kept cells vary from scene to
-# scene, and over the default 2 samples one pass put a run at 1.025x its anchor that 8 put at 0.848x.
-latency_samples=8
+
+# One interleaved latency pass over every saved model this machine holds. Over 8 held-out samples,
+# not the command's default 2: a pruned model's kept cells vary from scene to scene, and over 2
+# samples one pass put a run at 1.025x its anchor that 8 put at 0.848x.
+latency_pass() {
+  $mjp latency --store "$store" --work runs --samples 8 --repeats 40
+}
 
 # Every finished anchor of folder $1 into folder $2 (the same <task>-<preset>-<key>/stage1.pt
 # layout), never over a file already there. A partial checkpoint has another name: never copied.
@@ -156,7 +160,7 @@ case "${1:-}" in
     # A run's saved model (~19 MB) is not kept: it is timed here, beside its seed's anchor, while
     # this machine still holds it (the x anchor ratio compares with other machines' passes).
     if compgen -G "runs/runs/*/final_model.pt" > /dev/null; then
-      $mjp latency --store "$store" --work runs --samples "$latency_samples" --repeats 40
+      latency_pass
       $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     fi
     ;;
@@ -209,11 +213,11 @@ case "${1:-}" in
     $mjp run sweeps/latency_rebuild.toml --jobs 2 --store runs/rebuild-store --work runs
     .venv/bin/python benchmarks/rebuild_check.py --scratch runs/rebuild-store --store "$store" \
       > results/lanes/rebuild-check.txt
-    $mjp latency --store "$store" --work runs --samples "$latency_samples" --repeats 40
+    latency_pass
     $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     ;;
   finish)
-    $mjp latency --store "$store" --work runs --samples "$latency_samples" --repeats 40
+    latency_pass
     $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     ;;
   *)

@@ -13,7 +13,17 @@ from dataclasses import dataclass
 import pandas as pd
 
 from mjpbench.model.design import BEST_DESIGN, NAMED_DESIGNS
-from mjpbench.report.aggregate import MISSING, Selection, Stat, column, compared, int_values, primary_views, subset
+from mjpbench.report.aggregate import (
+    MISSING,
+    Selection,
+    Stat,
+    column,
+    compared,
+    int_values,
+    primary_views,
+    ratio_key,
+    subset,
+)
 from mjpbench.report.cells import (
     CONTROL_METHOD,
     METHOD_LABELS,
@@ -40,14 +50,16 @@ RULE_MARGIN = 1.0
 
 @dataclass(frozen=True)
 class Target:
-    """One of issue 14's det targets: a measure of a design, its bound, and whether the difference
-    it bounds must also be significant (interval above 0)."""
+    """One of issue 14's targets: a measure of a design, its bound, and whether the difference it
+    bounds must also be significant (interval above 0). The measure is either the design's own row
+    field `own` (in %) or its mAP minus that of the method `reference`."""
 
     key: str
     header: str
     latex: str  # the header in LaTeX
     kind: str  # the column kind of its value
     reference: str | None  # the method a difference is taken against; None for a design's own measure
+    own: str | None = None  # the row field of a design's own measure (a fraction)
     at_least: float | None = None
     at_most: float | None = None
     significant: bool = False
@@ -66,8 +78,10 @@ class Target:
 
 
 TARGETS: tuple[Target, ...] = (
-    Target("voxels", "Obj. vox. kept (%) ≥ 85", r"Obj.\ vox.\ kept (\%) $\geq$ 85", "pct", None, at_least=85.0),
-    Target("predictor", "Pred. MACs (%) ≤ 5", r"Pred.\ MACs (\%) $\leq$ 5", "pct", None, at_most=5.0),
+    Target("voxels", "Obj. vox. kept (%) ≥ 85", r"Obj.\ vox.\ kept (\%) $\geq$ 85", "pct", None,
+           own="object_voxels_kept", at_least=85.0),
+    Target("predictor", "Pred. MACs (%) ≤ 5", r"Pred.\ MACs (\%) $\leq$ 5", "pct", None, own="predictor_macs",
+           at_most=5.0),
     Target("control", "Δ vs control ≥ -2", r"$\Delta$ vs control $\geq -2$", "delta", CONTROL_METHOD, at_least=-2.0),
     Target("random", "Δ vs random ≥ +5, > 0", r"$\Delta$ vs random $\geq +5$, $> 0$", "delta", "random",
            at_least=5.0, significant=True),
@@ -75,7 +89,8 @@ TARGETS: tuple[Target, ...] = (
            "random_cells", at_least=5.0, significant=True),
     Target("geometric", "Δ vs geometric > 0", r"$\Delta$ vs geometric $> 0$", "delta", "geometric", significant=True),
 )
-RULE_TARGETS: tuple[str, ...] = ("voxels", "predictor", "random", "random_cells")
+RULE_TARGETS: tuple[Target, ...] = tuple(t for t in TARGETS
+                                         if t.key in ("voxels", "predictor", "random", "random_cells"))
 
 # Issue 14's segmentation targets: mIoU within 1 point of the control at r = 0.3, within 3 at 0.5.
 SEG_TARGETS: tuple[tuple[float, Target], ...] = tuple(
@@ -112,10 +127,8 @@ def _met_text(targets: tuple[Target, ...], values: list[Stat]) -> str:
 
 def _measure(sel: Selection, rows: pd.DataFrame, matched: pd.DataFrame, design: str, target: Target) -> Stat:
     group = subset(rows, method=design)
-    if target.key == "voxels":
-        return mean_cell(group, "object_voxels_kept", 100.0)
-    if target.key == "predictor":
-        return mean_cell(group, "predictor_macs", 100.0)
+    if target.own is not None:
+        return mean_cell(group, target.own, 100.0)
     theirs, _ = _reference(rows, matched, str(target.reference))
     if theirs.empty:
         return MISSING
@@ -133,13 +146,19 @@ def rule_outcome(sel: Selection) -> RuleOutcome:
     if chosen is None:
         return RuleOutcome(RULE_INCUMBENT, False, "no det rows of the design ablation")
     rows, ratio, views = chosen
+    return _rule_outcome(sel, rows, matched_reference_rows(sel, ratio, views))
+
+
+def _rule_outcome(sel: Selection, rows: pd.DataFrame, matched: pd.DataFrame) -> RuleOutcome:
+    """`rule_outcome` on the design ablation's rows and its references at MJP's GFLOPs."""
     rows = rows[[int(s) in TARGET_SEEDS for s in column(rows, "seed")]].reset_index(drop=True)
     challenger, incumbent = subset(rows, method=RULE_CHALLENGER), subset(rows, method=RULE_INCUMBENT)
     missing = [f"{name} has seed{'s' if len(have) != 1 else ''} {', '.join(map(str, have)) or 'none'}"
                for name, frame in ((RULE_CHALLENGER, challenger), (RULE_INCUMBENT, incumbent))
                if not _on_target_seeds(frame) for have in [int_values(frame, "seed")]]
     if missing:
-        return RuleOutcome(RULE_INCUMBENT, False, f"undecided: {'; '.join(missing)} of {', '.join(map(str, TARGET_SEEDS))}")
+        seeds = ", ".join(map(str, TARGET_SEEDS))
+        return RuleOutcome(RULE_INCUMBENT, False, f"undecided: {'; '.join(missing)} of {seeds}")
     gap = delta_cell(sel, challenger, incumbent, "metric.mAP")
     failed = []
     if gap.mean is None or gap.spread is None:
@@ -150,11 +169,9 @@ def rule_outcome(sel: Selection) -> RuleOutcome:
         if gap.spread.high < 0:
             failed.append(f"the interval of its difference from {RULE_INCUMBENT} lies below 0 "
                           f"([{gap.spread.low:+.1f}, {gap.spread.high:+.1f}])")
-    matched = matched_reference_rows(sel, ratio, views)
-    by_key = {t.key: t for t in TARGETS}
-    for key in RULE_TARGETS:
-        if by_key[key].met(_measure(sel, rows, matched, RULE_CHALLENGER, by_key[key])) is not True:
-            failed.append(f"it misses {by_key[key].header}")
+    for target in RULE_TARGETS:
+        if target.met(_measure(sel, rows, matched, RULE_CHALLENGER, target)) is not True:
+            failed.append(f"it misses {target.header}")
     if failed:
         return RuleOutcome(RULE_INCUMBENT, True, f"{RULE_CHALLENGER} does not replace it: {'; '.join(failed)}")
     spread = gap.spread
@@ -186,8 +203,7 @@ def design_targets_table(sel: Selection, options: object = None) -> Table | str:
         body.append((METHOD_LABELS.get(design, design), seeds_text(subset(rows, method=design)), *values, met))
     refs = {t.reference for t in TARGETS if t.reference and t.reference != CONTROL_METHOD}
     at_matched = sorted(r for r in refs if _reference(rows, matched, r)[1])
-    outcome = rule_outcome(sel)
-    by_key = {t.key: t for t in TARGETS}
+    outcome = _rule_outcome(sel, rows, matched)
     caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design "
                f"against issue 14's targets, stated over seeds {', '.join(map(str, TARGET_SEEDS))}. Values as in the "
                "design ablation (means, ± over seeds); Δ in mAP points paired as the contrasts are. A bound is met "
@@ -197,7 +213,7 @@ def design_targets_table(sel: Selection, options: object = None) -> Table | str:
                   "Every reference here is its run at the same r (none at MJP's GFLOPs yet). ")
                + f"The best-design rule (results/lanes/README.md): {RULE_CHALLENGER} replaces {RULE_INCUMBENT} if "
                f"over those seeds its mAP is within {RULE_MARGIN:g} of it, the seed-paired interval of the "
-               f"difference reaching 0 or above, and it meets {'; '.join(by_key[k].header for k in RULE_TARGETS)}. "
+               f"difference reaching 0 or above, and it meets {'; '.join(t.header for t in RULE_TARGETS)}. "
                f"Outcome: {outcome.design} ({outcome.reason}).")
     notes = []
     if outcome.decided and outcome.design != BEST_DESIGN:
@@ -215,7 +231,8 @@ def seg_design_targets_table(sel: Selection, options: object = None) -> Table | 
     pool = subset(compared(sel.ok, "plain"), task="seg")
     views = primary_views(pool)
     pool = subset(pool, views=views) if views is not None else pool
-    pool = pool[[any(abs(float(r) - ratio) < 1e-9 for ratio, _ in SEG_TARGETS) for r in column(pool, "ratio")]]
+    wanted = {ratio_key(ratio) for ratio, _ in SEG_TARGETS}
+    pool = pool[[ratio_key(r) in wanted for r in column(pool, "ratio")]]
     designs = method_order({str(m) for m in column(pool, "method")} & set(NAMED_DESIGNS))
     if not designs:
         return ""
@@ -223,13 +240,13 @@ def seg_design_targets_table(sel: Selection, options: object = None) -> Table | 
     columns = [Column("method", "Method", "Method"), Column("seeds", "Seeds", "Seeds"),
                *(Column(t.key, t.header, t.latex, t.kind) for t in targets),
                Column("met", "Targets met", "Targets met")]
+    controls = {ratio: control_at(sel, "seg", views, ratio) for ratio, _ in SEG_TARGETS}
     body: list[tuple[Cell, ...]] = []
     measured = False
     for design in designs:
         values = []
-        for ratio, _ in SEG_TARGETS:
+        for ratio, control in controls.items():
             group = subset(pool, method=design, ratio=ratio)
-            control = control_at(sel, "seg", views, ratio)
             values.append(MISSING if group.empty or control.empty else delta_cell(sel, group, control, "metric.mIoU"))
         measured = measured or any(v.mean is not None for v in values)
         body.append((METHOD_LABELS.get(design, design), seeds_text(subset(pool, method=design)), *values,

@@ -81,7 +81,8 @@ def build_report(sel: Selection, with_paper: bool = False, paper_scale: Table | 
                        f"{', '.join(label for label, _ in parts)}; each has tables of its own, never averaged together.")
     for label, part in parts:
         for build in (detection_table, segmentation_table, methods_table, design_table, design_contrasts_table,
-                      design_targets_table, seg_design_contrasts_table, seg_design_targets_table, design_classes_table, views_table, curve_table):
+                      design_targets_table, seg_design_contrasts_table, seg_design_targets_table,
+                      design_classes_table, views_table, curve_table):
             result = build(part, options)
             if isinstance(result, str):
                 if result:  # empty: another table's omission already gives the reason
