@@ -113,6 +113,53 @@ def test_compare_methods_reuses_the_plain_run_of_a_method_with_no_knob(tmp_path,
     assert again.exit_code == 0 and "0 run, 2 already done" in again.output
 
 
+class UntrainedDesign(UntrainedMJP):
+    """A design stand-in that drops half as much as MJP at the same r, so it spends more compute."""
+
+    name = "mjp_ada3d_sample"
+
+    def build(self, ctx):
+        torch.manual_seed(ctx.seed)
+        return PrunedModel(MJPModel(ctx.preset, ctx.task, ctx.views).eval(), ctx.ratio / 2, "hard", ctx.selection)
+
+
+def test_compare_methods_match_to_another_method_targets_its_gflops_under_its_own_run_ids(
+        tmp_path, stubbed_training, monkeypatch):
+    """`--match-to mjp_ada3d_sample`: that method's plain row first, then the baseline at its GFLOPs
+    (not MJP's), keyed "-matched-mjp_ada3d_sample" so it never collides with the run at MJP's."""
+    monkeypatch.setitem(registry.METHODS, "mjp_ada3d_sample", UntrainedDesign())
+    store = tmp_path / "store"
+    common = ["--task", "det", "--preset", "tiny", "--quick", "--store", str(store), "--work", str(tmp_path / "work")]
+    to_design = runner.invoke(app, ["compare-methods", "--methods", "filter", "--match-to", "mjp_ada3d_sample", *common],
+                              env={"COLUMNS": "200"})
+    assert to_design.exit_code == 0, to_design.output
+    to_mjp = runner.invoke(app, ["compare-methods", "--methods", "filter", *common], env={"COLUMNS": "200"})
+    assert to_mjp.exit_code == 0, to_mjp.output
+    rows = load_rows(store).set_index("run_id")
+    design = rows[rows["method"] == "mjp_ada3d_sample"]
+    mjp = rows[rows["method"] == "mjp"]
+    assert len(design) == 1 and len(mjp) == 1 and design["gflops"].iloc[0] > mjp["gflops"].iloc[0]
+    filters = rows[rows["method"] == "filter"]
+    by_target = {str(t): r for t, r in zip(filters["match.target_method"], filters.itertuples())}
+    assert set(by_target) == {"mjp", "mjp_ada3d_sample"}
+    assert by_target["mjp_ada3d_sample"].Index.endswith("-matched-mjp_ada3d_sample")
+    assert by_target["mjp"].Index.endswith("-matched")
+    for target, theirs in (("mjp_ada3d_sample", design), ("mjp", mjp)):
+        row = rows.loc[by_target[target].Index]
+        assert row["match.target_gflops"] == theirs["gflops"].iloc[0]
+        assert abs(row["gflops"] / row["match.target_gflops"] - 1) <= 0.05
+    again = runner.invoke(app, ["compare-methods", "--methods", "filter", "--match-to", "mjp_ada3d_sample", *common],
+                          env={"COLUMNS": "200"})
+    assert again.exit_code == 0 and "0 run, 2 already done" in again.output
+
+
+@pytest.mark.parametrize("target", ["zzz", "filter"])
+def test_compare_methods_match_to_refuses_an_unknown_method_or_one_with_a_knob(target):
+    result = runner.invoke(app, ["compare-methods", "--match-to", target, "--preset", "tiny"])
+    assert result.exit_code == 2 and "--match-to" in result.output and "mjp_ada3d_sample" in result.output
+    assert "Traceback" not in result.output
+
+
 def test_compare_methods_match_refuses_jobs():
     result = runner.invoke(app, ["compare-methods", "--jobs", "2", "--preset", "tiny"])
     assert result.exit_code == 2 and "one process" in result.output

@@ -35,7 +35,7 @@ from mjpbench.report import (
 )
 from mjpbench.report import paper_reference as paper
 from mjpbench.report.figures import pareto_figure
-from mjpbench.report.aggregate import comparison
+from mjpbench.report.aggregate import comparison, match_target
 from mjpbench.report.cells import METHOD_LABELS, BuildOptions, pick_ratio
 from mjpbench.report.design_tables import design_contrasts_table
 from mjpbench.report.table import Table
@@ -376,8 +376,32 @@ def test_matched_and_knob_rows_are_never_averaged_with_a_methods_plain_rows():
     report = build_report(sel)
     assert any(n.startswith("1 knob-curve rows (compare-methods --knobs) are in no table") for n in report.omitted)
     assert any("the Pareto figure's dashed lines" in n for n in report.omitted)
-    assert [comparison(h) for h in ("70e43de9", "70e43de9-matched", "70e43de9-k0.300", None)] == [
-        "plain", "matched", "knob", "plain"]
+    assert [comparison(h) for h in ("70e43de9", "70e43de9-matched", "70e43de9-k0.300", None,
+                                    "70e43de9-matched-mjp_ada3d_sample")] == [
+        "plain", "matched", "knob", "plain", "matched_to"]
+    assert [match_target(h) for h in ("70e43de9", "70e43de9-matched", "70e43de9-matched-mjp_ada3d_sample")] == [
+        None, "mjp", "mjp_ada3d_sample"]
+
+
+def test_rows_matched_to_a_design_reach_the_design_tables_and_no_other_table_silently():
+    """Random cells at the best design's GFLOPs (compare-methods --match-to) get a column of their own
+    in the design contrasts; a baseline matched to it, which no table shows, is named as omitted."""
+    rows = [make_row("det", m, 0.5, seed=s, sweep="mjp_design", metric__mAP=v, gflops=g)
+            for m, v, g in (("anchor_ft", 0.50, 4.0), (BEST_DESIGN, 0.48, 3.3), ("random_cells", 0.30, 2.9))
+            for s in (0, 1)]
+    rows += [make_row("det", m, 0.5, seed=s, sweep="methods", config=f"c0ffee00-matched-{BEST_DESIGN}",
+                      metric__mAP=v, gflops=3.3) for m, v in (("random_cells", 0.33), ("filter", 0.20)) for s in (0, 1)]
+    report = build_report(select(frame_of(*rows), "store"))
+    contrasts = next(t for t in report.tables if t.key == "design_contrasts")
+    keys = [c.key for c in contrasts.columns]
+    assert f"vs_random_cells_matched_{BEST_DESIGN}" in keys and "vs_random_cells" in keys
+    i = keys.index(f"vs_random_cells_matched_{BEST_DESIGN}")
+    assert contrasts.text(0, keys[i]).startswith("+15.0")  # 0.48 - 0.33 on both seeds
+    assert any(n.startswith(f"2 rows matched to another method's GFLOPs (compare-methods --match-to: filter)")
+               for n in report.omitted)
+    methods = next(t for t in report.tables if t.key == "methods")
+    assert not any("Filter" in methods.text(r, "method") or methods.text(r, "method") == "filter"
+                   for r in range(len(methods.rows)))
 
 
 def test_views_table_shows_the_best_design_below_a_rule_at_the_views_ratio():

@@ -125,3 +125,33 @@ def test_the_seg_targets_compare_each_ratio_with_the_one_control() -> None:
     assert table.text(long, "met") == "0 of 1; missed: Δ mIoU at r = 0.5 ≥ -3"
     assert seg_design_targets_table(select(frame_of(*rows[:3]), "store")) == ""  # the control alone
     assert seg_design_targets_table(select(frame_of(*rows[3:]), "store")) == ""  # no control: no Δ
+
+
+def test_each_design_is_compared_with_the_reference_runs_that_spend_its_compute() -> None:
+    """Issue 14's targets are at matched GFLOPs. The challenger spends 1.2 GFLOPs, the incumbent 1.0:
+    random at r (1.19) is the challenger's match, random cells run with --match-to the challenger
+    (1.21) beats its run at MJP's GFLOPs (0.98), and the geometric rule, at r only (0.75), is named
+    as not at the challenger's compute. The incumbent takes random cells at MJP's GFLOPs (0.98x)
+    over the run at r (0.90x)."""
+    gflops = {RULE_CHALLENGER: 1.2, RULE_INCUMBENT: 1.0, "random": 1.19, "random_cells": 0.90, "geometric": 0.9}
+    rows = [dict(r, gflops=gflops.get(r["method"], 1.0)) for r in design_rows()]
+    for seed in (0, 1, 2):
+        rows.append(make_row("det", "random_cells", 0.5, seed=seed, sweep="methods", config="c0ffee00-matched",
+                             metric__mAP=(0.25, 0.26, 0.27)[seed], gflops=0.98))
+        rows.append(make_row("det", "random_cells", 0.5, seed=seed, sweep="methods",
+                             config=f"c0ffee00-matched-{RULE_CHALLENGER}", metric__mAP=(0.33, 0.32, 0.34)[seed],
+                             gflops=1.21))
+    table = design_targets_table(select(frame_of(*rows), "store"))
+    i = next(r for r in range(2) if "Gumbel" in table.text(r, "method"))
+    j = 1 - i
+    assert table.text(i, "compute") == ("random 0.99× (same r); random_cells 1.01× (mjp_ada3d_sample's GFLOPs); "
+                                        "geometric 0.75× (same r)")
+    # vs its own random cells: +15.0, +13.0, +16.5: mean +14.83, s = 1.76, half = 4.3027 * 1.76 / sqrt(3) = 4.36
+    assert table.text(i, "random_cells") == "+14.8 [+10.5, +19.2] *"
+    assert table.text(i, "met") == "6 of 6; not at its compute: geometric"
+    assert table.text(j, "compute") == ("random 1.19× (same r); random_cells 0.98× (MJP's GFLOPs); "
+                                        "geometric 0.90× (same r)")
+    # vs random cells at MJP's GFLOPs: +22, +20, +22: mean +21.33
+    assert table.text(j, "random_cells").startswith("+21.3 [")
+    assert table.text(j, "met").endswith("not at its compute: random, geometric")
+    assert "compare-methods --match-to" in table.caption

@@ -52,10 +52,37 @@ INTERLEAVED_DEVICE = "latency_interleaved_device"
 
 
 # Suffixes a comparison adds to a run's variant (and so to its row's config hash): "-matched" for a
-# run at MJP's GFLOPs (`sweep.matched`), "-k0.300" for a knob-curve point. The report reads them back
-# to keep a method's kinds of runs apart (`report.aggregate.comparison`).
+# run at MJP's GFLOPs (`sweep.matched`), "-matched-<method>" for one at another method's GFLOPs
+# (`compare-methods --match-to`), "-k0.300" for a knob-curve point. The report reads them back to keep
+# a method's kinds of runs apart (`report.aggregate.comparison`).
 MATCHED_SUFFIX = "matched"
 KNOB_SUFFIX_PREFIX = "k"
+# The method whose GFLOPs a matched comparison targets unless told otherwise (Table III's).
+DEFAULT_MATCH_TARGET = "mjp"
+# How close a matched run's GFLOPs must come to its target's (relative), searched and reported alike.
+MATCH_TOLERANCE = 0.05
+
+
+def matched_suffix(target: str = DEFAULT_MATCH_TARGET) -> str:
+    """The variant suffix of a run matched to `target`'s GFLOPs: "matched" for MJP (the rows made
+    before other targets existed keep their ids), "matched-<target>" for any other method."""
+    return MATCHED_SUFFIX if target == DEFAULT_MATCH_TARGET else f"{MATCHED_SUFFIX}-{target}"
+
+
+def match_target_of(suffix: str) -> str | None:
+    """The method a variant suffix says its run was matched to (inverse of `matched_suffix`), or
+    None when it is not a matched run's suffix.
+
+    Example:
+        >>> match_target_of("matched"), match_target_of("matched-mjp_ada3d_sample"), match_target_of("k0.300")
+        ('mjp', 'mjp_ada3d_sample', None)
+    """
+    if suffix == MATCHED_SUFFIX:
+        return DEFAULT_MATCH_TARGET
+    prefix = f"{MATCHED_SUFFIX}-"
+    if not suffix.startswith(prefix):
+        return None
+    return suffix[len(prefix):] or None
 
 
 @dataclass(frozen=True)

@@ -88,12 +88,13 @@ def _spec(name: str, quick: bool, **fields):
 
 
 def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, quick: bool = False,
-            matched: bool = False, knobs: tuple[float, ...] = ()) -> None:
+            match_to: str | None = None, knobs: tuple[float, ...] = ()) -> None:
     """Run a sweep with progress on stderr (bars on a terminal, plain lines otherwise; see
     `mjpbench.cli.progress`) and a summary table on stdout.
 
-    `matched`: MJP first, then the other methods at MJP's GFLOPs; `knobs`: the other methods at
-    each of these settings instead (accuracy-vs-GFLOPs curves); see `mjpbench.sweep.matched`."""
+    `match_to`: that method (MJP for Table III) first, then the other methods at its GFLOPs; `knobs`:
+    the other methods at each of these settings instead (accuracy-vs-GFLOPs curves); see
+    `mjpbench.sweep.matched`."""
     from mjpbench.sweep.runner import parse_shard, run_sweep
 
     store = store or (QUICK_STORE if quick else DEFAULT_STORE)
@@ -109,28 +110,29 @@ def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, 
             from mjpbench.sweep.matched import run_knob_curves
 
             summary = run_knob_curves(spec, store, work, knobs, on_event=on_event, on_train_event=on_train)
-        elif matched:
+        elif match_to is not None:
             from mjpbench.sweep.matched import run_matched
 
-            summary = run_matched(spec, store, work, on_event=on_event, on_train_event=on_train)
+            summary = run_matched(spec, store, work, on_event=on_event, on_train_event=on_train,
+                                  target_method=match_to)
         else:
             summary = run_sweep(spec, store, work, jobs=jobs, shard=shard_t, on_event=on_event, on_train_event=on_train)
         reporter.sweep_end(spec.name, summary)
-    _print_summary(spec, store, summary, matched, knobs)
+    _print_summary(spec, store, summary, match_to, knobs)
     if summary.failed:
         raise typer.Exit(1)
 
 
-def _print_summary(spec, store: Path, summary, matched: bool = False, knobs: tuple[float, ...] = ()) -> None:
+def _print_summary(spec, store: Path, summary, match_to: str | None = None, knobs: tuple[float, ...] = ()) -> None:
     from mjpbench.store import load_rows
 
     console = output_console()
     frame = load_rows(store)
     ids = {k.run_id for k in spec.runs()}
-    if matched:
+    if match_to is not None:
         from mjpbench.sweep.matched import comparison_key
 
-        ids |= {comparison_key(k).run_id for k in spec.runs() if k.method != "mjp"}
+        ids |= {comparison_key(k, match_to).run_id for k in spec.runs() if k.method != match_to}
     if knobs:
         from mjpbench.sweep.matched import knob_key
 
@@ -226,12 +228,19 @@ def compare_methods(
                                       help="Search each method's knob so its GFLOPs are within 5 % of MJP's (default)."),
     knobs: str = typer.Option(None, "--knobs", help="Comma-separated knob values: each other method at each of them "
                                                    "(accuracy-vs-GFLOPs curves; replaces the matching)."),
+    match_to: str = typer.Option("mjp", "--match-to",  # store.DEFAULT_MATCH_TARGET, without importing pandas
+                                 help="The method whose GFLOPs the others are matched to (default: the paper's MJP, "
+                                      "Table III's; e.g. the best MJP design, which spends more at the same r)."),
 ) -> None:
     """Table III: every method at the comparison ratio, at MJP's compute unless --no-match-gflops."""
     from mjpbench.methods import METHODS
 
     names = (_names(methods, "--methods") if methods
              else tuple(n for n, m in METHODS.items() if not getattr(m, "ablation", False)))
+    targets = tuple(n for n, m in METHODS.items() if not hasattr(m, "apply_knob"))
+    if match_to not in targets:
+        raise InputError(f"--match-to: must be a method whose compute its ratio sets (one without a knob to "
+                         f"search): one of {', '.join(targets)}; got {match_to!r}")
     knob_values = _floats(knobs, "--knobs") if knobs else ()
     for value in knob_values:
         if not 0.0 <= value < 1.0:
@@ -240,10 +249,10 @@ def compare_methods(
     if match_gflops or knob_values:
         if jobs != 1 or shard is not None:
             raise InputError("--jobs/--shard: a matched comparison runs in one process (use --no-match-gflops to split it)")
-        names = ("mjp",) + tuple(n for n in names if n != "mjp")  # MJP's GFLOPs are the target
+        names = (match_to,) + tuple(n for n in names if n != match_to)  # its GFLOPs are the target
     spec = _spec("methods", quick, preset=preset, tasks=_tasks(task), methods=names, ratios=(ratio,),
                  views=(1,), seeds=_seeds(seeds))
-    execute(spec, store, work, jobs, shard, quick, matched=match_gflops, knobs=knob_values)
+    execute(spec, store, work, jobs, shard, quick, match_to=match_to if match_gflops else None, knobs=knob_values)
 
 
 @app.command("run")

@@ -19,8 +19,9 @@ from mjpbench.data.sample import Sample
 from mjpbench.errors import InputError
 from mjpbench.methods.registry import KnobPruner, RunContext
 from mjpbench.model.mjp_model import MJPModel
+from mjpbench.store import MATCH_TOLERANCE
 
-TOLERANCE = 0.05
+TOLERANCE = MATCH_TOLERANCE
 
 
 @dataclass

@@ -17,7 +17,7 @@ import pandas as pd
 from mjpbench.errors import InputError
 from mjpbench.metrics.evidence import Bootstrap
 from mjpbench.report.intervals import Delta, Spread, seed_interval
-from mjpbench.store import KNOB_SUFFIX_PREFIX, MATCHED_SUFFIX
+from mjpbench.store import DEFAULT_MATCH_TARGET, KNOB_SUFFIX_PREFIX, match_target_of
 
 # Store metrics that are fractions in [0, 1] and the paper prints in percent.
 PERCENT_METRICS: tuple[str, ...] = ("metric.mAP", "metric.NDS", "metric.mIoU")
@@ -178,15 +178,32 @@ def base_config(config_hash: str | None) -> str | None:
     return None if config_hash is None else config_hash.split("-", 1)[0]
 
 
+def _suffix(config_hash: object) -> str:
+    text = str(config_hash) if config_hash is not None and config_hash == config_hash else ""
+    return text.split("-", 1)[1] if "-" in text else ""
+
+
 def comparison(config_hash: object) -> str:
     """How a run was compared, from the suffix its run adds to the configuration hash:
-    "matched" (`compare-methods`: at MJP's GFLOPs), "knob" (a point of `compare-methods --knobs`'
+    "matched" (`compare-methods`: at MJP's GFLOPs), "matched_to" (`compare-methods --match-to`: at
+    another method's GFLOPs, see `match_target`), "knob" (a point of `compare-methods --knobs`'
     curves, "-k0.300") or "plain" (at the sweep's ratio and the method's own knob)."""
-    text = str(config_hash) if config_hash is not None and config_hash == config_hash else ""
-    suffix = text.split("-", 1)[1] if "-" in text else ""
-    if suffix == MATCHED_SUFFIX:
-        return "matched"
+    suffix = _suffix(config_hash)
+    target = match_target_of(suffix)
+    if target is not None:
+        return "matched" if target == DEFAULT_MATCH_TARGET else "matched_to"
     return "knob" if suffix.startswith(KNOB_SUFFIX_PREFIX) else "plain"
+
+
+def match_target(config_hash: object) -> str | None:
+    """The method whose GFLOPs a matched run was matched to ("mjp" for Table III's), None for a run
+    that was not matched."""
+    return match_target_of(_suffix(config_hash))
+
+
+def matched_to(frame: pd.DataFrame, target: str) -> pd.DataFrame:
+    """The rows of runs matched to `target`'s GFLOPs ("mjp": Table III's matched rows)."""
+    return frame[[match_target(h) == target for h in column(frame, "config_hash")]].reset_index(drop=True)
 
 
 def compared(frame: pd.DataFrame, kind: str) -> pd.DataFrame:

@@ -16,6 +16,7 @@ from mjpbench.report.aggregate import (
     column,
     compared,
     int_values,
+    matched_to,
     primary_views,
     sorted_ratios,
     subset,
@@ -47,6 +48,7 @@ from mjpbench.report.cells import (
     with_predictor_shares,
 )
 from mjpbench.report.table import Cell, Column, Table, format_cell
+from mjpbench.store import DEFAULT_MATCH_TARGET
 
 # Rows of the design table besides the MJP designs: the control and the content-blind / zero-cost rules.
 DESIGN_REFERENCES: tuple[str, ...] = ("anchor_ft", "random", "random_cells", "geometric", "lidar_density",
@@ -98,11 +100,13 @@ def design_rows(sel: Selection, task: str = "det") -> tuple[pd.DataFrame, float,
     return with_predictor_shares(rows), ratio, views
 
 
-def matched_reference_rows(sel: Selection, ratio: float, views: int | None, task: str = "det") -> pd.DataFrame:
-    """The zero-cost references run by `compare-methods` at MJP's GFLOPs (their drop ratio searched
-    to within 5 % of the paper MJP's compute) at the design ablation's ratio and view count: issue
-    14 states its "+5 over random" targets at matched compute, which the plain rows do not spend."""
-    pool = subset(compared(sel.ok, "matched"), task=task, ratio=ratio)
+def matched_reference_rows(sel: Selection, ratio: float, views: int | None, task: str = "det",
+                           target: str = DEFAULT_MATCH_TARGET) -> pd.DataFrame:
+    """The zero-cost references run by `compare-methods` at `target`'s GFLOPs (their drop ratio
+    searched to within 5 % of the paper MJP's compute, or with `--match-to` of an MJP design's) at the
+    design ablation's ratio and view count: issue 14 states its "+5 over random" targets at matched
+    compute, which the plain rows do not spend."""
+    pool = subset(matched_to(sel.ok, target), task=task, ratio=ratio)
     pool = subset(pool, views=views) if views is not None else pool
     wanted = set(DESIGN_REFERENCES) - {CONTROL_METHOD}
     return pool[[str(m) in wanted for m in column(pool, "method")]].reset_index(drop=True)
@@ -134,7 +138,10 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
     references = [m for m in DESIGN_REFERENCES if m in methods]
     matched = matched_reference_rows(sel, ratio, views, task)
     matched_refs = {str(m) for m in column(matched, "method")}
-    if not references and not matched_refs:
+    # references matched to a design's own GFLOPs (compare-methods --match-to DESIGN)
+    to_design = {d: matched_reference_rows(sel, ratio, views, task, d) for d in designs if d != DEFAULT_MATCH_TARGET}
+    to_design = {d: frame for d, frame in to_design.items() if not frame.empty}
+    if not references and not matched_refs and not to_design:
         return "" if task != "det" else "Design contrasts omitted: no reference rows beside the MJP designs."
     short = {"anchor_ft": "control", "random_cells": "random cells", "lidar_density": "LiDAR density",
              "feature_magnitude": "feature magnitude"}
@@ -148,6 +155,11 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
         if ref in matched_refs:
             against.append((f"{ref}_matched", subset(matched, method=ref), f"{name} @ MJP's GFLOPs",
                             f"{name} @ MJP's GFLOPs"))
+        for design, frame in to_design.items():
+            if ref in {str(m) for m in column(frame, "method")}:
+                tex = r"\texttt{" + design.replace("_", r"\_") + "}"
+                against.append((f"{ref}_matched_{design}", subset(frame, method=ref), f"{name} @ {design}'s GFLOPs",
+                                f"{name} @ {tex}'s GFLOPs"))
     if len(designs) > 1:
         against += [(d, subset(rows, method=d), d, r"\texttt{" + d.replace("_", r"\_") + "}") for d in designs]
     columns = [Column("method", "Method", "Method"), Column(metric_label, metric_label, metric_label, "pct"),
@@ -179,6 +191,9 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
     if matched_refs:
         caption += (" A column \"@ MJP's GFLOPs\" is that rule run by compare-methods with its drop ratio "
                     "searched so that its GFLOPs are within 5 % of the paper MJP's of the same seed.")
+    if to_design:
+        caption += (" A column \"@ D's GFLOPs\" is that rule matched likewise to the design D's GFLOPs "
+                    "(compare-methods --match-to D).")
     return Table(table_key, title, caption, tuple(columns), tuple(body), (), tuple(notes))
 
 

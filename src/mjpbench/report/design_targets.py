@@ -8,6 +8,7 @@ incumbent, so the choice of `BEST_DESIGN` is read off the store by a command rat
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import pandas as pd
@@ -20,6 +21,7 @@ from mjpbench.report.aggregate import (
     column,
     compared,
     int_values,
+    is_number,
     primary_views,
     ratio_key,
     subset,
@@ -35,6 +37,7 @@ from mjpbench.report.cells import (
 )
 from mjpbench.report.design_tables import design_rows, matched_reference_rows
 from mjpbench.report.table import Cell, Column, Table
+from mjpbench.store import DEFAULT_MATCH_TARGET, MATCH_TOLERANCE
 
 # Issue 14 states its targets over seeds 0-2.
 TARGET_SEEDS: tuple[int, ...] = (0, 1, 2)
@@ -108,13 +111,53 @@ class RuleOutcome:
     reason: str
 
 
-def _reference(rows: pd.DataFrame, matched: pd.DataFrame, method: str) -> tuple[pd.DataFrame, bool]:
-    """A reference's rows, at MJP's GFLOPs where compare-methods ran it (issue 14 states its targets
-    at matched compute), else at the same ratio; and whether they are the matched ones."""
-    theirs = subset(matched, method=method)
-    if not theirs.empty:
-        return theirs, True
-    return subset(rows, method=method), False
+@dataclass(frozen=True)
+class Reference:
+    """The rows a design is compared with for one reference method: which of that method's runs
+    (`source`), and their mean GFLOPs as a multiple of the design's (`compute`; None where either
+    has none)."""
+
+    rows: pd.DataFrame
+    source: str
+    compute: float | None
+
+    @property
+    def at_matched_compute(self) -> bool:
+        return self.compute is not None and abs(self.compute - 1.0) <= MATCH_TOLERANCE
+
+
+def _mean_gflops(frame: pd.DataFrame) -> float | None:
+    values = [float(v) for v in column(frame, "gflops") if is_number(v)]
+    return sum(values) / len(values) if values else None
+
+
+def _reference(rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str, method: str) -> Reference:
+    """The runs of reference `method` that spend the design's compute, as issue 14 states its
+    targets at matched GFLOPs: those matched to the design itself (compare-methods --match-to) where
+    they exist, else whichever of its runs at MJP's GFLOPs and at the same r comes closest to the
+    design's GFLOPs. The same-budget control is always its run at r (it prunes nothing)."""
+    if method == CONTROL_METHOD:
+        return Reference(subset(rows, method=method), "same r", None)
+    own = _mean_gflops(subset(rows, method=design))
+    none = rows.iloc[0:0]
+    to_design = subset(matched.get(design, none), method=method) if design != DEFAULT_MATCH_TARGET else none
+    candidates = [(source, theirs) for source, theirs in
+                  ((f"{design}'s GFLOPs", to_design),
+                   ("MJP's GFLOPs", subset(matched.get(DEFAULT_MATCH_TARGET, none), method=method)),
+                   ("same r", subset(rows, method=method)))
+                  if not theirs.empty]
+    if not candidates:
+        return Reference(none, "none", None)
+
+    def compute(frame: pd.DataFrame) -> float | None:
+        theirs = _mean_gflops(frame)
+        return None if own is None or theirs is None or own <= 0 else theirs / own
+
+    if to_design.empty and own is not None:
+        # closest in compute, as a ratio either way (1.1x and 1/1.1x are as far)
+        candidates.sort(key=lambda c: abs(math.log(compute(c[1]) or 1e-9)))
+    source, theirs = candidates[0]
+    return Reference(theirs, source, compute(theirs))
 
 
 def _met_text(targets: tuple[Target, ...], values: list[Stat]) -> str:
@@ -125,14 +168,40 @@ def _met_text(targets: tuple[Target, ...], values: list[Stat]) -> str:
     return f"{sum(ok is True for ok in verdicts)} of {known}" + (f"; missed: {', '.join(missed)}" if missed else "")
 
 
-def _measure(sel: Selection, rows: pd.DataFrame, matched: pd.DataFrame, design: str, target: Target) -> Stat:
+def _measure(sel: Selection, rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str,
+             target: Target) -> Stat:
     group = subset(rows, method=design)
     if target.own is not None:
         return mean_cell(group, target.own, 100.0)
-    theirs, _ = _reference(rows, matched, str(target.reference))
+    theirs = _reference(rows, matched, design, str(target.reference)).rows
     if theirs.empty:
         return MISSING
     return delta_cell(sel, group, theirs, "metric.mAP")
+
+
+def _matched_by_target(sel: Selection, ratio: float, views: int | None, designs: list[str]) -> dict[str, pd.DataFrame]:
+    """The references matched to MJP's GFLOPs and to each design's (compare-methods --match-to), by target."""
+    targets = [DEFAULT_MATCH_TARGET, *(d for d in designs if d != DEFAULT_MATCH_TARGET)]
+    return {t: matched_reference_rows(sel, ratio, views, target=t) for t in targets}
+
+
+def _compute_text(rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str) -> str:
+    """Each reference's compute beside the design's: "random 0.99× (same r); …", the runs its Δ uses."""
+    parts = []
+    for target in TARGETS:
+        if target.reference is None or target.reference == CONTROL_METHOD:
+            continue
+        ref = _reference(rows, matched, design, target.reference)
+        if ref.compute is not None:
+            parts.append(f"{target.reference} {ref.compute:.2f}× ({ref.source})")
+    return "; ".join(parts) or "–"
+
+
+def _unmatched(rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str) -> list[str]:
+    """The references whose chosen runs spend more than the tolerance away from the design's GFLOPs."""
+    return [str(t.reference) for t in TARGETS if t.reference not in (None, CONTROL_METHOD)
+            for ref in [_reference(rows, matched, design, str(t.reference))]
+            if ref.compute is not None and not ref.at_matched_compute]
 
 
 def _on_target_seeds(frame: pd.DataFrame) -> bool:
@@ -146,10 +215,10 @@ def rule_outcome(sel: Selection) -> RuleOutcome:
     if chosen is None:
         return RuleOutcome(RULE_INCUMBENT, False, "no det rows of the design ablation")
     rows, ratio, views = chosen
-    return _rule_outcome(sel, rows, matched_reference_rows(sel, ratio, views))
+    return _rule_outcome(sel, rows, _matched_by_target(sel, ratio, views, [RULE_CHALLENGER]))
 
 
-def _rule_outcome(sel: Selection, rows: pd.DataFrame, matched: pd.DataFrame) -> RuleOutcome:
+def _rule_outcome(sel: Selection, rows: pd.DataFrame, matched: dict[str, pd.DataFrame]) -> RuleOutcome:
     """`rule_outcome` on the design ablation's rows and its references at MJP's GFLOPs."""
     rows = rows[[int(s) in TARGET_SEEDS for s in column(rows, "seed")]].reset_index(drop=True)
     challenger, incumbent = subset(rows, method=RULE_CHALLENGER), subset(rows, method=RULE_INCUMBENT)
@@ -189,28 +258,34 @@ def design_targets_table(sel: Selection, options: object = None) -> Table | str:
     if chosen is None:
         return ""
     rows, ratio, views = chosen
-    matched = matched_reference_rows(sel, ratio, views)
     designs = method_order({str(m) for m in column(rows, "method")} & set(NAMED_DESIGNS))
+    matched = _matched_by_target(sel, ratio, views, designs)
     columns = [Column("method", "Method", "Method"), Column("seeds", "Seeds", "Seeds"),
                *(Column(t.key, t.header, t.latex, t.kind) for t in TARGETS),
-               Column("met", "Targets met", "Targets met")]
+               Column("met", "Targets met", "Targets met"),
+               Column("compute", "References' GFLOPs (× the design's)", "References' GFLOPs ($\\times$ the design's)")]
     body: list[tuple[Cell, ...]] = []
     for design in designs:
         values = [_measure(sel, rows, matched, design, t) for t in TARGETS]
         met = _met_text(TARGETS, values)
         if not _on_target_seeds(subset(rows, method=design)):
             met += " (not every target seed yet)"
-        body.append((METHOD_LABELS.get(design, design), seeds_text(subset(rows, method=design)), *values, met))
-    refs = {t.reference for t in TARGETS if t.reference and t.reference != CONTROL_METHOD}
-    at_matched = sorted(r for r in refs if _reference(rows, matched, r)[1])
+        unmatched = _unmatched(rows, matched, design)
+        if unmatched:
+            met += f"; not at its compute: {', '.join(unmatched)}"
+        body.append((METHOD_LABELS.get(design, design), seeds_text(subset(rows, method=design)), *values, met,
+                     _compute_text(rows, matched, design)))
     outcome = _rule_outcome(sel, rows, matched)
     caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design "
                f"against issue 14's targets, stated over seeds {', '.join(map(str, TARGET_SEEDS))}. Values as in the "
                "design ablation (means, ± over seeds); Δ in mAP points paired as the contrasts are. A bound is met "
                "by the mean; a target marked > 0 also needs the interval of its difference to lie above 0. "
-               + (f"Against {', '.join(at_matched)}: the run at MJP's GFLOPs (compare-methods), as issue 14 states "
-                  "its targets at matched compute; against the others: the run at the same r. " if at_matched else
-                  "Every reference here is its run at the same r (none at MJP's GFLOPs yet). ")
+               + "Issue 14 states its targets at matched compute, so each design is compared with the run of each "
+               "reference that spends its GFLOPs: the one matched to the design itself (compare-methods --match-to) "
+               "where there is one, else whichever of its run at MJP's GFLOPs (compare-methods) and its run at the "
+               "same r comes closer to the design's GFLOPs. The last column gives that run's GFLOPs as a multiple of "
+               f"the design's; one more than {MATCH_TOLERANCE * 100:g} % away is listed under \"not at its compute\" "
+               "(its target is still scored, against the closest run there is). "
                + f"The best-design rule (results/lanes/README.md): {RULE_CHALLENGER} replaces {RULE_INCUMBENT} if "
                f"over those seeds its mAP is within {RULE_MARGIN:g} of it, the seed-paired interval of the "
                f"difference reaching 0 or above, and it meets {'; '.join(t.header for t in RULE_TARGETS)}. "

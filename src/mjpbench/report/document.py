@@ -15,9 +15,11 @@ from mjpbench.fileio import dumps
 from mjpbench.metrics.evidence import Bootstrap
 
 from mjpbench.report import paper_reference as paper
-from mjpbench.report.aggregate import Selection, base_config, compared, select_rows
+from mjpbench.model.design import NAMED_DESIGNS
+from mjpbench.report.aggregate import Selection, base_config, column, compared, match_target, select_rows
 from mjpbench.report.cells import BuildOptions
 from mjpbench.report.design_tables import (
+    DESIGN_REFERENCES,
     design_classes_table,
     design_contrasts_table,
     design_table,
@@ -75,6 +77,14 @@ def build_report(sel: Selection, with_paper: bool = False, paper_scale: Table | 
         omitted.append(f"{knob_points} knob-curve rows (compare-methods --knobs) are in no table: each is one point "
                        "of a method's accuracy-against-GFLOPs curve (the Pareto figure's dashed lines), not a run "
                        "at the comparison ratio.")
+    to_others = compared(sel.ok, "matched_to")
+    hidden = to_others[[not (str(m) in DESIGN_REFERENCES and match_target(h) in NAMED_DESIGNS)
+                        for m, h in zip(column(to_others, "method"), column(to_others, "config_hash"))]]
+    if not hidden.empty:
+        # Table III is at the paper MJP's GFLOPs; the design tables show only the input references.
+        omitted.append(f"{len(hidden)} rows matched to another method's GFLOPs (compare-methods --match-to: "
+                       f"{', '.join(sorted({str(m) for m in column(hidden, 'method')}))}) are in no table: Table III "
+                       "compares at the paper MJP's GFLOPs, and the design tables show only the input references.")
     parts = variants(sel)
     if len(parts) > 1:
         omitted.append(f"The rows hold {len(parts)} variants (configuration / held-out scenes): "

@@ -1,9 +1,12 @@
 """Table III at matched compute: MJP first, then every other method at the knob whose GFLOPs
 match MJP's measured GFLOPs at the comparison ratio (`knob_search.match_knob`, ±5 %).
 
-The MJP runs are ordinary sweep runs (resumable rows). Each other run is keyed with the suffix
-"-matched" on its variant, so matched and default-knob rows never collide, and its row adds
-`match.target_gflops`, `match.search_gflops` (the anchor pruned one-shot at the knob found),
+The target may be another method (`compare-methods --match-to`, e.g. the best MJP design, which
+spends more than the paper's MJP at the same r): its rows come first instead, and every other
+method is matched to them. The target's runs are ordinary sweep runs (resumable rows). Each other
+run is keyed with the suffix "-matched" on its variant ("-matched-<target>" for a target other than
+MJP, `store.matched_suffix`), so matched and default-knob rows never collide, and its row adds
+`match.target_method`, `match.target_gflops`, `match.search_gflops` (the anchor pruned one-shot at the knob found),
 `match.relative_error` (search), `match.achieved_relative_error` (the finetuned model's measured
 GFLOPs; differs from the search only for slimming, whose global threshold is taken after sparsity
 training), `match.matched` and `match.evaluations`. A method whose GFLOPs do not move with its knob
@@ -24,7 +27,7 @@ import torch
 from mjpbench import store as result_store
 from mjpbench.methods.knob_search import TOLERANCE, KnobMatch, match_knob
 from mjpbench.methods.registry import RunContext, get_method
-from mjpbench.store import KNOB_SUFFIX_PREFIX, MATCHED_SUFFIX, RunKey
+from mjpbench.store import DEFAULT_MATCH_TARGET, KNOB_SUFFIX_PREFIX, RunKey, matched_suffix
 from mjpbench.sweep.runner import (
     SweepEvent,
     SweepSummary,
@@ -37,24 +40,26 @@ from mjpbench.sweep.runner import (
 from mjpbench.sweep.spec import SweepSpec
 
 
-def matched_key(key: RunKey) -> RunKey:
-    return replace(key, variant=f"{key.variant}-{MATCHED_SUFFIX}" if key.variant else MATCHED_SUFFIX)
+def matched_key(key: RunKey, target: str = DEFAULT_MATCH_TARGET) -> RunKey:
+    suffix = matched_suffix(target)
+    return replace(key, variant=f"{key.variant}-{suffix}" if key.variant else suffix)
 
 
-def comparison_key(key: RunKey) -> RunKey:
-    """The run a matched comparison makes for `key`: a method with a knob to search gets its own
-    "-matched" run; one without (the same-budget control, the MJP designs) is the same run as in any
-    other sweep, so its finished row is reused rather than trained again under another id."""
-    return matched_key(key) if hasattr(get_method(key.method), "apply_knob") else key
+def comparison_key(key: RunKey, target: str = DEFAULT_MATCH_TARGET) -> RunKey:
+    """The run a comparison matched to `target` makes for `key`: a method with a knob to search gets
+    its own matched run; one without (the same-budget control, the MJP designs) is the same run as in
+    any other sweep, so its finished row is reused rather than trained again under another id."""
+    return matched_key(key, target) if hasattr(get_method(key.method), "apply_knob") else key
 
 
-def _mjp_gflops(store: Path, key: RunKey) -> float:
-    """MJP's measured GFLOPs for the run that `key` is compared with."""
-    mjp = replace(key, method="mjp")
+def target_gflops(store: Path, key: RunKey, target: str = DEFAULT_MATCH_TARGET) -> float:
+    """The measured GFLOPs of `target`'s run that `key` is compared with (same task, preset, ratio,
+    views, seed and configuration)."""
+    theirs = replace(key, method=target)
     frame = result_store.load_rows(store)
-    hit = frame[(frame["run_id"] == mjp.run_id) & (frame["status"] == "ok")] if not frame.empty else frame
+    hit = frame[(frame["run_id"] == theirs.run_id) & (frame["status"] == "ok")] if not frame.empty else frame
     if hit.empty:
-        raise RuntimeError(f"no finished MJP row {mjp.run_id} to match GFLOPs with")
+        raise RuntimeError(f"no finished {target} row {theirs.run_id} to match GFLOPs with")
     return float(hit.iloc[0]["gflops"])
 
 
@@ -82,21 +87,21 @@ def knob_is_flat(found: KnobMatch) -> bool:
     return len(found.evaluations) > 1 and len({g for _, g in found.evaluations}) == 1
 
 
-def _mjp_then(
+def _target_then(
     spec: SweepSpec,
     store: Path,
     work: Path,
     points: Sequence[tuple[RunKey, Callable[[], dict[str, Any]]]],
-    with_mjp: bool,
+    target: str | None,
     on_event: Callable[[SweepEvent], None] | None,
     on_train_event: Callable[[Any], None] | None,
 ) -> SweepSummary:
-    """MJP's rows of `spec` first (when `with_mjp`), then each point's row from its `make_row`,
-    skipping finished run ids; a point that raises becomes a failed row and the rest go on."""
+    """The rows of `spec`'s method `target` first (none when None), then each point's row from its
+    `make_row`, skipping finished run ids; a point that raises becomes a failed row and the rest go on."""
     on_event = on_event or (lambda _e: None)
     store = result_store.check_writable(store)
-    first = (run_sweep(replace(spec, methods=("mjp",), grids=()), store, work, on_event=on_event,
-                       on_train_event=on_train_event) if with_mjp else SweepSummary(0, 0, 0, 0))
+    first = (run_sweep(replace(spec, methods=(target,), grids=()), store, work, on_event=on_event,
+                       on_train_event=on_train_event) if target is not None else SweepSummary(0, 0, 0, 0))
     summary = SweepSummary(total=first.total + len(points), skipped=first.skipped, done=first.done,
                            failed=first.failed, rows=list(first.rows))
     done_ids = result_store.finished_ids(store)
@@ -122,16 +127,20 @@ def run_matched(
     tol: float = TOLERANCE,
     on_event: Callable[[SweepEvent], None] | None = None,
     on_train_event: Callable[[Any], None] | None = None,
+    target_method: str = DEFAULT_MATCH_TARGET,
 ) -> SweepSummary:
-    """Run MJP's rows, then every other method of `spec` at matched GFLOPs (module docstring)."""
+    """Run `target_method`'s rows (MJP's by default), then every other method of `spec` at their
+    GFLOPs (module docstring)."""
     store = Path(store)
 
     def matched_row(key: RunKey) -> dict[str, Any]:
-        if comparison_key(key) == key:  # nothing to match: the plain run, as any sweep makes it
+        if comparison_key(key, target_method) == key:  # nothing to match: the plain run, as any sweep makes it
             return execute_run(spec, key, work, on_train_event)
-        target = _mjp_gflops(store, key)
+        target = target_gflops(store, key, target_method)
         found = search(spec, key, work, target, tol)
-        row = execute_run(spec, matched_key(key), work, on_train_event, knob=None if found is None else found.knob)
+        row = execute_run(spec, matched_key(key, target_method), work, on_train_event,
+                          knob=None if found is None else found.knob)
+        row["match.target_method"] = target_method
         row["match.target_gflops"] = target
         # The finetuned model's own GFLOPs: equal to the search's for every method whose pruned
         # shapes depend on the knob alone; slimming's global γ threshold is re-applied after
@@ -144,8 +153,9 @@ def run_matched(
             row["match.evaluations"] = ";".join(f"{k:.4f}:{g:.6f}" for k, g in found.evaluations)
         return row
 
-    points = [(comparison_key(k), partial(matched_row, k)) for k in spec.runs() if k.method != "mjp"]
-    return _mjp_then(spec, store, work, points, True, on_event, on_train_event)
+    points = [(comparison_key(k, target_method), partial(matched_row, k))
+              for k in spec.runs() if k.method != target_method]
+    return _target_then(spec, store, work, points, target_method, on_event, on_train_event)
 
 
 def knob_key(key: RunKey, knob: float) -> RunKey:
@@ -165,4 +175,5 @@ def run_knob_curves(
     at each of `knobs` (its own setting), one row per point keyed with the suffix "-k<knob>"."""
     points = [(knob_key(k, knob), partial(execute_run, spec, knob_key(k, knob), work, on_train_event, knob=knob))
               for k in spec.runs() if k.method != "mjp" for knob in knobs]
-    return _mjp_then(spec, store, work, points, "mjp" in spec.methods, on_event, on_train_event)
+    return _target_then(spec, store, work, points, "mjp" if "mjp" in spec.methods else None, on_event,
+                        on_train_event)
