@@ -27,6 +27,8 @@
 #   scripts/benchmark.sh views     # views 1, 2, 4, 6 at r = 0.5, seed 0
 #   scripts/benchmark.sh methods   # Table III at matched GFLOPs, det, seeds 0-2 (two processes; the control
 #                                  # and the MJP designs' rows are the core sweep's, reused)
+#   scripts/benchmark.sh best-refs # random cells and the geometric rule at the best design's GFLOPs
+#                                  # (compare-methods --match-to BEST_DESIGN), det, seeds 0-2 (one worker)
 #   scripts/benchmark.sh design    # the MJP design ablation (sweeps/mjp_design.toml), seeds 0-2
 #   scripts/benchmark.sh probe     # each MJP design's predictor after stage 2 only (on the det seed-0
 #                                  # anchor, r = 0.5): object voxels / tokens kept before stages 3-4
@@ -200,6 +202,12 @@ case "${1:-}" in
       --methods random,random_cells,geometric,lidar_density,feature_magnitude,oracle,anchor_ft & b=$!
     failed=0; wait "$a" || failed=1; wait "$b" || failed=1; exit "$failed"
     ;;
+  best-refs)  # the input references that spend less than the best design at r = 0.5, at its GFLOPs instead
+    # (issue 14 states its targets at matched compute; random thinning at r = 0.5 already spends it)
+    best=$(.venv/bin/python -c 'from mjpbench.model.design import BEST_DESIGN; print(BEST_DESIGN)')
+    $mjp compare-methods --task det --seeds 0,1,2 --methods random_cells,geometric --match-to "$best" \
+      --store "$store" --work runs
+    ;;
   design)  $mjp run sweeps/mjp_design.toml --jobs 2 --store "$store" ;;
   probe)
     designs=(mjp_heatmap mjp_camheat mjp mjp_lidar mjp_occupied mjp_consfg mjp_distill mjp_fusedin mjp_std)
@@ -221,7 +229,7 @@ case "${1:-}" in
     $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     ;;
   *)
-    echo "usage: $0 keep|anchors|core|seg-core|sample-seeds|finetune-lr|ratio|seg|views|methods|design|probe|rebuild|finish" >&2
+    echo "usage: $0 keep|anchors|core|seg-core|sample-seeds|finetune-lr|ratio|seg|views|methods|best-refs|design|probe|rebuild|finish" >&2
     exit 2
     ;;
 esac
