@@ -29,6 +29,8 @@
 #                                  # and the MJP designs' rows are the core sweep's, reused)
 #   scripts/benchmark.sh best-refs # random cells and the geometric rule at the best design's GFLOPs
 #                                  # (compare-methods --match-to BEST_DESIGN), det, seeds 0-2 (one worker)
+#   scripts/benchmark.sh best-matched  # the best design at the paper MJP's GFLOPs (compare-methods: its drop
+#                                  # ratio matched), det, seeds 0-2 (one worker)
 #   scripts/benchmark.sh design    # the MJP design ablation (sweeps/mjp_design.toml), seeds 0-2
 #   scripts/benchmark.sh probe     # each MJP design's predictor after stage 2 only (on the det seed-0
 #                                  # anchor, r = 0.5): object voxels / tokens kept before stages 3-4
@@ -83,7 +85,8 @@ keep_partials() {  # the other way: an unfinished anchor's latest partial into r
   done
 }
 # Likewise a run cut by the end of a session: `keep` copies the folder of every run whose row is not
-# in the store yet (its finished stages and the checkpoint of the stage it was in, ~53 MB each) to
+# in the store yet (its finished stages and the checkpoint of the stage it was in, ~53 MB each, and a
+# matched run's knob search) to
 # results/partials/<run>/, to be committed; every lane puts a kept folder back into runs/runs/ when
 # runs/ has lost it (a folder runs/ still holds is newer: never overwritten), and drops the kept
 # copy of a run whose row has landed.
@@ -95,7 +98,7 @@ restore_runs() {
     if [ -f "$store/rows/$run.json" ]; then rm -r "$d"; continue; fi
     [ -d "runs/runs/$run" ] && continue
     mkdir -p "runs/runs/$run"
-    cp "$d"*.pt "runs/runs/$run/"
+    cp "$d"* "runs/runs/$run/"
   done
 }
 keep_runs() {
@@ -104,10 +107,12 @@ keep_runs() {
     [ -d "$d" ] || continue
     run=$(basename "$d")
     [ -f "$store/rows/$run.json" ] && continue
-    compgen -G "$d*.pt" > /dev/null || continue
+    # its checkpoints, and a matched run's knob search (match.json: the knob it trains at)
+    compgen -G "$d*.pt" > /dev/null || [ -f "${d}match.json" ] || continue
     rm -rf "results/partials/$run"
     mkdir -p "results/partials/$run"
-    cp "$d"*.pt "results/partials/$run/"
+    cp "$d"*.pt "results/partials/$run/" 2> /dev/null || true
+    if [ -f "${d}match.json" ]; then cp "${d}match.json" "results/partials/$run/"; fi
   done
 }
 persist_anchors() {  # into results/anchors, to be committed
@@ -208,6 +213,11 @@ case "${1:-}" in
     $mjp compare-methods --task det --seeds 0,1,2 --methods random_cells,geometric --match-to "$best" \
       --store "$store" --work runs
     ;;
+  best-matched)  # Table III's best-design row at the paper MJP's GFLOPs: its drop ratio searched on the saved
+    # models of its runs at r = 0.5 (recorded in match.json, which keep carries to other machines)
+    best=$(.venv/bin/python -c 'from mjpbench.model.design import BEST_DESIGN; print(BEST_DESIGN)')
+    $mjp compare-methods --task det --seeds 0,1,2 --methods "$best" --store "$store" --work runs
+    ;;
   design)  $mjp run sweeps/mjp_design.toml --jobs 2 --store "$store" ;;
   probe)
     designs=(mjp_heatmap mjp_camheat mjp mjp_lidar mjp_occupied mjp_consfg mjp_distill mjp_fusedin mjp_std)
@@ -229,7 +239,7 @@ case "${1:-}" in
     $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     ;;
   *)
-    echo "usage: $0 keep|anchors|core|seg-core|sample-seeds|finetune-lr|ratio|seg|views|methods|best-refs|design|probe|rebuild|finish" >&2
+    echo "usage: $0 keep|anchors|core|seg-core|sample-seeds|finetune-lr|ratio|seg|views|methods|best-refs|best-matched|design|probe|rebuild|finish" >&2
     exit 2
     ;;
 esac

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 
 import pytest
@@ -98,6 +99,8 @@ def test_compare_methods_matches_gflops_and_reports_the_search(tmp_path, stubbed
     assert rows.loc["filter", "match.search_gflops"] == pytest.approx(rows.loc["filter", "gflops"], rel=1e-9)
     assert 0 < rows.loc["filter", "knob"] < 0.9
     assert rows.loc["filter", "run_id"].endswith("-matched")
+    record = tmp_path / "work" / "runs" / rows.loc["filter", "run_id"] / "match.json"  # a resume trains at its knob
+    assert json.loads(record.read_text())["found"]["knob"] == rows.loc["filter", "knob"]
     assert "knob" in result.output and "filter" in result.output
     assert again.exit_code == 0 and "0 run, 2 already done" in again.output  # rerun: everything is skipped
 
@@ -153,6 +156,42 @@ def test_compare_methods_match_to_another_method_targets_its_gflops_under_its_ow
     assert again.exit_code == 0 and "0 run, 2 already done" in again.output
 
 
+class UntrainedMJPDesign(registry.MJPPruner):
+    """An MJP design stand-in (an `MJPPruner`, so its drop ratio is its knob): at the comparison ratio
+    r it drops `share` x r, so with share < 1 it spends more than MJP; at a knob it drops the knob."""
+
+    def __init__(self, name: str, share: float) -> None:
+        self.name, self.share = name, share
+
+    def build(self, ctx):
+        torch.manual_seed(ctx.seed)
+        ratio = ctx.ratio * self.share if ctx.knob is None else float(ctx.knob)
+        return PrunedModel(MJPModel(ctx.preset, ctx.task, ctx.views).eval(), ratio, "hard", ctx.selection,
+                           knob=ctx.knob)
+
+
+def test_compare_methods_matches_an_mjp_design_by_its_drop_ratio_unless_it_already_spends_mjps_compute(
+        tmp_path, stubbed_training, monkeypatch):
+    """A design that spends more than MJP at r gets its run at r (Table I's, the design tables') and a
+    "-matched" run at the drop ratio its saved model needs for MJP's GFLOPs; one that already spends
+    them gets no second run."""
+    monkeypatch.setitem(registry.METHODS, "mjp_ada3d_sample", UntrainedMJPDesign("mjp_ada3d_sample", 0.5))
+    monkeypatch.setitem(registry.METHODS, "mjp_std", UntrainedMJPDesign("mjp_std", 1.0))
+    result, rows, again = _compare_twice(tmp_path, "mjp_ada3d_sample,mjp_std")
+    ids = sorted(rows["run_id"])
+    sample = rows.loc["mjp_ada3d_sample"]
+    assert len(sample) == 2 and sum(i.endswith("-matched") for i in ids) == 1  # mjp_std: its plain run only
+    plain, matched = (sample[~sample["run_id"].str.endswith("-matched")].iloc[0],
+                      sample[sample["run_id"].str.endswith("-matched")].iloc[0])
+    target = rows.loc["mjp", "gflops"]
+    assert plain["gflops"] > target * 1.05  # it drops r / 2 at r
+    assert matched["ratio"] == 0.5 and matched["knob"] > 0.25  # keyed by r, trained at the knob found
+    assert matched["match.target_gflops"] == target and bool(matched["match.matched"])
+    assert abs(matched["gflops"] / target - 1) <= 0.05
+    assert again.exit_code == 0 and "0 run, 5 already done" in again.output, again.output
+    assert "point 5/5 not needed: det-tiny-mjp_std-" in again.output  # its run at r spends MJP's GFLOPs
+
+
 @pytest.mark.parametrize("target", ["zzz", "filter"])
 def test_compare_methods_match_to_refuses_an_unknown_method_or_one_with_a_knob(target):
     result = runner.invoke(app, ["compare-methods", "--match-to", target, "--preset", "tiny"])
@@ -192,3 +231,44 @@ def test_methods_command_lists_every_registered_method():
     kinds = re.findall(r"│ (model|input|control) +│", result.output)
     registered = [m.kind for m in METHODS.values()]
     assert sorted(kinds) == sorted(registered) and registered.count("model") == 5 and registered.count("control") == 1
+
+
+def test_a_knob_search_is_recorded_and_read_back_so_a_resumed_run_trains_at_the_same_knob(tmp_path):
+    from mjpbench.errors import InputError
+    from mjpbench.methods.knob_search import KnobMatch
+    from mjpbench.sweep.matched import load_search, save_search
+
+    path = tmp_path / "run" / "match.json"
+    assert load_search(path) == (False, None)
+    found = KnobMatch(0.6484375, 2.87, 2.871, True, [(0.0, 4.5), (0.95, 1.2), (0.6484375, 2.87)])
+    save_search(path, found)
+    assert load_search(path) == (True, found)
+    save_search(path, None)  # a method without a knob to match: searched, nothing found
+    assert load_search(path) == (True, None)
+    path.write_text("{")
+    with pytest.raises(InputError, match="match.json: not a knob search's record"):
+        load_search(path)
+
+
+def test_compare_methods_plan_runs_the_searches_trains_nothing_and_the_comparison_keeps_their_knobs(
+        tmp_path, stubbed_training):
+    store, work = tmp_path / "store", tmp_path / "work"
+    common = ["--task", "det", "--preset", "tiny", "--quick", "--store", str(store), "--work", str(work)]
+    early = runner.invoke(app, ["compare-methods", "--methods", "filter", "--plan", *common], env={"COLUMNS": "250"})
+    assert early.exit_code == 0, early.output
+    assert "matched runs left (1)" in early.output and "no finished mjp row" in early.output
+    assert not store.exists() or load_rows(store).empty  # nothing trained
+    assert runner.invoke(app, ["compare-methods", "--methods", "anchor_ft", *common]).exit_code == 0  # MJP's row
+    planned = runner.invoke(app, ["compare-methods", "--methods", "filter", "--plan", *common], env={"COLUMNS": "250"})
+    assert planned.exit_code == 0 and "matched runs left (1)" in planned.output and "yes" in planned.output
+    assert set(load_rows(store)["method"]) == {"mjp", "anchor_ft"}
+    record = next(work.glob("runs/*filter*-matched/match.json"))
+    knob = json.loads(record.read_text())["found"]["knob"]
+    assert f"{knob:.4f}" in planned.output
+    assert runner.invoke(app, ["compare-methods", "--methods", "filter", *common]).exit_code == 0
+    rows = load_rows(store).set_index("method")
+    assert rows.loc["filter", "knob"] == knob
+    after = runner.invoke(app, ["compare-methods", "--methods", "filter", "--plan", *common], env={"COLUMNS": "250"})
+    assert after.exit_code == 0 and "matched runs left (0)" in after.output
+    bad = runner.invoke(app, ["compare-methods", "--plan", "--no-match-gflops", *common])
+    assert bad.exit_code == 2 and "--plan" in bad.output

@@ -268,9 +268,10 @@ class Reporter:
         self._point_of[event.run_id] = point
         now = self._clock()
         where = f"point {point}/{self._points}"
-        if event.kind == "skip":
+        if event.kind in ("skip", "unneeded"):
             self._skipped += 1
-            self.log(f"{where} already done: {event.run_id}")
+            self.log(f"{where} already done: {event.run_id}" if event.kind == "skip" else
+                     f"{where} not needed: {event.run_id} (its run at r spends the target's GFLOPs already)")
         elif event.kind == "start":
             self._current = event.run_id
             self._point_t0[event.run_id] = now
@@ -293,7 +294,7 @@ class Reporter:
                     self.progress.remove_task(self._bars.pop(event.run_id))
                 if event.kind == "failed":
                     self.progress.console.print(f"[red]failed[/red] {event.run_id}: {(event.row or {}).get('error')}")
-        if event.kind in ("skip", "done", "failed") and self._grid is not None:
+        if event.kind in ("skip", "unneeded", "done", "failed") and self._grid is not None:
             self.progress.advance(self._grid)
 
     def sweep_end(self, name: str, summary: Any) -> None:

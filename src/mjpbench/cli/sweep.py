@@ -101,6 +101,10 @@ def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, 
     shard_t = parse_shard(shard)
     keys = spec.runs()[shard_t[0]:: shard_t[1]]
     points = sum(len(knobs) if knobs and k.method != "mjp" else 1 for k in keys)
+    if match_to is not None:  # a design other than the target: its run at r, then at the target's GFLOPs
+        from mjpbench.sweep.matched import is_design
+
+        points += sum(1 for k in keys if k.method != match_to and is_design(k.method))
     reporter = Reporter(Console(stderr=True), TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                         TimeElapsedColumn(), TextColumn("{task.fields[info]}"), stage_bars="current")
     with reporter:
@@ -130,9 +134,9 @@ def _print_summary(spec, store: Path, summary, match_to: str | None = None, knob
     frame = load_rows(store)
     ids = {k.run_id for k in spec.runs()}
     if match_to is not None:
-        from mjpbench.sweep.matched import comparison_key
+        from mjpbench.sweep.matched import comparison_key, matched_key
 
-        ids |= {comparison_key(k, match_to).run_id for k in spec.runs() if k.method != match_to}
+        ids |= {key(k, match_to).run_id for k in spec.runs() if k.method != match_to for key in (comparison_key, matched_key)}
     if knobs:
         from mjpbench.sweep.matched import knob_key
 
@@ -228,6 +232,8 @@ def compare_methods(
                                       help="Search each method's knob so its GFLOPs are within 5 % of MJP's (default)."),
     knobs: str = typer.Option(None, "--knobs", help="Comma-separated knob values: each other method at each of them "
                                                    "(accuracy-vs-GFLOPs curves; replaces the matching)."),
+    plan: bool = typer.Option(False, "--plan", help="Run and record every knob search, train nothing, and list "
+                              "the matched runs left with their knobs (the runs that follow train at them)."),
     match_to: str = typer.Option("mjp", "--match-to",  # store.DEFAULT_MATCH_TARGET, without importing pandas
                                  help="The method whose GFLOPs the others are matched to (default: the paper's MJP, "
                                       "Table III's; e.g. the best MJP design, which spends more at the same r)."),
@@ -252,7 +258,25 @@ def compare_methods(
         names = (match_to,) + tuple(n for n in names if n != match_to)  # its GFLOPs are the target
     spec = _spec("methods", quick, preset=preset, tasks=_tasks(task), methods=names, ratios=(ratio,),
                  views=(1,), seeds=_seeds(seeds))
+    if plan:
+        if not match_gflops:
+            raise InputError("--plan: lists the searches of a matched comparison (not with --no-match-gflops or --knobs)")
+        _print_plan(spec, store or (QUICK_STORE if quick else DEFAULT_STORE), work, match_to)
+        return
     execute(spec, store, work, jobs, shard, quick, match_to=match_to if match_gflops else None, knobs=knob_values)
+
+
+def _print_plan(spec, store: Path, work: Path, match_to: str) -> None:
+    from mjpbench.sweep.matched import plan_matched
+
+    planned = plan_matched(spec, store, work, target_method=match_to)
+    table = Table(title=f"matched runs left ({len(planned)}), at {match_to}'s GFLOPs", title_justify="left")
+    for col in ("run", "knob", "GFLOPs (search)", "target", "matched", "note"):
+        table.add_column(col)
+    for p in planned:
+        table.add_row(p.run_id, _fmt(p.knob, ".4f"), _fmt(p.search_gflops, ".3f"), _fmt(p.target_gflops, ".3f"),
+                      "yes" if p.matched else "no", p.note)
+    print_table(output_console(), table)
 
 
 @app.command("run")

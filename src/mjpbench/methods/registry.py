@@ -95,10 +95,13 @@ class MJPPruner:
     def build(self, ctx: RunContext) -> PrunedModel:
         from mjpbench.train.trainer import TrainSpec, stage_iterations, train_mjp
 
-        spec = TrainSpec(ctx.preset, ctx.task, ctx.ratio, ctx.views, ctx.seed, ctx.selection,
+        # The drop ratio is the knob: a matched-GFLOPs comparison may train at another one than the
+        # comparison ratio its row is keyed by (`sweep.matched`), as the input references do.
+        ratio = ctx.ratio if ctx.knob is None else float(ctx.knob)
+        spec = TrainSpec(ctx.preset, ctx.task, ratio, ctx.views, ctx.seed, ctx.selection,
                          soft_scores=self.soft_scores, design=self.design)
         # r = 0 (top-k) prunes nothing: the run is the shared stage-1 anchor itself.
-        anchor_only = ctx.ratio == 0.0 and ctx.selection == "topk"
+        anchor_only = ratio == 0.0 and ctx.selection == "topk"
         result = train_mjp(spec, ctx.run_dir, ctx.anchors, ctx.train_data, ctx.val_data, on_event=ctx.on_event,
                            dist=ctx.dist, device=ctx.device, stop_after=1 if anchor_only else 4)
         assert result.model is not None
@@ -110,7 +113,7 @@ class MJPPruner:
                 "predictor_iters": s2 + s3, "learning_curve": anchor_curve(result.learning_curve),
                 # the design as trained, in the row (`info.design.*`): the report never infers it from the name
                 **{f"design.{k}": getattr(self.design, k) for k in DESIGN_INGREDIENTS + RECORDED_SELECTION}}
-        return PrunedModel(model, ctx.ratio, mode, ctx.selection, info=info)
+        return PrunedModel(model, ratio, mode, ctx.selection, knob=ctx.knob, info=info)
 
 
 class MJPStandardizedPruner(MJPPruner):

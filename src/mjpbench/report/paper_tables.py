@@ -337,9 +337,10 @@ def _task_fraction(frame: pd.DataFrame, control: pd.DataFrame, name: str) -> Sta
 
 
 MATCHED_KNOB_NOTE = ("Knob @ MJP's GFLOPs: for a method run by compare-methods, the knob its search found so that its "
-                     "GFLOPs are within 5 % of the paper MJP's of the same seed (a drop ratio for the input rules, "
-                     "a pruning ratio for the model-pruning baselines), mean over seeds; – where the row runs at r "
-                     "with its own compute (MJP, the control, the MJP designs, or a method not matched yet).")
+                     "GFLOPs are within 5 % of the paper MJP's of the same seed (a drop ratio for the input rules and "
+                     "the MJP designs, a pruning ratio for the model-pruning baselines), mean over seeds; – where the "
+                     "row runs at r with its own compute (MJP, the control, a design whose run at r spends MJP's "
+                     "compute already, or a method not matched yet).")
 
 
 def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:

@@ -12,21 +12,32 @@ GFLOPs; differs from the search only for slimming, whose global threshold is tak
 training), `match.matched` and `match.evaluations`. A method whose GFLOPs do not move with its knob
 (unstructured magnitude pruning: dense MACs are constant) or that has no `apply_knob` runs at its
 default knob and is marked unmatched, never forced.
+
+An MJP method other than the target (`mjp_std`, a design such as the best one, which spends more than
+the paper's MJP at the same r) has its drop ratio as the knob. Its run at the comparison ratio comes
+first (Table I and the design tables use it); the ratio is then searched on that run's saved model,
+whose trained predictor decides where units are kept (`DesignRatio`), and a "-matched" run trains the
+design at the ratio found. Where its run at r already spends the target's GFLOPs within ±5 %, no
+matched run is made: that run is the comparison's.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Sequence
 from functools import partial
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from mjpbench import store as result_store
+from mjpbench.errors import InputError
+from mjpbench.fileio import atomic_write_text
 from mjpbench.methods.knob_search import TOLERANCE, KnobMatch, match_knob
-from mjpbench.methods.registry import RunContext, get_method
+from mjpbench.methods.registry import MJPPruner, PrunedModel, RunContext, get_method
+from mjpbench.model.mjp_model import MJPModel
 from mjpbench.store import DEFAULT_MATCH_TARGET, KNOB_SUFFIX_PREFIX, RunKey, matched_suffix
 from mjpbench.sweep.runner import (
     SweepEvent,
@@ -63,12 +74,37 @@ def target_gflops(store: Path, key: RunKey, target: str = DEFAULT_MATCH_TARGET) 
     return float(hit.iloc[0]["gflops"])
 
 
+def is_design(method_name: str) -> bool:
+    """An MJP method (the paper's or a design): its drop ratio is the knob a comparison may match,
+    searched on its own trained predictor (`DesignRatio`), not on the anchor."""
+    return isinstance(get_method(method_name), MJPPruner)
+
+
+@dataclass(frozen=True)
+class DesignRatio:
+    """An MJP design's drop ratio as a knob (`KnobPruner`), applied to a model it trained: where its
+    predictor keeps units decides the compute, so the anchor with an untrained predictor would not
+    do. The search runs on the design's run at the comparison ratio; the matched run then trains its
+    predictor at the ratio found, so its own GFLOPs can differ a little (`match.achieved_relative_error`)."""
+
+    selection: str
+    knob_range: tuple[float, float] = (0.0, 0.95)
+
+    def apply_knob(self, model: MJPModel, knob: float, ctx: RunContext | None = None) -> PrunedModel:
+        del ctx
+        if knob == 0.0:
+            return PrunedModel(model.eval(), 0.0, "off", self.selection, knob=0.0)
+        return PrunedModel(model.eval(), knob, "hard", self.selection, knob=knob)
+
+
 def search(spec: SweepSpec, key: RunKey, work: Path, target: float, tol: float = TOLERANCE) -> KnobMatch | None:
-    """The knob of `key.method` matching `target` GFLOPs, or None when it has no searchable knob."""
+    """The knob of `key.method` matching `target` GFLOPs, or None when it has no searchable knob.
+    An MJP design's knob is searched on the saved model of its run at `key` (that run must be done)."""
+    from mjpbench.final_model import final_model_path, load_final_model
     from mjpbench.methods.finetune import trained_anchor
 
     method = get_method(key.method)
-    if not hasattr(method, "apply_knob"):
+    if not hasattr(method, "apply_knob") and not is_design(key.method):
         return None
     preset = spec.preset_obj()
     device = torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -76,10 +112,44 @@ def search(spec: SweepSpec, key: RunKey, work: Path, target: float, tol: float =
     ctx = RunContext(preset=preset, task=key.task, ratio=key.ratio, views=key.views, seed=key.seed,
                      selection=spec.selection, run_dir=work / "runs" / key.run_id, anchors=work / "anchors",
                      train_data=train_set, val_data=val_set, device=device)
-    anchor = trained_anchor(ctx).eval()
+    if is_design(key.method):
+        saved = final_model_path(work, key.run_id)
+        if not saved.is_file():
+            raise RuntimeError(f"{key.method}: matching its GFLOPs needs the saved model of its run at r = "
+                               f"{key.ratio:.2f} ({saved}), which this work folder lacks; run it again first")
+        searcher: Any = DesignRatio(spec.selection)
+        model = load_final_model(saved).model
+    else:
+        searcher, model = method, trained_anchor(ctx).eval()
     samples = [val_set[i] for i in range(min(spec.measure.samples, len(val_set)))]
-    found = match_knob(method, anchor, target, ctx, samples, tol)  # type: ignore[arg-type]
+    found = match_knob(searcher, model, target, ctx, samples, tol)
     return None if knob_is_flat(found) else found
+
+
+SEARCH_FILE = "match.json"
+
+
+def save_search(path: Path, found: KnobMatch | None) -> None:
+    """The search's outcome in the matched run's folder, written before its training starts: a run
+    resumed later (on another machine too, `scripts/benchmark.sh keep` carries the file) trains at the
+    knob it started with, even where what the search ran on (a design's saved model) is gone."""
+    blob = None if found is None else {"knob": found.knob, "gflops": found.gflops, "target": found.target,
+                                       "matched": found.matched, "evaluations": found.evaluations}
+    atomic_write_text(path, json.dumps({"found": blob}, indent=1))
+
+
+def load_search(path: Path) -> tuple[bool, KnobMatch | None]:
+    """(whether `path` holds a search, its outcome: None for a method without a knob to match)."""
+    if not path.is_file():
+        return False, None
+    try:
+        blob = json.loads(path.read_text())["found"]
+        if blob is None:
+            return True, None
+        return True, KnobMatch(float(blob["knob"]), float(blob["gflops"]), float(blob["target"]),
+                               bool(blob["matched"]), [(float(k), float(g)) for k, g in blob["evaluations"]])
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise InputError(f"{path}: not a knob search's record ({err})") from None
 
 
 def knob_is_flat(found: KnobMatch) -> bool:
@@ -95,9 +165,11 @@ def _target_then(
     target: str | None,
     on_event: Callable[[SweepEvent], None] | None,
     on_train_event: Callable[[Any], None] | None,
+    needed: Callable[[RunKey], bool] = lambda _key: True,
 ) -> SweepSummary:
     """The rows of `spec`'s method `target` first (none when None), then each point's row from its
-    `make_row`, skipping finished run ids; a point that raises becomes a failed row and the rest go on."""
+    `make_row`, skipping finished run ids and points not `needed` (asked when their turn comes, so
+    after the points before them); a point that raises becomes a failed row and the rest go on."""
     on_event = on_event or (lambda _e: None)
     store = result_store.check_writable(store)
     first = (run_sweep(replace(spec, methods=(target,), grids=()), store, work, on_event=on_event,
@@ -106,9 +178,9 @@ def _target_then(
                            failed=first.failed, rows=list(first.rows))
     done_ids = result_store.finished_ids(store)
     for i, (key, make_row) in enumerate(points, start=first.total):
-        if key.run_id in done_ids:
+        if key.run_id in done_ids or not needed(key):
             summary.skipped += 1
-            on_event(SweepEvent("skip", key.run_id, i, summary.total))
+            on_event(SweepEvent("skip" if key.run_id in done_ids else "unneeded", key.run_id, i, summary.total))
             continue
         on_event(SweepEvent("start", key.run_id, i, summary.total))
         try:
@@ -118,6 +190,62 @@ def _target_then(
         result_store.write_run(store, row, bootstrap_file(work, key.run_id))
         on_event(SweepEvent(summary.record(row), key.run_id, i, summary.total, row))
     return summary
+
+
+def recorded_search(spec: SweepSpec, store: Path, work: Path, key: RunKey, target_method: str,
+                    tol: float = TOLERANCE) -> KnobMatch | None:
+    """The knob search of `key`'s run matched to `target_method`: read from its record when a search
+    already ran for it (a resumed run), else run and recorded (`SEARCH_FILE`) before any training."""
+    record = work / "runs" / matched_key(key, target_method).run_id / SEARCH_FILE
+    searched, found = load_search(record)
+    if not searched:
+        found = search(spec, key, work, target_gflops(store, key, target_method), tol)
+        save_search(record, found)
+    return found
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    """One matched run a comparison would train, after its knob search (`plan_matched`)."""
+
+    run_id: str
+    method: str
+    seed: int
+    knob: float | None
+    search_gflops: float | None
+    target_gflops: float | None
+    matched: bool
+    note: str = ""
+
+
+def plan_matched(spec: SweepSpec, store: Path, work: Path, tol: float = TOLERANCE,
+                 target_method: str = DEFAULT_MATCH_TARGET) -> list[PlannedRun]:
+    """Every knob search `run_matched` would run, run and recorded now, training nothing: which
+    matched runs are left and at which knobs. A search that cannot run yet (the target's row or a
+    design's run at r not finished, its saved model gone) is listed with the reason."""
+    store, done = Path(store), result_store.finished_ids(Path(store))
+    planned = []
+    for key in spec.runs():
+        if key.method == target_method:
+            continue
+        matched = matched_key(key, target_method)
+        if (comparison_key(key, target_method) == key and not is_design(key.method)) or matched.run_id in done:
+            continue
+        try:
+            target = target_gflops(store, key, target_method)
+            if is_design(key.method):
+                own = target_gflops(store, key, key.method)
+                if abs(own / target - 1.0) <= tol:
+                    continue  # its run at r spends the target's compute: no matched run
+            found = recorded_search(spec, store, work, key, target_method, tol)
+        except RuntimeError as err:
+            planned.append(PlannedRun(matched.run_id, key.method, key.seed, None, None, None, False, str(err)))
+            continue
+        planned.append(PlannedRun(matched.run_id, key.method, key.seed, None if found is None else found.knob,
+                                  None if found is None else found.gflops, target,
+                                  bool(found is not None and found.matched),
+                                  "" if found is not None else "no knob that moves its GFLOPs: its default knob"))
+    return planned
 
 
 def run_matched(
@@ -134,10 +262,10 @@ def run_matched(
     store = Path(store)
 
     def matched_row(key: RunKey) -> dict[str, Any]:
-        if comparison_key(key, target_method) == key:  # nothing to match: the plain run, as any sweep makes it
-            return execute_run(spec, key, work, on_train_event)
+        if comparison_key(key, target_method) == key and not is_design(key.method):
+            return execute_run(spec, key, work, on_train_event)  # nothing to match: the plain run
         target = target_gflops(store, key, target_method)
-        found = search(spec, key, work, target, tol)
+        found = recorded_search(spec, store, work, key, target_method, tol)
         row = execute_run(spec, matched_key(key, target_method), work, on_train_event,
                           knob=None if found is None else found.knob)
         row["match.target_method"] = target_method
@@ -147,15 +275,39 @@ def run_matched(
         # sparsity training, so its layers (and MACs) can differ from the search's estimate.
         row["match.achieved_relative_error"] = row["gflops"] / target - 1.0
         row["match.matched"] = bool(found is not None and found.matched)
+        if is_design(key.method):  # its predictor trained at the ratio found: the finetuned model decides
+            row["match.matched"] = row["match.matched"] and abs(row["match.achieved_relative_error"]) <= tol
         if found is not None:
             row["match.search_gflops"] = found.gflops
             row["match.relative_error"] = found.relative_error
             row["match.evaluations"] = ";".join(f"{k:.4f}:{g:.6f}" for k, g in found.evaluations)
         return row
 
-    points = [(comparison_key(k, target_method), partial(matched_row, k))
-              for k in spec.runs() if k.method != target_method]
-    return _target_then(spec, store, work, points, target_method, on_event, on_train_event)
+    points: list[tuple[RunKey, Callable[[], dict[str, Any]]]] = []
+    plain_of: dict[RunKey, RunKey] = {}  # a design's matched run -> its run at r
+    for k in spec.runs():
+        if k.method == target_method:
+            continue
+        if is_design(k.method):  # its run at r first (the search needs its predictor), then at the target's GFLOPs
+            points.append((k, partial(execute_run, spec, k, work, on_train_event)))
+            plain_of[matched_key(k, target_method)] = k
+            points.append((matched_key(k, target_method), partial(matched_row, k)))
+        else:
+            points.append((comparison_key(k, target_method), partial(matched_row, k)))
+
+    def needed(key: RunKey) -> bool:
+        """A design's matched run is made only when its run at r misses the target's GFLOPs by more
+        than `tol` (a variant of the paper's MJP at r mostly spends MJP's compute already)."""
+        if key not in plain_of:
+            return True
+        try:
+            own = target_gflops(store, plain_of[key], key.method)
+            theirs = target_gflops(store, plain_of[key], target_method)
+        except RuntimeError:  # its run at r (or the target's) failed: the matched run says why
+            return True
+        return abs(own / theirs - 1.0) > tol
+
+    return _target_then(spec, store, work, points, target_method, on_event, on_train_event, needed)
 
 
 def knob_key(key: RunKey, knob: float) -> RunKey:

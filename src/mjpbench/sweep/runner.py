@@ -40,7 +40,7 @@ REPORT_POLL_S = 0.5  # how often a parallel sweep passes its workers' progress o
 
 @dataclass
 class SweepEvent:
-    kind: str  # "skip" | "start" | "done" | "failed"
+    kind: str  # "skip" | "unneeded" (a matched point its plain run stands for) | "start" | "done" | "failed"
     run_id: str
     index: int
     total: int
