@@ -58,8 +58,9 @@ def matched_key(key: RunKey, target: str = DEFAULT_MATCH_TARGET) -> RunKey:
 
 def comparison_key(key: RunKey, target: str = DEFAULT_MATCH_TARGET) -> RunKey:
     """The run a comparison matched to `target` makes for `key`: a method with a knob to search gets
-    its own matched run; one without (the same-budget control, the MJP designs) is the same run as in
-    any other sweep, so its finished row is reused rather than trained again under another id."""
+    its own matched run; one without (the same-budget control) is the same run as in any other sweep,
+    so its finished row is reused rather than trained again under another id. An MJP design gets its
+    run at r here, and a matched one beside it where that run misses the target (`run_matched`)."""
     return matched_key(key, target) if hasattr(get_method(key.method), "apply_knob") else key
 
 
