@@ -155,3 +155,17 @@ def test_each_design_is_compared_with_the_reference_runs_that_spend_its_compute(
     assert table.text(j, "random_cells").startswith("+21.3 [")
     assert table.text(j, "met").endswith("not at its compute: random, geometric")
     assert "compare-methods --match-to" in table.caption
+
+
+def test_a_reference_run_with_fewer_seeds_than_the_design_is_named_in_a_note() -> None:
+    """Random cells matched to the challenger's GFLOPs on seed 0 only: its Δ pairs seed 0 (the scene
+    bootstrap), and the table says so once for that design and reference."""
+    gflops = {RULE_CHALLENGER: 1.2}
+    rows = [dict(r, gflops=gflops.get(r["method"], 1.0)) for r in design_rows()]
+    rows.append(make_row("det", "random_cells", 0.5, seed=0, sweep="methods",
+                         config=f"c0ffee00-matched-{RULE_CHALLENGER}", metric__mAP=0.33, gflops=1.21))
+    table = design_targets_table(select(frame_of(*rows), "store"))
+    notes = [n for n in table.notes if "Δ vs random_cells" in n]
+    assert len(notes) == 1 and notes[0].startswith("MJP, Ada3D's recipe and schedule, predictor to its plateau, Gumbel")
+    assert notes[0].endswith(f"its run at {RULE_CHALLENGER}'s GFLOPs has seed 0 only so far, so the Δ pairs just the "
+                             "seeds both have (one seed: the paired scene bootstrap).")

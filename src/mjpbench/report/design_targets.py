@@ -276,6 +276,20 @@ def design_targets_table(sel: Selection, options: object = None) -> Table | str:
         body.append((METHOD_LABELS.get(design, design), seeds_text(subset(rows, method=design)), *values, met,
                      _compute_text(rows, matched, design)))
     outcome = _rule_outcome(sel, rows, matched)
+    notes = []
+    for design in designs:  # said once per pair: a reference with fewer seeds pairs only the shared ones
+        mine = set(int_values(subset(rows, method=design), "seed"))
+        for target in TARGETS:
+            if target.reference in (None, CONTROL_METHOD):
+                continue
+            ref = _reference(rows, matched, design, str(target.reference))
+            theirs = set(int_values(ref.rows, "seed"))
+            if theirs and mine - theirs:
+                at = "the same r" if ref.source == "same r" else ref.source
+                notes.append(f"{METHOD_LABELS.get(design, design)}, Δ vs {target.reference}: its run at {at} has "
+                             f"seed{'s' if len(theirs) > 1 else ''} {', '.join(map(str, sorted(theirs)))} only so far, "
+                             "so the Δ pairs just the seeds both have"
+                             + (" (one seed: the paired scene bootstrap)." if len(theirs & mine) == 1 else "."))
     caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design "
                f"against issue 14's targets, stated over seeds {', '.join(map(str, TARGET_SEEDS))}. Values as in the "
                "design ablation (means, ± over seeds); Δ in mAP points paired as the contrasts are. A bound is met "
@@ -290,7 +304,6 @@ def design_targets_table(sel: Selection, options: object = None) -> Table | str:
                f"over those seeds its mAP is within {RULE_MARGIN:g} of it, the seed-paired interval of the "
                f"difference reaching 0 or above, and it meets {'; '.join(t.header for t in RULE_TARGETS)}. "
                f"Outcome: {outcome.design} ({outcome.reason}).")
-    notes = []
     if outcome.decided and outcome.design != BEST_DESIGN:
         notes.append(f"Warning: the rule picks {outcome.design} but BEST_DESIGN (model/design.py) is {BEST_DESIGN}; "
                      "the ratio sweep, the views ablation and Table III's best-design row follow BEST_DESIGN.")
