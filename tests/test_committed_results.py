@@ -42,11 +42,13 @@ def test_best_design_is_what_the_rule_reads_off_the_committed_store():
     from mjpbench.model.design import BEST_DESIGN
     from mjpbench.report import select
     from mjpbench.report.design_targets import rule_outcome
-    from mjpbench.store import load_rows
+    from mjpbench.store import load_bootstraps, load_rows
 
     store = RESULTS / "store-small"
     if not store.is_dir():
         pytest.skip("results/store-small is not committed")
-    outcome = rule_outcome(select(load_rows(store), str(store)))
+    # with the scene bootstraps, as the report reads them: a reference with one seed so far is
+    # compared by the paired scene bootstrap
+    outcome = rule_outcome(select(load_rows(store), str(store), bootstraps=load_bootstraps(store)))
     assert outcome.decided, outcome.reason  # seeds 0-2 of both designs are committed
     assert outcome.design == BEST_DESIGN, outcome.reason
