@@ -21,9 +21,9 @@ from mjpbench.report.aggregate import (
     column,
     compared,
     int_values,
-    is_number,
     primary_views,
     ratio_key,
+    stat,
     subset,
 )
 from mjpbench.report.cells import (
@@ -126,11 +126,6 @@ class Reference:
         return self.compute is not None and abs(self.compute - 1.0) <= MATCH_TOLERANCE
 
 
-def _mean_gflops(frame: pd.DataFrame) -> float | None:
-    values = [float(v) for v in column(frame, "gflops") if is_number(v)]
-    return sum(values) / len(values) if values else None
-
-
 def _reference(rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str, method: str) -> Reference:
     """The runs of reference `method` that spend the design's compute, as issue 14 states its
     targets at matched GFLOPs: those matched to the design itself (compare-methods --match-to) where
@@ -138,7 +133,7 @@ def _reference(rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str
     design's GFLOPs. The same-budget control is always its run at r (it prunes nothing)."""
     if method == CONTROL_METHOD:
         return Reference(subset(rows, method=method), "same r", None)
-    own = _mean_gflops(subset(rows, method=design))
+    own = stat(column(subset(rows, method=design), "gflops")).mean
     none = rows.iloc[0:0]
     to_design = subset(matched.get(design, none), method=method) if design != DEFAULT_MATCH_TARGET else none
     candidates = [(source, theirs) for source, theirs in
@@ -150,7 +145,7 @@ def _reference(rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str
         return Reference(none, "none", None)
 
     def compute(frame: pd.DataFrame) -> float | None:
-        theirs = _mean_gflops(frame)
+        theirs = stat(column(frame, "gflops")).mean
         return None if own is None or theirs is None or own <= 0 else theirs / own
 
     if to_design.empty and own is not None:
@@ -185,23 +180,20 @@ def _matched_by_target(sel: Selection, ratio: float, views: int | None, designs:
     return {t: matched_reference_rows(sel, ratio, views, target=t) for t in targets}
 
 
-def _compute_text(rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str) -> str:
+def _references(rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str) -> dict[str, Reference]:
+    """The run chosen for each pruning reference of the targets (the control aside), by method."""
+    return {str(t.reference): _reference(rows, matched, design, str(t.reference)) for t in TARGETS
+            if t.reference not in (None, CONTROL_METHOD)}
+
+
+def _compute_text(refs: dict[str, Reference]) -> str:
     """Each reference's compute beside the design's: "random 0.99× (same r); …", the runs its Δ uses."""
-    parts = []
-    for target in TARGETS:
-        if target.reference is None or target.reference == CONTROL_METHOD:
-            continue
-        ref = _reference(rows, matched, design, target.reference)
-        if ref.compute is not None:
-            parts.append(f"{target.reference} {ref.compute:.2f}× ({ref.source})")
-    return "; ".join(parts) or "–"
+    return "; ".join(f"{m} {r.compute:.2f}× ({r.source})" for m, r in refs.items() if r.compute is not None) or "–"
 
 
-def _unmatched(rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str) -> list[str]:
+def _unmatched(refs: dict[str, Reference]) -> list[str]:
     """The references whose chosen runs spend more than the tolerance away from the design's GFLOPs."""
-    return [str(t.reference) for t in TARGETS if t.reference not in (None, CONTROL_METHOD)
-            for ref in [_reference(rows, matched, design, str(t.reference))]
-            if ref.compute is not None and not ref.at_matched_compute]
+    return [m for m, r in refs.items() if r.compute is not None and not r.at_matched_compute]
 
 
 def _on_target_seeds(frame: pd.DataFrame) -> bool:
@@ -265,31 +257,29 @@ def design_targets_table(sel: Selection, options: object = None) -> Table | str:
                Column("met", "Targets met", "Targets met"),
                Column("compute", "References' GFLOPs (× the design's)", "References' GFLOPs ($\\times$ the design's)")]
     body: list[tuple[Cell, ...]] = []
+    notes = []
     for design in designs:
         values = [_measure(sel, rows, matched, design, t) for t in TARGETS]
         met = _met_text(TARGETS, values)
         if not _on_target_seeds(subset(rows, method=design)):
             met += " (not every target seed yet)"
-        unmatched = _unmatched(rows, matched, design)
+        refs = _references(rows, matched, design)
+        unmatched = _unmatched(refs)
         if unmatched:
             met += f"; not at its compute: {', '.join(unmatched)}"
         body.append((METHOD_LABELS.get(design, design), seeds_text(subset(rows, method=design)), *values, met,
-                     _compute_text(rows, matched, design)))
-    outcome = _rule_outcome(sel, rows, matched)
-    notes = []
-    for design in designs:  # said once per pair: a reference with fewer seeds pairs only the shared ones
+                     _compute_text(refs)))
+        # said once per pair: a reference with fewer seeds pairs only the shared ones
         mine = set(int_values(subset(rows, method=design), "seed"))
-        for target in TARGETS:
-            if target.reference in (None, CONTROL_METHOD):
-                continue
-            ref = _reference(rows, matched, design, str(target.reference))
+        for method, ref in refs.items():
             theirs = set(int_values(ref.rows, "seed"))
             if theirs and mine - theirs:
                 at = "the same r" if ref.source == "same r" else ref.source
-                notes.append(f"{METHOD_LABELS.get(design, design)}, Δ vs {target.reference}: its run at {at} has "
+                notes.append(f"{METHOD_LABELS.get(design, design)}, Δ vs {method}: its run at {at} has "
                              f"seed{'s' if len(theirs) > 1 else ''} {', '.join(map(str, sorted(theirs)))} only so far, "
                              "so the Δ pairs just the seeds both have"
                              + (" (one seed: the paired scene bootstrap)." if len(theirs & mine) == 1 else "."))
+    outcome = _rule_outcome(sel, rows, matched)
     caption = (f"Detection at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design "
                f"against issue 14's targets, stated over seeds {', '.join(map(str, TARGET_SEEDS))}. Values as in the "
                "design ablation (means, ± over seeds); Δ in mAP points paired as the contrasts are. A bound is met "
