@@ -193,6 +193,13 @@ def _target_then(
     return summary
 
 
+def spends_target(store: Path, key: RunKey, target_method: str, tol: float = TOLERANCE) -> bool:
+    """Whether `key`'s own finished run spends `target_method`'s GFLOPs within ±`tol` already (then a
+    design needs no matched run); `RuntimeError` where either row is not finished."""
+    own = target_gflops(store, key, key.method)
+    return abs(own / target_gflops(store, key, target_method) - 1.0) <= tol
+
+
 def recorded_search(spec: SweepSpec, store: Path, work: Path, key: RunKey, target_method: str,
                     tol: float = TOLERANCE) -> KnobMatch | None:
     """The knob search of `key`'s run matched to `target_method`: read from its record when a search
@@ -234,10 +241,8 @@ def plan_matched(spec: SweepSpec, store: Path, work: Path, tol: float = TOLERANC
             continue
         try:
             target = target_gflops(store, key, target_method)
-            if is_design(key.method):
-                own = target_gflops(store, key, key.method)
-                if abs(own / target - 1.0) <= tol:
-                    continue  # its run at r spends the target's compute: no matched run
+            if is_design(key.method) and spends_target(store, key, target_method, tol):
+                continue  # its run at r spends the target's compute: no matched run
             found = recorded_search(spec, store, work, key, target_method, tol)
         except RuntimeError as err:
             planned.append(PlannedRun(matched.run_id, key.method, key.seed, None, None, None, False, str(err)))
@@ -302,11 +307,9 @@ def run_matched(
         if key not in plain_of:
             return True
         try:
-            own = target_gflops(store, plain_of[key], key.method)
-            theirs = target_gflops(store, plain_of[key], target_method)
+            return not spends_target(store, plain_of[key], target_method, tol)
         except RuntimeError:  # its run at r (or the target's) failed: the matched run says why
             return True
-        return abs(own / theirs - 1.0) > tol
 
     return _target_then(spec, store, work, points, target_method, on_event, on_train_event, needed)
 
