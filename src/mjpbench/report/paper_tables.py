@@ -17,6 +17,7 @@ saying why the table is omitted (missing data is a note, not an error). Paper ro
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import pandas as pd
 
@@ -240,31 +241,60 @@ def _assemble(key: str, title: str, caption: str, columns: list[Column], ours: l
     return Table(key, title, caption, tuple(columns), tuple(rows), blocks, tuple(notes))
 
 
+@dataclass(frozen=True)
+class _RatioRows:
+    """What Tables I and II are built from: the task's ratio blocks (`ratio_blocks`) at the primary
+    predictor views, their rows together, the latency source they read, and whether the same-budget
+    control at the paper's ratio is there to give a Δ column."""
+
+    task: str
+    blocks: list[tuple[str, pd.DataFrame]]
+    views: int | None
+    rows: pd.DataFrame
+    lat: LatencySource
+    with_delta: bool
+
+    def lead_columns(self, options: BuildOptions) -> list[Column]:
+        """The columns before the task's own: model, the paper's source (with `--with-paper`), r,
+        GFLOPs and the latency columns."""
+        return [Column("model", "Model", "Model"), *([SOURCE_COLUMN] if options.with_paper else []),
+                Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, *self.lat.columns]
+
+    def caption(self, sel: Selection, metrics_text: str, with_delta: bool) -> str:
+        if self.rows.empty:
+            return f"No successful {self.task} rows of method mjp here; only the paper's reported rows."
+        return (f"Preset {sel.preset}, {_methods_text(self.blocks)}, predictor views {self.views}. {metrics_text} "
+                f"{GFLOPS_NOTE} {self.lat.caption} {DROP_NOTE} {STATS_NOTE}"
+                + (f" {RATIO_DELTA_NOTE}" if with_delta else ""))
+
+
+def _ratio_rows(sel: Selection, task: str, options: BuildOptions) -> _RatioRows | None:
+    """Tables I-II's rows for `task`, or None when the table has nothing to show (no rows of the
+    paper's MJP, and no paper rows asked for)."""
+    blocks, views = ratio_blocks(sel, task)
+    if not blocks and not options.with_paper:
+        return None
+    rows = pd.concat([frame for _, frame in blocks]) if blocks else sel.ok.iloc[:0]
+    with_delta = not rows.empty and not control_at(sel, task, views, PAPER_COMPARISON_RATIO).empty
+    return _RatioRows(task, blocks, views, rows, latency_source(rows), with_delta)
+
+
 def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
     """Table I: MJP on the det task at every ratio present, at the primary predictor views."""
-    blocks, views = ratio_blocks(sel, "det")
-    if not blocks and not options.with_paper:
+    ratio_rows = _ratio_rows(sel, "det", options)
+    if ratio_rows is None:
         return "Table I (detection) omitted: no successful det rows of method mjp."
-    rows = pd.concat([frame for _, frame in blocks]) if blocks else sel.ok.iloc[:0]
-    lat = latency_source(rows)
-    columns = [Column("model", "Model", "Model")]
-    if options.with_paper:
-        columns.append(SOURCE_COLUMN)
-    with_delta = not rows.empty and not control_at(sel, "det", views, PAPER_COMPARISON_RATIO).empty
-    columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, *lat.columns, Column("mAP", "mAP", "mAP", "pct"),
-                *([Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta")] if with_delta else []),
-                Column("NDS", "NDS", "NDS", "pct"),
-                *(Column(e, e, e, "err") for e in DET_ERRORS), *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
-    body, notes = _ratio_body(sel, "det", blocks, lat, options, lambda group: [
+    with_delta, views = ratio_rows.with_delta, ratio_rows.views
+    columns = [*ratio_rows.lead_columns(options), Column("mAP", "mAP", "mAP", "pct"),
+               *([Column("d_mAP", "Δ mAP", r"$\Delta$ mAP", "delta")] if with_delta else []),
+               Column("NDS", "NDS", "NDS", "pct"),
+               *(Column(e, e, e, "err") for e in DET_ERRORS), *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
+    body, notes = _ratio_body(sel, "det", ratio_rows.blocks, ratio_rows.lat, options, lambda group: [
         mean_cell(group, "metric.mAP", 100.0),
         *([_ratio_delta(sel, "det", views, group, "metric.mAP")] if with_delta else []),
         mean_cell(group, "metric.NDS", 100.0), *(mean_cell(group, f"metric.{e}") for e in DET_ERRORS)])
     columns, body, with_delta = _without_empty(columns, body, "d_mAP")
-    caption = (f"Preset {sel.preset}, {_methods_text(blocks)}, predictor views {views}. "
-               "mAP and NDS in %; mATE..mAAE as the nuScenes devkit reports them. "
-               f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}" + (f" {RATIO_DELTA_NOTE}" if with_delta else ""))
-    if rows.empty:
-        caption = "No successful det rows of method mjp here; only the paper's reported rows."
+    caption = ratio_rows.caption(sel, "mAP and NDS in %; mATE..mAAE as the nuScenes devkit reports them.", with_delta)
     value_keys = {"gflops": "gflops", "latency": "latency_ms_median", "mAP": "mAP", "NDS": "NDS",
                   **{e: e for e in DET_ERRORS}}
     return _assemble("detection", "Table I: 3D detection", caption, columns, body, paper.DETECTION, value_keys,
@@ -273,30 +303,21 @@ def detection_table(sel: Selection, options: BuildOptions = BuildOptions()) -> T
 
 def segmentation_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
     """Table II: MJP on the seg task at every ratio present, mIoU and the six map classes."""
-    blocks, views = ratio_blocks(sel, "seg")
-    if not blocks and not options.with_paper:
+    ratio_rows = _ratio_rows(sel, "seg", options)
+    if ratio_rows is None:
         return "Table II (segmentation) omitted: no successful seg rows of method mjp."
-    rows = pd.concat([frame for _, frame in blocks]) if blocks else sel.ok.iloc[:0]
-    lat = latency_source(rows)
-    columns = [Column("model", "Model", "Model")]
-    if options.with_paper:
-        columns.append(SOURCE_COLUMN)
-    with_delta = not rows.empty and not control_at(sel, "seg", views, PAPER_COMPARISON_RATIO).empty
-    columns += [Column("ratio", "r", "$r$", "ratio"), GFLOPS_COLUMN, *lat.columns,
-                Column("mIoU", "mIoU", "mIoU", "pct"),
-                *([Column("d_mIoU", "Δ mIoU", r"$\Delta$ mIoU", "delta")] if with_delta else []),
-                *(Column(f"iou.{c}", MAP_CLASS_HEADERS[c], MAP_CLASS_HEADERS[c], "pct") for c in MAP_LAYERS),
-                *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
-    body, notes = _ratio_body(sel, "seg", blocks, lat, options, lambda group: [
+    with_delta, views = ratio_rows.with_delta, ratio_rows.views
+    columns = [*ratio_rows.lead_columns(options), Column("mIoU", "mIoU", "mIoU", "pct"),
+               *([Column("d_mIoU", "Δ mIoU", r"$\Delta$ mIoU", "delta")] if with_delta else []),
+               *(Column(f"iou.{c}", MAP_CLASS_HEADERS[c], MAP_CLASS_HEADERS[c], "pct") for c in MAP_LAYERS),
+               *DROP_COLUMNS_OUT, Column("runs", "Runs", "Runs")]
+    body, notes = _ratio_body(sel, "seg", ratio_rows.blocks, ratio_rows.lat, options, lambda group: [
         mean_cell(group, "metric.mIoU", 100.0),
         *([_ratio_delta(sel, "seg", views, group, "metric.mIoU")] if with_delta else []),
         *(mean_cell(group, f"metric.iou.{c}", 100.0) for c in MAP_LAYERS)])
     columns, body, with_delta = _without_empty(columns, body, "d_mIoU")
-    caption = (f"Preset {sel.preset}, {_methods_text(blocks)}, predictor views {views}. "
-               "IoUs in % (BEVFusion's protocol: best over thresholds 0.35..0.65, mean over the six classes). "
-               f"{GFLOPS_NOTE} {lat.caption} {DROP_NOTE} {STATS_NOTE}" + (f" {RATIO_DELTA_NOTE}" if with_delta else ""))
-    if rows.empty:
-        caption = "No successful seg rows of method mjp here; only the paper's reported rows."
+    caption = ratio_rows.caption(sel, "IoUs in % (BEVFusion's protocol: best over thresholds 0.35..0.65, mean over "
+                                      "the six classes).", with_delta)
     value_keys = {"gflops": "gflops", "latency": "latency_ms_median", "mIoU": "mIoU",
                   **{f"iou.{c}": f"iou.{c}" for c in MAP_LAYERS}}
     return _assemble("segmentation", "Table II: map segmentation", caption, columns, body, paper.SEGMENTATION,
