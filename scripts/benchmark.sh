@@ -25,7 +25,7 @@
 #   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2, the paper's MJP and the best design
 #   scripts/benchmark.sh seg       # Table II: seg r = 0 ... 0.6, seed 0
 #   scripts/benchmark.sh views     # views 1, 2, 4, 6 at r = 0.5, seed 0
-#   scripts/benchmark.sh methods   # Table III at matched GFLOPs, det, seeds 0-2 (two processes; the control
+#   scripts/benchmark.sh methods   # Table III at matched GFLOPs, det, seed 0 then seeds 1-2 (two processes; the control
 #                                  # and the MJP designs' rows are the core sweep's, reused)
 #   scripts/benchmark.sh best-refs # random cells and the geometric rule at the best design's GFLOPs
 #                                  # (compare-methods --match-to BEST_DESIGN), det, seeds 0-2 (one worker)
@@ -200,12 +200,18 @@ case "${1:-}" in
     ;;
   seg)     $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --jobs 2 --store "$store" ;;
   views)   $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --jobs 2 --store "$store" ;;
-  methods)  # a matched comparison runs in one process: two of them, on disjoint methods, use both cores
-    $mjp compare-methods --task det --seeds 0,1,2 --store "$store" \
-      --methods weight,filter,structural,learned,magnitude,mjp_std & a=$!
-    $mjp compare-methods --task det --seeds 0,1,2 --store "$store" \
-      --methods random,random_cells,geometric,lidar_density,feature_magnitude,oracle,anchor_ft & b=$!
-    failed=0; wait "$a" || failed=1; wait "$b" || failed=1; exit "$failed"
+  methods)  # a matched comparison runs in one process: two of them, on disjoint methods, use both cores;
+    # seed 0 of every method first (a comparison runs method by method), so that each method has a
+    # row before any gets its third seed
+    failed=0
+    for seeds in 0 1,2; do
+      $mjp compare-methods --task det --seeds "$seeds" --store "$store" \
+        --methods weight,filter,structural,learned,magnitude,mjp_std & a=$!
+      $mjp compare-methods --task det --seeds "$seeds" --store "$store" \
+        --methods random,random_cells,geometric,lidar_density,feature_magnitude,oracle,anchor_ft & b=$!
+      wait "$a" || failed=1; wait "$b" || failed=1
+    done
+    exit "$failed"
     ;;
   best-refs)  # the input references that spend less than the best design at r = 0.5, at its GFLOPs instead
     # (issue 14 states its targets at matched compute; random thinning at r = 0.5 already spends it)
