@@ -404,6 +404,34 @@ def test_rows_matched_to_a_design_reach_the_design_tables_and_no_other_table_sil
                    for r in range(len(methods.rows)))
 
 
+def test_a_designs_run_at_mjps_gflops_meets_every_column_of_the_design_contrasts():
+    """The best design run by compare-methods at the paper MJP's GFLOPs (seeds 0-1 of 0-2) gets a row
+    of its own in the design contrasts, against the control, the reference at MJP's GFLOPs and the
+    designs at r (its own included: what spending less costs it), with hand-computed t-intervals."""
+    long = "mjp_ada3d_long"
+    rows = [make_row("det", m, 0.5, seed=s, sweep="mjp_design", metric__mAP=v + (0.01 * s if m == BEST_DESIGN else 0),
+                     gflops=g)
+            for m, v, g in (("anchor_ft", 0.50, 4.0), (BEST_DESIGN, 0.48, 3.3), (long, 0.47, 3.0), ("random", 0.40, 3.3))
+            for s in (0, 1, 2)]
+    rows += [make_row("det", m, 0.5, seed=s, sweep="methods", config="c0ffee00-matched", metric__mAP=v[s], gflops=2.9)
+             for m, v in (("random", (0.40, 0.40)), (BEST_DESIGN, (0.46, 0.45))) for s in (0, 1)]
+    contrasts = design_contrasts_table(select(frame_of(*rows), "store"))
+    labels = [contrasts.text(i, "method") for i in range(len(contrasts.rows))]
+    i = labels.index(f"{METHOD_LABELS[BEST_DESIGN]} @ MJP's GFLOPs")
+    assert labels[i + 1] == "(GFLOPs of the column's run)"
+    assert [contrasts.text(i, k) for k in ("mAP", "gflops")] == ["45.5 ± 6.4", "2.900 ± 0.000"]
+    # per seed: vs the control -4, -5; vs random at MJP's GFLOPs +6, +5; vs long -1, -2; vs itself at r
+    # -2, -4; n = 2: mean ± t(1) = 12.706 x s.e. (0.5, 0.5, 0.5, 1.0)
+    assert [contrasts.text(i, f"vs_{k}") for k in ("anchor_ft", "random_matched", long, BEST_DESIGN)] == [
+        "-4.5 [-10.9, +1.9]", "+5.5 [-0.9, +11.9]", "-1.5 [-7.9, +4.9]", "-3.0 [-15.7, +9.7]"]
+    assert (f"{BEST_DESIGN} @ MJP's GFLOPs: that run has seeds 0, 1 only so far, so each Δ in its row pairs just "
+            "the seeds both runs have.") in contrasts.notes
+    assert "a design's on its trained predictor" in contrasts.caption
+    # without that run, no such row
+    plain = design_contrasts_table(select(frame_of(*rows[:12], *rows[12:14]), "store"))
+    assert not any("@ MJP's GFLOPs" in plain.text(r, "method") for r in range(len(plain.rows)))
+
+
 def test_views_table_shows_the_best_design_below_a_rule_at_the_views_ratio():
     """The best MJP design (`BEST_DESIGN`, a LiDAR BEV predictor) reads no camera view: one reference
     row at the views ablation's ratio, under its own rule, not a point of the view-count curve."""

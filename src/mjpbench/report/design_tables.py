@@ -100,16 +100,29 @@ def design_rows(sel: Selection, task: str = "det") -> tuple[pd.DataFrame, float,
     return with_predictor_shares(rows), ratio, views
 
 
+def _matched_rows(sel: Selection, ratio: float, views: int | None, task: str, target: str,
+                  wanted: set[str]) -> pd.DataFrame:
+    """The rows of the `wanted` methods that `compare-methods` matched to `target`'s GFLOPs, at the
+    design ablation's ratio and view count."""
+    pool = subset(matched_to(sel.ok, target), task=task, ratio=ratio)
+    pool = subset(pool, views=views) if views is not None else pool
+    return pool[[str(m) in wanted for m in column(pool, "method")]].reset_index(drop=True)
+
+
 def matched_reference_rows(sel: Selection, ratio: float, views: int | None, task: str = "det",
                            target: str = DEFAULT_MATCH_TARGET) -> pd.DataFrame:
     """The zero-cost references run by `compare-methods` at `target`'s GFLOPs (their drop ratio
     searched to within 5 % of the paper MJP's compute, or with `--match-to` of an MJP design's) at the
     design ablation's ratio and view count: issue 14 states its "+5 over random" targets at matched
     compute, which the plain rows do not spend."""
-    pool = subset(matched_to(sel.ok, target), task=task, ratio=ratio)
-    pool = subset(pool, views=views) if views is not None else pool
-    wanted = set(DESIGN_REFERENCES) - {CONTROL_METHOD}
-    return pool[[str(m) in wanted for m in column(pool, "method")]].reset_index(drop=True)
+    return _matched_rows(sel, ratio, views, task, target, set(DESIGN_REFERENCES) - {CONTROL_METHOD})
+
+
+def matched_design_rows(sel: Selection, ratio: float, views: int | None, task: str = "det") -> pd.DataFrame:
+    """The MJP designs' runs at the paper MJP's GFLOPs (`compare-methods --methods DESIGN`: the drop
+    ratio searched on the design's trained predictor), at the design ablation's ratio and view count.
+    A design whose run at r spends that compute already has none."""
+    return _matched_rows(sel, ratio, views, task, DEFAULT_MATCH_TARGET, set(NAMED_DESIGNS))
 
 
 # Per task: the metric the contrasts compare, its header, the caption's noun, and the table's key and title.
@@ -171,6 +184,15 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
          *(MISSING if key == m else delta_cell(sel, subset(rows, method=m), theirs, metric)
            for key, theirs, _, _ in against))
         for m in designs]
+    # Each design's run at the paper MJP's GFLOPs where it has one, against the same columns: the
+    # design meets the references at the compute Table III compares, and its own column says what
+    # spending less costs it.
+    at_mjp = matched_design_rows(sel, ratio, views, task)
+    at_mjp_designs = [m for m in designs if not subset(at_mjp, method=m).empty]
+    for m in at_mjp_designs:
+        ours = subset(at_mjp, method=m)
+        body.append((f"{METHOD_LABELS.get(m, m)} @ MJP's GFLOPs", mean_cell(ours, metric, 100.0), mean_cell(ours, "gflops"),
+                     *(delta_cell(sel, ours, theirs, metric) for _, theirs, _, _ in against)))
     # the columns' compute, as text: a delta column would sign it
     body.append(("(GFLOPs of the column's run)", MISSING, MISSING,
                  *(format_cell(mean_cell(theirs, "gflops"), "sig") for _, theirs, _, _ in against)))
@@ -188,9 +210,16 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
             notes.append(f"Δ vs {text}: that run has seed{'s' if len(have) > 1 else ''} "
                          f"{', '.join(map(str, sorted(have)))} only so far, so each Δ in its column pairs just "
                          f"the seeds both runs have{' (one seed: the paired scene bootstrap)' if len(have) == 1 else ''}.")
-    if matched_refs:
-        caption += (" A column \"@ MJP's GFLOPs\" is that rule run by compare-methods with its drop ratio "
-                    "searched so that its GFLOPs are within 5 % of the paper MJP's of the same seed.")
+    for m in at_mjp_designs:
+        have = set(int_values(subset(at_mjp, method=m), "seed"))
+        if design_seeds - have:
+            notes.append(f"{m} @ MJP's GFLOPs: that run has seed{'s' if len(have) > 1 else ''} "
+                         f"{', '.join(map(str, sorted(have)))} only so far, so each Δ in its row pairs just the "
+                         f"seeds both runs have{' (one seed: the paired scene bootstrap)' if len(have) == 1 else ''}.")
+    if matched_refs or at_mjp_designs:
+        caption += (" \"@ MJP's GFLOPs\" is a run by compare-methods with its drop ratio searched so that its "
+                    "GFLOPs are within 5 % of the paper MJP's of the same seed (a design's on its trained "
+                    "predictor).")
     if to_design:
         caption += (" A column \"@ D's GFLOPs\" is that rule matched likewise to the design D's GFLOPs "
                     "(compare-methods --match-to D).")
