@@ -169,3 +169,21 @@ def test_a_reference_run_with_fewer_seeds_than_the_design_is_named_in_a_note() -
     assert len(notes) == 1 and notes[0].startswith("MJP, Ada3D's recipe and schedule, predictor to its plateau, Gumbel")
     assert notes[0].endswith(f"its run at {RULE_CHALLENGER}'s GFLOPs has seed 0 only so far, so the Δ pairs just the "
                              "seeds both have (one seed: the paired scene bootstrap).")
+
+
+def test_a_reference_with_fewer_seeds_is_set_against_the_designs_compute_on_those_seeds() -> None:
+    """Each seed is its own world with its own compute: the challenger spends 1.0 / 1.4 / 1.4 GFLOPs on
+    seeds 0 / 1 / 2 (mean 1.27), the geometric rule matched to it has seed 0 only, at 1.01. Set against
+    the challenger's seed 0 it is at its compute (1.01x), not 0.80x of its three-seed mean; random
+    thinning at r, on every seed (1.0 / 1.4 / 1.4 less 1 %), reads 0.99x either way; random cells at r,
+    1.0 on every seed, 0.79x."""
+    per_seed = {0: 1.0, 1: 1.4, 2: 1.4}
+    rows = [dict(r, gflops=per_seed[r["seed"]] * (0.99 if r["method"] == "random" else 1.0))
+            if r["method"] in (RULE_CHALLENGER, "random") else r for r in design_rows()]
+    rows.append(make_row("det", "geometric", 0.5, seed=0, sweep="methods", config=f"c0ffee00-matched-{RULE_CHALLENGER}",
+                         metric__mAP=0.25, gflops=1.01))
+    table = design_targets_table(select(frame_of(*rows), "store"))
+    i = next(r for r in range(2) if "Gumbel" in table.text(r, "method"))
+    assert table.text(i, "compute").startswith("random 0.99× (same r);")
+    assert table.text(i, "compute").endswith(f"geometric 1.01× ({RULE_CHALLENGER}'s GFLOPs)")
+    assert table.text(i, "met").endswith("not at its compute: random_cells")  # at r, 1.0 on every seed: 0.79x

@@ -114,8 +114,8 @@ class RuleOutcome:
 @dataclass(frozen=True)
 class Reference:
     """The rows a design is compared with for one reference method: which of that method's runs
-    (`source`), and their mean GFLOPs as a multiple of the design's (`compute`; None where either
-    has none)."""
+    (`source`), and their mean GFLOPs as a multiple of the design's over the seeds both have
+    (`compute`; None where they share none)."""
 
     rows: pd.DataFrame
     source: str
@@ -133,7 +133,8 @@ def _reference(rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str
     design's GFLOPs. The same-budget control is always its run at r (it prunes nothing)."""
     if method == CONTROL_METHOD:
         return Reference(subset(rows, method=method), "same r", None)
-    own = stat(column(subset(rows, method=design), "gflops")).mean
+    ours = subset(rows, method=design)
+    own = stat(column(ours, "gflops")).mean
     none = rows.iloc[0:0]
     to_design = subset(matched.get(design, none), method=method) if design != DEFAULT_MATCH_TARGET else none
     candidates = [(source, theirs) for source, theirs in
@@ -145,8 +146,12 @@ def _reference(rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str
         return Reference(none, "none", None)
 
     def compute(frame: pd.DataFrame) -> float | None:
-        theirs = stat(column(frame, "gflops")).mean
-        return None if own is None or theirs is None or own <= 0 else theirs / own
+        # over the seeds both have: each seed is its own world with its own compute, so a reference
+        # with one seed so far is set against the design's run of that seed, not its mean
+        shared = set(int_values(frame, "seed")) & set(int_values(ours, "seed"))
+        on_shared = [stat(column(f[[int(x) in shared for x in column(f, "seed")]], "gflops")).mean for f in (frame, ours)]
+        theirs, mine = on_shared
+        return None if mine is None or theirs is None or mine <= 0 else theirs / mine
 
     if to_design.empty and own is not None:
         # closest in compute, as a ratio either way (1.1x and 1/1.1x are as far)
