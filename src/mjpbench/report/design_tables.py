@@ -201,21 +201,20 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
                "(over two or more seeds by seed, with one seed by the paired scene bootstrap); * where the 95 % "
                "interval excludes 0. The references drop the same ratio of inputs but not the same compute: the "
                "last row gives the GFLOPs of each column's run.")
-    # Said once per column: a reference with fewer seeds than the designs pairs only the shared ones.
+    # Said once per column (and per design row at MJP's GFLOPs): a run with fewer seeds than the designs
+    # pairs only the shared ones.
     design_seeds = set(int_values(rows[[str(m) in designs for m in column(rows, "method")]], "seed"))
-    notes = []
-    for _, theirs, text, _ in against:
-        have = set(int_values(theirs, "seed"))
-        if have and design_seeds - have:
-            notes.append(f"Δ vs {text}: that run has seed{'s' if len(have) > 1 else ''} "
-                         f"{', '.join(map(str, sorted(have)))} only so far, so each Δ in its column pairs just "
-                         f"the seeds both runs have{' (one seed: the paired scene bootstrap)' if len(have) == 1 else ''}.")
-    for m in at_mjp_designs:
-        have = set(int_values(subset(at_mjp, method=m), "seed"))
-        if design_seeds - have:
-            notes.append(f"{m} @ MJP's GFLOPs: that run has seed{'s' if len(have) > 1 else ''} "
-                         f"{', '.join(map(str, sorted(have)))} only so far, so each Δ in its row pairs just the "
-                         f"seeds both runs have{' (one seed: the paired scene bootstrap)' if len(have) == 1 else ''}.")
+
+    def fewer_seeds(what: str, frame: pd.DataFrame, where: str) -> list[str]:
+        have = set(int_values(frame, "seed"))
+        if not have or not design_seeds - have:
+            return []
+        return [f"{what}: that run has seed{'s' if len(have) > 1 else ''} {', '.join(map(str, sorted(have)))} only "
+                f"so far, so each Δ in its {where} pairs just the seeds both runs have"
+                f"{' (one seed: the paired scene bootstrap)' if len(have) == 1 else ''}."]
+
+    notes = [n for _, theirs, text, _ in against for n in fewer_seeds(f"Δ vs {text}", theirs, "column")]
+    notes += [n for m in at_mjp_designs for n in fewer_seeds(f"{m} @ MJP's GFLOPs", subset(at_mjp, method=m), "row")]
     if matched_refs or at_mjp_designs:
         caption += (" \"@ MJP's GFLOPs\" is a run by compare-methods with its drop ratio searched so that its "
                     "GFLOPs are within 5 % of the paper MJP's of the same seed (a design's on its trained "

@@ -23,7 +23,6 @@ from mjpbench.report.aggregate import (
     int_values,
     primary_views,
     ratio_key,
-    stat,
     subset,
 )
 from mjpbench.report.cells import (
@@ -33,6 +32,7 @@ from mjpbench.report.cells import (
     delta_cell,
     mean_cell,
     method_order,
+    seed_means,
     seeds_text,
 )
 from mjpbench.report.design_tables import design_rows, matched_reference_rows
@@ -133,8 +133,7 @@ def _reference(rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str
     design's GFLOPs. The same-budget control is always its run at r (it prunes nothing)."""
     if method == CONTROL_METHOD:
         return Reference(subset(rows, method=method), "same r", None)
-    ours = subset(rows, method=design)
-    own = stat(column(ours, "gflops")).mean
+    ours = seed_means(subset(rows, method=design), "gflops")
     none = rows.iloc[0:0]
     to_design = subset(matched.get(design, none), method=method) if design != DEFAULT_MATCH_TARGET else none
     candidates = [(source, theirs) for source, theirs in
@@ -148,12 +147,12 @@ def _reference(rows: pd.DataFrame, matched: dict[str, pd.DataFrame], design: str
     def compute(frame: pd.DataFrame) -> float | None:
         # over the seeds both have: each seed is its own world with its own compute, so a reference
         # with one seed so far is set against the design's run of that seed, not its mean
-        shared = set(int_values(frame, "seed")) & set(int_values(ours, "seed"))
-        on_shared = [stat(column(f[[int(x) in shared for x in column(f, "seed")]], "gflops")).mean for f in (frame, ours)]
-        theirs, mine = on_shared
-        return None if mine is None or theirs is None or mine <= 0 else theirs / mine
+        theirs = seed_means(frame, "gflops")
+        shared = set(theirs) & set(ours)
+        mine = sum(ours[s] for s in shared)
+        return sum(theirs[s] for s in shared) / mine if shared and mine > 0 else None
 
-    if to_design.empty and own is not None:
+    if to_design.empty and ours:
         # closest in compute, as a ratio either way (1.1x and 1/1.1x are as far)
         candidates.sort(key=lambda c: abs(math.log(compute(c[1]) or 1e-9)))
     source, theirs = candidates[0]
