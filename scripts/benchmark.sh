@@ -37,6 +37,8 @@
 #   scripts/benchmark.sh rebuild   # seed 2's control and best design trained again (sweeps/latency_rebuild.toml)
 #                                  # into a scratch store, for their saved models: checked against the committed
 #                                  # rows (results/lanes/rebuild-check.txt), then timed beside their anchor
+#   scripts/benchmark.sh left      # every lane's runs with no row yet (`--left`: what each holds to
+#                                  # resume from, and the anchor it waits for); trains nothing
 #   scripts/benchmark.sh finish    # one interleaved latency pass, then the report and the README's headline
 #   scripts/benchmark.sh keep      # before a session ends, beside the lanes still running: every finished
 #                                  # anchor, every anchor's and run's partial state into results/, and a
@@ -155,6 +157,31 @@ anchor_workers() {
   return "$failed"
 }
 
+# The lanes' grids, one function each; the arguments after a function's own are added to its
+# commands, so `left` lists every lane's runs with the lanes' own commands and --left.
+best_design() { .venv/bin/python -c 'from mjpbench.model.design import BEST_DESIGN; print(BEST_DESIGN)'; }
+core_grid() { $mjp run sweeps/mjp_core.toml --seeds "$1" --jobs 2 --store "$store" --work runs "${@:2}"; }
+seg_core_grid() { $mjp run sweeps/seg_core.toml --jobs 2 --store "$store" --work runs "$@"; }
+ratio_grids() {  # the paper's MJP, then the best design from r = 0.1 (at r = 0 it prunes nothing: the control again)
+  $mjp sweep ratio --task det --method mjp --from 0 --to 0.6 --seeds 0,1,2 --jobs 2 --store "$store" "$@"
+  $mjp sweep ratio --task det --method "$(best_design)" --from 0.1 --to 0.6 --seeds 0,1,2 --jobs 2 --store "$store" "$@"
+}
+seg_grid() { $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --jobs 2 --store "$store" "$@"; }
+views_grid() { $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --jobs 2 --store "$store" "$@"; }
+baselines_grid() {  # Table III's model-pruning baselines, magnitude and mjp_std, seeds $1
+  $mjp compare-methods --task det --seeds "$1" --store "$store" --methods weight,filter,structural,learned,magnitude,mjp_std "${@:2}"
+}
+input_refs_grid() {  # Table III's input references, the oracle and the control, seeds $1
+  $mjp compare-methods --task det --seeds "$1" --store "$store" \
+    --methods random,random_cells,geometric,lidar_density,feature_magnitude,oracle,anchor_ft "${@:2}"
+}
+best_refs_grid() {
+  $mjp compare-methods --task det --seeds 0,1,2 --methods random_cells,geometric --match-to "$(best_design)" \
+    --store "$store" --work runs "$@"
+}
+best_matched_grid() { $mjp compare-methods --task det --seeds 0,1,2 --methods "$(best_design)" --store "$store" --work runs "$@"; }
+design_grid() { $mjp run sweeps/mjp_design.toml --jobs 2 --store "$store" "$@"; }
+
 mkdir -p runs/anchors runs/runs
 copy_anchors "$kept" runs/anchors
 restore_partials
@@ -178,53 +205,57 @@ case "${1:-}" in
     for seed in 0 1 2; do
       anchor det "$seed" 2
       persist_anchors
-      OMP_NUM_THREADS=2 $mjp run sweeps/mjp_core.toml --seeds "$seed" --jobs 2 --store "$store" --work runs
+      OMP_NUM_THREADS=2 core_grid "$seed"
     done
     ;;
   seg-core)
     anchor seg 0 2
     persist_anchors
-    OMP_NUM_THREADS=2 $mjp run sweeps/seg_core.toml --jobs 2 --store "$store" --work runs
+    OMP_NUM_THREADS=2 seg_core_grid
     ;;
   sample-seeds)  # the best-design rule's first step held (results/lanes/README.md): the det sample on seeds 1-2
     $mjp run sweeps/mjp_core.toml --seeds 1,2 --methods mjp_ada3d_sample --jobs 1 --store "$store" --work runs
     ;;
   finetune-lr) OMP_NUM_THREADS=2 $mjp run sweeps/mjp_finetune_lr.toml --jobs 2 --store "$store" --work runs ;;
   ratio)   # the paper's MJP, then the best design (issue 14: side by side in Table I and the ratio figure)
-    # (the best design from r = 0.1: at r = 0 it prunes nothing, so it would be the control again)
-    $mjp sweep ratio --task det --method mjp --from 0 --to 0.6 --seeds 0,1,2 --jobs 2 --store "$store"
     # (which design is the best is the code's BEST_DESIGN, set by the pre-registered rule: the report's
     # "MJP designs against issue 14's targets" reads that rule off the store)
-    best=$(.venv/bin/python -c 'from mjpbench.model.design import BEST_DESIGN; print(BEST_DESIGN)')
-    $mjp sweep ratio --task det --method "$best" --from 0.1 --to 0.6 --seeds 0,1,2 --jobs 2 --store "$store"
+    ratio_grids
     ;;
-  seg)     $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --jobs 2 --store "$store" ;;
-  views)   $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --jobs 2 --store "$store" ;;
+  seg)     seg_grid ;;
+  views)   views_grid ;;
   methods)  # a matched comparison runs in one process: two of them, on disjoint methods, use both cores;
     # seed 0 of every method first (a comparison runs method by method), so that each method has a
     # row before any gets its third seed
     failed=0
     for seeds in 0 1,2; do
-      $mjp compare-methods --task det --seeds "$seeds" --store "$store" \
-        --methods weight,filter,structural,learned,magnitude,mjp_std & a=$!
-      $mjp compare-methods --task det --seeds "$seeds" --store "$store" \
-        --methods random,random_cells,geometric,lidar_density,feature_magnitude,oracle,anchor_ft & b=$!
+      baselines_grid "$seeds" & a=$!
+      input_refs_grid "$seeds" & b=$!
       wait "$a" || failed=1; wait "$b" || failed=1
     done
     exit "$failed"
     ;;
   best-refs)  # the input references that spend less than the best design at r = 0.5, at its GFLOPs instead
     # (issue 14 states its targets at matched compute; random thinning at r = 0.5 already spends it)
-    best=$(.venv/bin/python -c 'from mjpbench.model.design import BEST_DESIGN; print(BEST_DESIGN)')
-    $mjp compare-methods --task det --seeds 0,1,2 --methods random_cells,geometric --match-to "$best" \
-      --store "$store" --work runs
+    best_refs_grid
     ;;
   best-matched)  # Table III's best-design row at the paper MJP's GFLOPs: its drop ratio searched on the saved
     # models of its runs at r = 0.5 (recorded in match.json, which keep carries to other machines)
-    best=$(.venv/bin/python -c 'from mjpbench.model.design import BEST_DESIGN; print(BEST_DESIGN)')
-    $mjp compare-methods --task det --seeds 0,1,2 --methods "$best" --store "$store" --work runs
+    best_matched_grid
     ;;
-  design)  $mjp run sweeps/mjp_design.toml --jobs 2 --store "$store" ;;
+  design)  design_grid ;;
+  left)  # every lane's runs with no row yet and what each holds to resume from; trains nothing
+    core_grid 0,1,2 --left
+    seg_core_grid --left
+    baselines_grid 0,1,2 --left
+    input_refs_grid 0,1,2 --left
+    best_refs_grid --left
+    best_matched_grid --left
+    ratio_grids --left
+    seg_grid --left
+    views_grid --left
+    design_grid --left
+    ;;
   probe)
     designs=(mjp_heatmap mjp_camheat mjp mjp_lidar mjp_occupied mjp_consfg mjp_distill mjp_fusedin mjp_std)
     for m in "${designs[@]}"; do
@@ -245,7 +276,7 @@ case "${1:-}" in
     $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     ;;
   *)
-    echo "usage: $0 keep|anchors|core|seg-core|sample-seeds|finetune-lr|ratio|seg|views|methods|best-refs|best-matched|design|probe|rebuild|finish" >&2
+    echo "usage: $0 keep|anchors|core|seg-core|sample-seeds|finetune-lr|ratio|seg|views|methods|best-refs|best-matched|design|left|probe|rebuild|finish" >&2
     exit 2
     ;;
 esac

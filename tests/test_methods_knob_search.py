@@ -272,3 +272,30 @@ def test_compare_methods_plan_runs_the_searches_trains_nothing_and_the_compariso
     assert after.exit_code == 0 and "matched runs left (0)" in after.output
     bad = runner.invoke(app, ["compare-methods", "--plan", "--no-match-gflops", *common])
     assert bad.exit_code == 2 and "--plan" in bad.output
+
+
+def test_compare_methods_left_lists_what_the_comparison_would_make_in_its_order_and_nothing_once_done(
+        tmp_path, stubbed_training, monkeypatch):
+    """`--left` trains nothing and lists the runs `run_matched` would make: MJP's, each design's run
+    at r and at MJP's GFLOPs (noted as undecided while its rows are missing), a baseline's matched
+    run. Once the comparison ran, a design whose run at r spends MJP's GFLOPs has no run left."""
+    monkeypatch.setitem(registry.METHODS, "mjp_ada3d_sample", UntrainedMJPDesign("mjp_ada3d_sample", 0.5))
+    monkeypatch.setitem(registry.METHODS, "mjp_std", UntrainedMJPDesign("mjp_std", 1.0))
+    store, work = tmp_path / "store", tmp_path / "work"
+    args = ["compare-methods", "--methods", "mjp_std,filter", "--task", "det", "--preset", "tiny", "--quick",
+            "--store", str(store), "--work", str(work)]
+    before = runner.invoke(app, [*args, "--left"], env={"COLUMNS": "300"})
+    assert before.exit_code == 0, before.output
+    assert "4 of 4 runs left" in before.output
+    listed = re.findall(r"│ (det-tiny-\S+) +│ ([^│]+?) +│ ([^│]*?) *│", before.output)
+    assert [run.split("-")[2] for run, _, _ in listed] == ["mjp", "mjp_std", "mjp_std", "filter"]
+    assert [run.endswith("-matched") for run, _, _ in listed] == [False, False, True, True]
+    assert {holds for _, holds, _ in listed} == {"not started"}
+    assert "made only if its run at r misses" in listed[2][2] and "its anchor first (not started)" in listed[2][2]
+    assert not store.exists() and not work.exists()  # a listing writes nothing
+
+    assert runner.invoke(app, args).exit_code == 0
+    after = runner.invoke(app, [*args, "--left"], env={"COLUMNS": "300"})
+    assert after.exit_code == 0 and "0 of 3 runs left" in after.output  # mjp_std's matched run: not needed
+    both = runner.invoke(app, [*args, "--left", "--plan"])
+    assert both.exit_code == 2 and "--plan/--left" in both.output and "Traceback" not in both.output

@@ -31,6 +31,8 @@ ShardOpt = typer.Option(None, "--shard", help="i/n: run every n-th point startin
 QuickOpt = typer.Option(False, "--quick", help="A few-minute version: tiny budgets, coarse grid.")
 PresetOpt = typer.Option("small", "--preset", "-p", help="Preset name (small, small-v1, paper, tiny).")
 SeedOpt = typer.Option("0", "--seeds", help="Comma-separated seeds (0, 1, 2 are the project's benchmark seeds).")
+LeftOpt = typer.Option(False, "--left", help="Train nothing: list the runs with no finished row yet and what each "
+                       "holds to resume from (saved stages, a stage's step, a knob search).")
 
 
 def _ints(text: str, option: str) -> tuple[int, ...]:
@@ -88,7 +90,7 @@ def _spec(name: str, quick: bool, **fields):
 
 
 def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, quick: bool = False,
-            match_to: str | None = None, knobs: tuple[float, ...] = ()) -> None:
+            match_to: str | None = None, knobs: tuple[float, ...] = (), left: bool = False) -> None:
     """Run a sweep with progress on stderr (bars on a terminal, plain lines otherwise; see
     `mjpbench.cli.progress`) and a summary table on stdout.
 
@@ -99,6 +101,9 @@ def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, 
 
     store = store or (QUICK_STORE if quick else DEFAULT_STORE)
     shard_t = parse_shard(shard)
+    if left:
+        _print_left(spec, store, work, match_to, knobs, shard_t)
+        return
     keys = spec.runs()[shard_t[0]:: shard_t[1]]
     points = sum(len(knobs) if knobs and k.method != "mjp" else 1 for k in keys)
     if match_to is not None:  # a design other than the target: its run at r, then at the target's GFLOPs
@@ -127,20 +132,30 @@ def execute(spec, store: Path | None, work: Path, jobs: int, shard: str | None, 
         raise typer.Exit(1)
 
 
+def _print_left(spec, store: Path, work: Path, match_to: str | None, knobs: tuple[float, ...],
+                shard: tuple[int, int]) -> None:
+    from mjpbench.sweep.left import grid_left
+
+    found = grid_left(spec, store, work, match_to, knobs, shard)
+    console = output_console()
+    if found.left:
+        table = Table()
+        for col in ("run", "holds", "note"):
+            table.add_column(col)
+        for run in found.left:
+            table.add_row(run.run_id, run.progress, run.note)
+        print_table(console, table)
+    console.print(f"sweep {spec.name}: {len(found.left)} of {found.total} runs left (rows in {store})", soft_wrap=True)
+
+
 def _print_summary(spec, store: Path, summary, match_to: str | None = None, knobs: tuple[float, ...] = ()) -> None:
     from mjpbench.store import load_rows
 
     console = output_console()
     frame = load_rows(store)
-    ids = {k.run_id for k in spec.runs()}
-    if match_to is not None:
-        from mjpbench.sweep.matched import comparison_key, matched_key
+    from mjpbench.sweep.left import grid_points
 
-        ids |= {key(k, match_to).run_id for k in spec.runs() if k.method != match_to for key in (comparison_key, matched_key)}
-    if knobs:
-        from mjpbench.sweep.matched import knob_key
-
-        ids |= {knob_key(k, v).run_id for k in spec.runs() if k.method != "mjp" for v in knobs}
+    ids = {k.run_id for k, _ in grid_points(spec, match_to, knobs)}
     frame = frame[frame["run_id"].isin(ids)] if not frame.empty else frame
     table = Table(title=f"sweep {spec.name}: {summary.done} run, {summary.skipped} already done, {summary.failed} failed", title_justify="left")
     for col in ("task", "method", "ratio", "views", "knob", "status", "GFLOPs (MACs)", "latency ms", "mAP / mIoU", "drop vox/tok"):
@@ -180,6 +195,7 @@ def sweep_ratio(
     jobs: int = JobsOpt,
     shard: str = ShardOpt,
     quick: bool = QuickOpt,
+    left: bool = LeftOpt,
 ) -> None:
     """The cropping-ratio ablation (the paper's ratio figure): one run per ratio."""
     from mjpbench.sweep.spec import ratio_range
@@ -193,7 +209,7 @@ def sweep_ratio(
     ratios = ratio_range(start, stop, 0.3 if quick and step < 0.3 else step, where="--step")
     spec = _spec("ratio", quick, preset=preset, tasks=_tasks(task), methods=(method,), ratios=ratios,
                  views=(views,), seeds=_seeds(seeds))
-    execute(spec, store, work, jobs, shard, quick)
+    execute(spec, store, work, jobs, shard, quick, left=left)
 
 
 @sweep_app.command("views")
@@ -208,11 +224,12 @@ def sweep_views(
     jobs: int = JobsOpt,
     shard: str = ShardOpt,
     quick: bool = QuickOpt,
+    left: bool = LeftOpt,
 ) -> None:
     """The number-of-views ablation (the paper's views figure)."""
     spec = _spec("views", quick, preset=preset, tasks=_tasks(task), methods=("mjp",), ratios=(ratio,),
                  views=_ints(views, "--views"), seeds=_seeds(seeds))
-    execute(spec, store, work, jobs, shard, quick)
+    execute(spec, store, work, jobs, shard, quick, left=left)
 
 
 @app.command("compare-methods")
@@ -237,6 +254,7 @@ def compare_methods(
     match_to: str = typer.Option("mjp", "--match-to",  # store.DEFAULT_MATCH_TARGET, without importing pandas
                                  help="The method whose GFLOPs the others are matched to (default: the paper's MJP, "
                                       "Table III's; e.g. the best MJP design, which spends more at the same r)."),
+    left: bool = LeftOpt,
 ) -> None:
     """Table III: every method at the comparison ratio, at MJP's compute unless --no-match-gflops."""
     from mjpbench.methods import METHODS
@@ -259,11 +277,14 @@ def compare_methods(
     spec = _spec("methods", quick, preset=preset, tasks=_tasks(task), methods=names, ratios=(ratio,),
                  views=(1,), seeds=_seeds(seeds))
     if plan:
+        if left:
+            raise InputError("--plan/--left: choose one (--plan runs the knob searches, --left only reads)")
         if not match_gflops:
             raise InputError("--plan: lists the searches of a matched comparison (not with --no-match-gflops or --knobs)")
         _print_plan(spec, store or (QUICK_STORE if quick else DEFAULT_STORE), work, match_to)
         return
-    execute(spec, store, work, jobs, shard, quick, match_to=match_to if match_gflops else None, knobs=knob_values)
+    execute(spec, store, work, jobs, shard, quick, match_to=match_to if match_gflops else None, knobs=knob_values,
+            left=left)
 
 
 def _print_plan(spec, store: Path, work: Path, match_to: str) -> None:
@@ -289,6 +310,7 @@ def run_spec(
     seeds: str = typer.Option(None, "--seeds", help="Comma-separated seeds replacing the spec's, in every grid."),
     methods: str = typer.Option(None, "--methods", help="Comma-separated methods of the spec: run only theirs "
                                 "(the same run ids as the whole spec)."),
+    left: bool = LeftOpt,
 ) -> None:
     """Run any grid from a TOML spec (see `mjpbench.sweep.spec` for the format)."""
     from mjpbench.sweep.spec import load_spec
@@ -298,7 +320,7 @@ def run_spec(
         spec = spec.with_seeds(_seeds(seeds))
     if methods is not None:
         spec = spec.with_methods(_names(methods, "--methods"))
-    execute(spec, store, work, jobs, shard)
+    execute(spec, store, work, jobs, shard, left=left)
 
 
 @app.command("methods")

@@ -158,6 +158,11 @@ def knob_is_flat(found: KnobMatch) -> bool:
     return len(found.evaluations) > 1 and len({g for _, g in found.evaluations}) == 1
 
 
+def target_spec(spec: SweepSpec, target: str) -> SweepSpec:
+    """The sweep of `target`'s own runs, which a comparison makes before any other."""
+    return replace(spec, methods=(target,), grids=())
+
+
 def _target_then(
     spec: SweepSpec,
     store: Path,
@@ -173,7 +178,7 @@ def _target_then(
     after the points before them); a point that raises becomes a failed row and the rest go on."""
     on_event = on_event or (lambda _e: None)
     store = result_store.check_writable(store)
-    first = (run_sweep(replace(spec, methods=(target,), grids=()), store, work, on_event=on_event,
+    first = (run_sweep(target_spec(spec, target), store, work, on_event=on_event,
                        on_train_event=on_train_event) if target is not None else SweepSummary(0, 0, 0, 0))
     summary = SweepSummary(total=first.total + len(points), skipped=first.skipped, done=first.done,
                            failed=first.failed, rows=list(first.rows))
@@ -233,12 +238,10 @@ def plan_matched(spec: SweepSpec, store: Path, work: Path, tol: float = TOLERANC
     design's run at r not finished, its saved model gone) is listed with the reason."""
     store, done = Path(store), result_store.finished_ids(Path(store))
     planned = []
-    for key in spec.runs():
-        if key.method == target_method:
-            continue
-        matched = matched_key(key, target_method)
-        if (comparison_key(key, target_method) == key and not is_design(key.method)) or matched.run_id in done:
-            continue
+    for point in comparison_points(spec, target_method):
+        key, matched = point.of, point.key
+        if point.key == point.of or matched.run_id in done:
+            continue  # nothing to search (the control, a design's run at r), or trained already
         try:
             target = target_gflops(store, key, target_method)
             if is_design(key.method) and spends_target(store, key, target_method, tol):
@@ -268,8 +271,6 @@ def run_matched(
     store = Path(store)
 
     def matched_row(key: RunKey) -> dict[str, Any]:
-        if comparison_key(key, target_method) == key and not is_design(key.method):
-            return execute_run(spec, key, work, on_train_event)  # nothing to match: the plain run
         target = target_gflops(store, key, target_method)
         found = recorded_search(spec, store, work, key, target_method, tol)
         row = execute_run(spec, matched_key(key, target_method), work, on_train_event,
@@ -289,17 +290,10 @@ def run_matched(
             row["match.evaluations"] = ";".join(f"{k:.4f}:{g:.6f}" for k, g in found.evaluations)
         return row
 
-    points: list[tuple[RunKey, Callable[[], dict[str, Any]]]] = []
-    plain_of: dict[RunKey, RunKey] = {}  # a design's matched run -> its run at r
-    for k in spec.runs():
-        if k.method == target_method:
-            continue
-        if is_design(k.method):  # its run at r first (the search needs its predictor), then at the target's GFLOPs
-            points.append((k, partial(execute_run, spec, k, work, on_train_event)))
-            plain_of[matched_key(k, target_method)] = k
-            points.append((matched_key(k, target_method), partial(matched_row, k)))
-        else:
-            points.append((comparison_key(k, target_method), partial(matched_row, k)))
+    compared = comparison_points(spec, target_method)
+    points = [(p.key, partial(execute_run, spec, p.key, work, on_train_event) if p.key == p.of
+               else partial(matched_row, p.of)) for p in compared]
+    plain_of = {p.key: p.of for p in compared if p.design_matched}
 
     def needed(key: RunKey) -> bool:
         """A design's matched run is made only when its run at r misses the target's GFLOPs by more
@@ -312,6 +306,33 @@ def run_matched(
             return True
 
     return _target_then(spec, store, work, points, target_method, on_event, on_train_event, needed)
+
+
+@dataclass(frozen=True)
+class ComparisonPoint:
+    """One run a comparison matched to a target makes after the target's own runs: `key` is its run
+    id, `of` the spec's run it stands for (the same key where nothing is matched: the control, a
+    design's run at r). `design_matched`: a design's run at the target's GFLOPs, made only where its
+    run at r misses them (`spends_target`)."""
+
+    key: RunKey
+    of: RunKey
+    design_matched: bool = False
+
+
+def comparison_points(spec: SweepSpec, target_method: str = DEFAULT_MATCH_TARGET) -> list[ComparisonPoint]:
+    """The runs `run_matched` makes after `target_method`'s, in its order: a design's run at r first
+    (the search needs its trained predictor), then its run at the target's GFLOPs; any other method's
+    `comparison_key`."""
+    points: list[ComparisonPoint] = []
+    for k in spec.runs():
+        if k.method == target_method:
+            continue
+        if is_design(k.method):
+            points += [ComparisonPoint(k, k), ComparisonPoint(matched_key(k, target_method), k, design_matched=True)]
+        else:
+            points.append(ComparisonPoint(comparison_key(k, target_method), k))
+    return points
 
 
 def knob_key(key: RunKey, knob: float) -> RunKey:
@@ -329,7 +350,12 @@ def run_knob_curves(
 ) -> SweepSummary:
     """Accuracy-vs-GFLOPs curves (the Pareto view): MJP's rows as in `spec`, and every other method
     at each of `knobs` (its own setting), one row per point keyed with the suffix "-k<knob>"."""
-    points = [(knob_key(k, knob), partial(execute_run, spec, knob_key(k, knob), work, on_train_event, knob=knob))
-              for k in spec.runs() if k.method != "mjp" for knob in knobs]
+    points = [(key, partial(execute_run, spec, key, work, on_train_event, knob=knob))
+              for key, knob in knob_points(spec, knobs)]
     return _target_then(spec, store, work, points, "mjp" if "mjp" in spec.methods else None, on_event,
                         on_train_event)
+
+
+def knob_points(spec: SweepSpec, knobs: tuple[float, ...]) -> list[tuple[RunKey, float]]:
+    """The runs `run_knob_curves` makes after MJP's, in its order, each with its knob."""
+    return [(knob_key(k, knob), knob) for k in spec.runs() if k.method != "mjp" for knob in knobs]
