@@ -22,7 +22,7 @@
 #                                  # pre-registered best-design rule put ahead of the baselines
 #   scripts/benchmark.sh finetune-lr  # the control and Ada3D's recipe with finetuning at a tenth of
 #                                  # the schedule's learning rates (sweeps/mjp_finetune_lr.toml), seed by seed
-#   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, seeds 0-2, the paper's MJP and the best design
+#   scripts/benchmark.sh ratio     # Table I: det r = 0 ... 0.6, the paper's MJP and the best design, seed 0 then 1-2
 #   scripts/benchmark.sh seg       # Table II: seg r = 0 ... 0.6, seed 0
 #   scripts/benchmark.sh views     # views 1, 2, 4, 6 at r = 0.5, seed 0
 #   scripts/benchmark.sh methods   # Table III at matched GFLOPs, det, seed 0 then seeds 1-2 (two processes; the control
@@ -31,7 +31,7 @@
 #                                  # (compare-methods --match-to BEST_DESIGN), det, seeds 0-2 (one worker)
 #   scripts/benchmark.sh best-matched  # the best design at the paper MJP's GFLOPs (compare-methods: its drop
 #                                  # ratio matched), det, seeds 0-2 (one worker)
-#   scripts/benchmark.sh design    # the MJP design ablation (sweeps/mjp_design.toml), seeds 0-2
+#   scripts/benchmark.sh design    # the MJP design ablation (sweeps/mjp_design.toml), seed 0 then seeds 1-2
 #   scripts/benchmark.sh probe     # each MJP design's predictor after stage 2 only (on the det seed-0
 #                                  # anchor, r = 0.5): object voxels / tokens kept before stages 3-4
 #   scripts/benchmark.sh rebuild   # seed 2's control and best design trained again (sweeps/latency_rebuild.toml)
@@ -162,9 +162,10 @@ anchor_workers() {
 best_design() { .venv/bin/python -c 'from mjpbench.model.design import BEST_DESIGN; print(BEST_DESIGN)'; }
 core_grid() { $mjp run sweeps/mjp_core.toml --seeds "$1" --jobs 2 --store "$store" --work runs "${@:2}"; }
 seg_core_grid() { $mjp run sweeps/seg_core.toml --jobs 2 --store "$store" --work runs "$@"; }
-ratio_grids() {  # the paper's MJP, then the best design from r = 0.1 (at r = 0 it prunes nothing: the control again)
-  $mjp sweep ratio --task det --method mjp --from 0 --to 0.6 --seeds 0,1,2 --jobs 2 --store "$store" "$@"
-  $mjp sweep ratio --task det --method "$(best_design)" --from 0.1 --to 0.6 --seeds 0,1,2 --jobs 2 --store "$store" "$@"
+ratio_grids() {  # seeds $1: the paper's MJP, then the best design from r = 0.1 (at r = 0 it prunes nothing:
+  # the anchor, as the paper's MJP at r = 0 is)
+  $mjp sweep ratio --task det --method mjp --from 0 --to 0.6 --seeds "$1" --jobs 2 --store "$store" "${@:2}"
+  $mjp sweep ratio --task det --method "$(best_design)" --from 0.1 --to 0.6 --seeds "$1" --jobs 2 --store "$store" "${@:2}"
 }
 seg_grid() { $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --jobs 2 --store "$store" "$@"; }
 views_grid() { $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --jobs 2 --store "$store" "$@"; }
@@ -180,7 +181,7 @@ best_refs_grid() {
     --store "$store" --work runs "$@"
 }
 best_matched_grid() { $mjp compare-methods --task det --seeds 0,1,2 --methods "$(best_design)" --store "$store" --work runs "$@"; }
-design_grid() { $mjp run sweeps/mjp_design.toml --jobs 2 --store "$store" "$@"; }
+design_grid() { $mjp run sweeps/mjp_design.toml --seeds "$1" --jobs 2 --store "$store" "${@:2}"; }
 
 mkdir -p runs/anchors runs/runs
 copy_anchors "$kept" runs/anchors
@@ -219,8 +220,9 @@ case "${1:-}" in
   finetune-lr) OMP_NUM_THREADS=2 $mjp run sweeps/mjp_finetune_lr.toml --jobs 2 --store "$store" --work runs ;;
   ratio)   # the paper's MJP, then the best design (issue 14: side by side in Table I and the ratio figure)
     # (which design is the best is the code's BEST_DESIGN, set by the pre-registered rule: the report's
-    # "MJP designs against issue 14's targets" reads that rule off the store)
-    ratio_grids
+    # "MJP designs against issue 14's targets" reads that rule off the store); seed 0 of every point
+    # first, then seeds 1-2, so that each point has a row before any gets its third seed
+    for seeds in 0 1,2; do ratio_grids "$seeds"; done
     ;;
   seg)     seg_grid ;;
   views)   views_grid ;;
@@ -243,7 +245,7 @@ case "${1:-}" in
     # models of its runs at r = 0.5 (recorded in match.json, which keep carries to other machines)
     best_matched_grid
     ;;
-  design)  design_grid ;;
+  design)  for seeds in 0 1,2; do design_grid "$seeds"; done ;;  # seed 0 of every design first
   left)  # every lane's runs with no row yet and what each holds to resume from; trains nothing
     core_grid 0,1,2 --left
     seg_core_grid --left
@@ -251,10 +253,10 @@ case "${1:-}" in
     input_refs_grid 0,1,2 --left
     best_refs_grid --left
     best_matched_grid --left
-    ratio_grids --left
+    ratio_grids 0,1,2 --left
     seg_grid --left
     views_grid --left
-    design_grid --left
+    design_grid 0,1,2 --left
     ;;
   probe)
     designs=(mjp_heatmap mjp_camheat mjp mjp_lidar mjp_occupied mjp_consfg mjp_distill mjp_fusedin mjp_std)
