@@ -154,6 +154,53 @@ def test_oracle_marks_tokens_where_boxes_project_and_refuses_unknown_samples(set
         oracle(batch, voxels, 0.5)
 
 
+def _rotated(sample, degrees: float = 90.0):
+    """`sample` as a training batch sees it after augmentation: rotated about z (cloud, boxes, map)."""
+    from mjpbench.data.augment import transform_sample
+
+    c, s = math.cos(math.radians(degrees)), math.sin(math.radians(degrees))
+    a = torch.eye(4, dtype=torch.float64).numpy()
+    a[:2, :2] = [[c, -s], [s, c]]
+    return transform_sample(sample, a)
+
+
+def test_oracle_reads_an_augmented_training_batchs_own_targets(setup):
+    """A finetuning batch's clouds are augmented, so no table holds them: the oracle takes the boxes
+    the batch carries, which moved with the cloud, and keeps every voxel inside them."""
+    model, samples, _, _ = setup
+    oracle = refs.OracleKeep(model, refs.build_truth(samples, model.cfg.point_range), margin=1.0)
+    moved = _rotated(samples[0])
+    batch = collate([moved], TINY, with_targets=True)
+    assert refs.cloud_key(batch.points[0]) not in oracle.truth
+    voxels = model.voxelize(batch)
+    vital = points_in_boxes(refs.voxel_centres(model, voxels), batch.gt_boxes[0].double(), 1.0)
+    assert 0 < int(vital.sum()) < len(voxels)
+    keep = oracle(batch, voxels, 1.0 - int(vital.sum()) / len(voxels) - 0.01)
+    assert bool(keep.voxels[vital].all())
+    unrotated = points_in_boxes(refs.voxel_centres(model, voxels), oracle.truth[refs.cloud_key(samples[0].points)].boxes.double(), 1.0)
+    assert not torch.equal(vital, unrotated)  # the table's boxes would have pointed elsewhere
+
+
+def test_seg_oracle_reads_an_augmented_training_batchs_map():
+    torch.manual_seed(0)
+    model = MJPModel(TINY, "seg").eval()
+    sample = synthetic_sample(0)
+    oracle = refs.OracleKeep(model, refs.build_truth([sample], model.cfg.point_range), margin=0.0)
+    batch = collate([_rotated(sample)], TINY, with_targets=True)
+    voxels = model.voxelize(batch)
+    truth = oracle._truth(batch, 0)
+    cfg = model.cfg
+    assert truth.map_origin == (-cfg.seg_range, -cfg.seg_range, cfg.seg_resolution)
+    assert (truth.map_layers == (batch.bev_map[0].numpy() > 0.5)).all()
+    on_map = oracle._important_voxels(refs.voxel_centres(model, voxels), truth)
+    assert 0 < int(on_map.sum()) < len(voxels)
+    keep = oracle(batch, voxels, 0.5)
+    if int(on_map.sum()) <= keep_count(len(voxels), 0.5):
+        assert bool(keep.voxels[on_map].all())
+    else:
+        assert bool(on_map[keep.voxels].all())
+
+
 def test_seg_oracle_prefers_map_elements():
     torch.manual_seed(0)
     model = MJPModel(TINY, "seg").eval()

@@ -22,7 +22,9 @@ with the task loss, for MJP's stage 2–4 budget (`finetune.finetune_budget`).
   (det) or on a map element (seg) come first, then the rest by distance; tokens whose patch
   overlaps a GT box's projection (det) or shows a map-element voxel (seg) come first, then rows as
   in geometric. The oracle reads each sample's ground truth from a table keyed by its point cloud's
-  bytes, built from the run's samples, because measurement batches carry no targets.
+  bytes, built from the run's samples, because measurement batches carry no targets; a training
+  batch's augmented clouds are in no table, so there it reads the targets the batch carries (boxes
+  and map augmented with the cloud).
 """
 
 from __future__ import annotations
@@ -221,11 +223,21 @@ class OracleKeep:
     truth: dict[str, Truth] = field(default_factory=dict)
     margin: float = 1.0
 
-    def _truth(self, points: Tensor) -> Truth:
-        key = cloud_key(points)
-        if key not in self.truth:
-            raise InputError("oracle: no ground truth for this sample (only the run's train/val samples are known)")
-        return self.truth[key]
+    def _truth(self, batch: Batch, b: int) -> Truth:
+        """Sample b's truth: from the table where its cloud is a known sample's (evaluation and
+        measurement: batches without targets), else from the targets its batch carries (training,
+        where augmentation moved the cloud, its boxes and its map together)."""
+        key = cloud_key(batch.points[b])
+        if key in self.truth:
+            return self.truth[key]
+        if self.model.task == "det" and batch.gt_boxes is not None:
+            return Truth(batch.gt_boxes[b].cpu(), None)
+        if self.model.task == "seg" and batch.bev_map is not None:
+            cfg = self.model.cfg
+            return Truth(torch.zeros(0, 9), batch.bev_map[b].cpu().numpy() > 0.5,
+                         (-cfg.seg_range, -cfg.seg_range, cfg.seg_resolution))
+        raise InputError("oracle: no ground truth for this sample (not one of the run's train/val samples, "
+                         "and its batch carries no targets)")
 
     def _important_voxels(self, centres: Tensor, truth: Truth) -> Tensor:
         return object_points(centres, truth, self.model.task, self.margin)
@@ -269,8 +281,8 @@ class OracleKeep:
         vox = -torch.linalg.norm(centres[:, :2], dim=1) / max_range  # in (-1, 0]
         tok = _row_scores(bsz, n_cam, self.model.camera_backbone.token_grid, dev)  # in [-0.01, 1]
         owner = voxels.coords[:, 0]
-        for b, pts in enumerate(batch.points):
-            truth = self._truth(pts)
+        for b in range(len(batch.points)):
+            truth = self._truth(batch, b)
             mine = owner == b
             vital = self._important_voxels(centres[mine], truth)
             idx = torch.nonzero(mine).squeeze(1)
