@@ -181,6 +181,17 @@ def test_oracle_reads_an_augmented_training_batchs_own_targets(setup):
     assert not torch.equal(vital, unrotated)  # the table's boxes would have pointed elsewhere
 
 
+def _assert_map_voxels_come_first(oracle, model, batch, voxels, truth):
+    """At r = 0.5 the seg oracle keeps every map voxel, or keeps nothing but map voxels."""
+    on_map = oracle._important_voxels(refs.voxel_centres(model, voxels), truth)
+    assert 0 < int(on_map.sum()) < len(voxels)
+    keep = oracle(batch, voxels, 0.5)
+    if int(on_map.sum()) <= keep_count(len(voxels), 0.5):
+        assert bool(keep.voxels[on_map].all())
+    else:
+        assert bool(on_map[keep.voxels].all())
+
+
 def test_seg_oracle_reads_an_augmented_training_batchs_map():
     torch.manual_seed(0)
     model = MJPModel(TINY, "seg").eval()
@@ -192,13 +203,7 @@ def test_seg_oracle_reads_an_augmented_training_batchs_map():
     cfg = model.cfg
     assert truth.map_origin == (-cfg.seg_range, -cfg.seg_range, cfg.seg_resolution)
     assert (truth.map_layers == (batch.bev_map[0].numpy() > 0.5)).all()
-    on_map = oracle._important_voxels(refs.voxel_centres(model, voxels), truth)
-    assert 0 < int(on_map.sum()) < len(voxels)
-    keep = oracle(batch, voxels, 0.5)
-    if int(on_map.sum()) <= keep_count(len(voxels), 0.5):
-        assert bool(keep.voxels[on_map].all())
-    else:
-        assert bool(on_map[keep.voxels].all())
+    _assert_map_voxels_come_first(oracle, model, batch, voxels, truth)
 
 
 def test_seg_oracle_prefers_map_elements():
@@ -210,13 +215,7 @@ def test_seg_oracle_prefers_map_elements():
     voxels = model.voxelize(batch)
     oracle = refs.OracleKeep(model, refs.build_truth([sample], model.cfg.point_range), margin=0.0)
     truth = oracle.truth[refs.cloud_key(sample.points)]
-    on_map = oracle._important_voxels(refs.voxel_centres(model, voxels), truth)
-    assert 0 < int(on_map.sum()) < len(voxels)
-    keep = oracle(batch, voxels, 0.5)
-    if int(on_map.sum()) <= keep_count(len(voxels), 0.5):
-        assert bool(keep.voxels[on_map].all())
-    else:
-        assert bool(on_map[keep.voxels].all())
+    _assert_map_voxels_come_first(oracle, model, batch, voxels, truth)
 
 
 def test_every_reference_at_r0_is_the_anchor_and_gflops_fall_as_r_rises(setup):
