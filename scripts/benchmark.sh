@@ -18,6 +18,9 @@
 #                                  # control, the best design at r = 0.3 and 0.5, random thinning at 0.5,
 #                                  # the paper's MJP at r = 0.3 and 0.5 (issue 14's segmentation targets;
 #                                  # Table II's r = 0.3 / 0.5 rows)
+#   scripts/benchmark.sh seg-seeds # the seg anchors of seeds 1-2 (two workers, one thread each), then the
+#                                  # control and the best design at r = 0.3 and 0.5 on those seeds: issue
+#                                  # 14's segmentation targets with intervals over seeds 0-2
 #   scripts/benchmark.sh sample-seeds  # mjp_ada3d_sample on det seeds 1-2 (one worker): the runs the
 #                                  # pre-registered best-design rule put ahead of the baselines
 #   scripts/benchmark.sh finetune-lr  # the control and Ada3D's recipe with finetuning at a tenth of
@@ -162,6 +165,9 @@ anchor_workers() {
 best_design() { .venv/bin/python -c 'from mjpbench.model.design import BEST_DESIGN; print(BEST_DESIGN)'; }
 core_grid() { $mjp run sweeps/mjp_core.toml --seeds "$1" --jobs 2 --store "$store" --work runs "${@:2}"; }
 seg_core_grid() { $mjp run sweeps/seg_core.toml --jobs 2 --store "$store" --work runs "$@"; }
+seg_seeds_grid() {  # seg_core's control and best design on seeds 1-2 (the paper's MJP stays seed 0: Table II)
+  $mjp run sweeps/seg_core.toml --seeds 1,2 --methods "anchor_ft,$(best_design)" --jobs 2 --store "$store" --work runs "$@"
+}
 ratio_grids() {  # seeds $1: the paper's MJP, then the best design from r = 0.1 (at r = 0 it prunes nothing:
   # the anchor, as the paper's MJP at r = 0 is)
   $mjp sweep ratio --task det --method mjp --from 0 --to 0.6 --seeds "$1" --jobs 2 --store "$store" "${@:2}"
@@ -214,6 +220,10 @@ case "${1:-}" in
     persist_anchors
     OMP_NUM_THREADS=2 seg_core_grid
     ;;
+  seg-seeds)
+    anchor_workers "seg 1" "seg 2"
+    seg_seeds_grid
+    ;;
   sample-seeds)  # the best-design rule's first step held (results/lanes/README.md): the det sample on seeds 1-2
     $mjp run sweeps/mjp_core.toml --seeds 1,2 --methods mjp_ada3d_sample --jobs 1 --store "$store" --work runs
     ;;
@@ -249,6 +259,7 @@ case "${1:-}" in
   left)  # every lane's runs with no row yet and what each holds to resume from; trains nothing
     core_grid 0,1,2 --left
     seg_core_grid --left
+    seg_seeds_grid --left
     baselines_grid 0,1,2 --left
     input_refs_grid 0,1,2 --left
     best_refs_grid --left
@@ -278,7 +289,7 @@ case "${1:-}" in
     $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     ;;
   *)
-    echo "usage: $0 keep|anchors|core|seg-core|sample-seeds|finetune-lr|ratio|seg|views|methods|best-refs|best-matched|design|left|probe|rebuild|finish" >&2
+    echo "usage: $0 keep|anchors|core|seg-core|seg-seeds|sample-seeds|finetune-lr|ratio|seg|views|methods|best-refs|best-matched|design|left|probe|rebuild|finish" >&2
     exit 2
     ;;
 esac
