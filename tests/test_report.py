@@ -383,6 +383,32 @@ def test_matched_and_knob_rows_are_never_averaged_with_a_methods_plain_rows():
         None, "mjp", "mjp_ada3d_sample"]
 
 
+def test_a_method_whose_knob_cannot_reach_mjps_gflops_is_marked_unmatched_in_its_row_and_note():
+    """The weight baseline's search stops at its largest knob above the target (seed 0 only: seed 1
+    matched), magnitude pruning's dense MACs never move: both rows say (unmatched), and the notes
+    give how far each stayed (mean over the unmatched seeds' GFLOPs / target)."""
+    rows = [make_row("det", "mjp", 0.5, seed=s, sweep="methods", gflops=2.0) for s in (0, 1)]
+    rows += [make_row("det", "weight", 0.5, seed=0, sweep="methods", config="c0ffee00-matched", knob=0.9,
+                      gflops=3.0, match__matched=False, match__target_gflops=2.0),
+             make_row("det", "weight", 0.5, seed=1, sweep="methods", config="c0ffee00-matched", knob=0.7,
+                      gflops=2.05, match__matched=True, match__target_gflops=2.0),
+             make_row("det", "magnitude", 0.5, seed=0, sweep="methods", config="c0ffee00-matched", knob=0.5,
+                      gflops=4.0, gflops_nonzero_theoretical=2.5, match__matched=False, match__target_gflops=2.0),
+             make_row("det", "filter", 0.5, seed=0, sweep="methods", config="c0ffee00-matched", knob=0.6,
+                      gflops=2.0, match__matched=True, match__target_gflops=2.0)]
+    table = methods_table(select(frame_of(*rows), "store"))
+    labels = [table.text(i, "method") for i in range(len(table.rows))]
+    assert labels == ["Weight (unmatched)", "Filter", "Magnitude (dense MACs) (unmatched)", "MJP"]
+    assert ("Weight (unmatched): on seed 0 no knob brings its GFLOPs within 5 % of the target's, so it ran at the "
+            "knob nearest them, or at its default where the knob does not move its GFLOPs: 1.50x the target's GFLOPs; its Δ compares a model that spends more than MJP.") in table.notes
+    assert ("Magnitude (dense MACs) (unmatched): on seed 0 no knob brings its GFLOPs within 5 % of the target's, so "
+            "it ran at the knob nearest them, or at its default where the knob does not move its GFLOPs: 2.00x the "
+            "target's GFLOPs (1.25x counting only its non-zero weights, which "
+            "no stock kernel skips); its Δ compares a model that spends more than MJP.") in table.notes
+    assert not any(n.startswith("Filter") for n in table.notes)
+    assert "A method marked (unmatched) has no knob" in table.caption
+
+
 def test_rows_matched_to_a_design_reach_the_design_tables_and_no_other_table_silently():
     """Random cells at the best design's GFLOPs (compare-methods --match-to) get a column of their own
     in the design contrasts; a baseline matched to it, which no table shows, is named as omitted."""

@@ -233,6 +233,40 @@ def budget_note(label: str, runs: pd.DataFrame, control: pd.DataFrame) -> list[s
             f"({c_total}); the Δ columns compare unequal backbone budgets."]
 
 
+def unmatched_seeds(runs: pd.DataFrame) -> list[int]:
+    """The seeds whose matched run missed its target's GFLOPs: its knob cannot reach them within 5 %
+    (the weight baseline prunes only the dense tail, magnitude pruning saves no dense MACs), so the
+    search ran it at the knob nearest (`match.matched` false)."""
+    matched = compared(runs, "matched")
+    return sorted({int(seed) for seed, ok in zip(column(matched, "seed"), column(matched, "match.matched"))
+                   if isinstance(ok, bool) and not ok and is_number(seed)})
+
+
+def unmatched_note(label: str, runs: pd.DataFrame) -> list[str]:
+    """How far a method's unmatched runs are from their target's GFLOPs (and, where the row has it,
+    the theoretical count of its non-zero weights, which no stock kernel realises)."""
+    seeds = unmatched_seeds(runs)
+    if not seeds:
+        return []
+    matched = compared(runs, "matched")
+    missed = matched[[is_number(seed) and int(seed) in seeds for seed in column(matched, "seed")]]
+
+    def times_target(name: str) -> float | None:
+        ratios = [float(v) / float(t) for v, t in zip(column(missed, name), column(missed, "match.target_gflops"))
+                  if is_number(v) and is_number(t) and float(t) > 0]
+        return sum(ratios) / len(ratios) if ratios else None
+
+    spent, theoretical = times_target("gflops"), times_target("gflops_nonzero_theoretical")
+    text = (f"{label} (unmatched): on seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))} no knob brings "
+            "its GFLOPs within 5 % of the target's, so it ran at the knob nearest them, or at its default where "
+            "the knob does not move its GFLOPs")
+    if spent is not None:
+        text += f": {spent:.2f}x the target's GFLOPs"
+    if theoretical is not None:
+        text += f" ({theoretical:.2f}x counting only its non-zero weights, which no stock kernel skips)"
+    return [text + "; its Δ compares a model that spends more than MJP."]
+
+
 def method_order(methods: set[str]) -> list[str]:
     known = [m for m in METHOD_ORDER if m in methods]
     return known + sorted(methods - set(known))

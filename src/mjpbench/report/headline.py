@@ -53,7 +53,8 @@ def headline_markdown(sel: Selection, store: str) -> str | None:
     return ("\n".join(markdown_rows(table)) + "\n\n"
             f"Table III of `mjpbench report --store {store}` over its det runs alone (preset `{sel.preset}`; with "
             "2-9 seeds a cell is the mean ± its 95 % t-interval; Δ is paired against the same-budget control, * where "
-            "its interval excludes 0; the report's caption says how each column is computed).\n")
+            "its interval excludes 0; a method marked (unmatched) has no knob that reaches MJP's GFLOPs, and the "
+            "report's notes say how far it stayed; the report's caption says how each column is computed).\n")
 
 
 def paste_headline(readme: str, headline: str, where: str) -> str:

@@ -64,6 +64,8 @@ from mjpbench.report.cells import (
     mix_notes,
     pairing_note,
     pick_ratio,
+    unmatched_note,
+    unmatched_seeds,
     with_predictor_shares,
 )
 from mjpbench.report.latency_source import LatencySource, latency_source
@@ -361,7 +363,8 @@ MATCHED_KNOB_NOTE = ("Knob @ MJP's GFLOPs: for a method run by compare-methods, 
                      "GFLOPs are within 5 % of the paper MJP's of the same seed (a drop ratio for the input rules and "
                      "the MJP designs, a pruning ratio for the model-pruning baselines), mean over seeds; – where the "
                      "row runs at r with its own compute (MJP, the control, a design whose run at r spends MJP's "
-                     "compute already, or a method not matched yet).")
+                     "compute already, or a method not matched yet). A method marked (unmatched) has no knob that "
+                     "reaches that compute; its note says how far it stayed.")
 
 
 def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
@@ -420,7 +423,9 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
     for method in method_order({str(m) for m in column(rows, "method")}):
         group = subset(rows, method=method)
         det, seg = subset(group, task="det"), subset(group, task="seg")
-        cells: list[Cell] = [METHOD_LABELS.get(method, method)]
+        label = METHOD_LABELS.get(method, method)
+        # marked in the row itself, not only in a note: the README's headline copies the rows alone
+        cells: list[Cell] = [f"{label} (unmatched)" if unmatched_seeds(group) else label]
         if options.with_paper:
             cells.append(_source(sel))
         cells.append(Stat(float(ratio), None, 1) if ratio is not None else MISSING)
@@ -446,6 +451,7 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
         if with_delta and not is_control:
             budget_notes += pairing_note(METHOD_LABELS.get(method, method), group, control)
             budget_notes += budget_note(METHOD_LABELS.get(method, method), group, control)
+        notes += unmatched_note(label, group)
         notes += mix_notes(f"{method} r={ratio:.2f}" if ratio is not None else method, group)
     notes = _single_task_notes(single_task) + uneven + list(lat.notes) + budget_notes + notes
     if twice:
