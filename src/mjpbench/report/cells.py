@@ -233,23 +233,26 @@ def budget_note(label: str, runs: pd.DataFrame, control: pd.DataFrame) -> list[s
             f"({c_total}); the Δ columns compare unequal backbone budgets."]
 
 
-def unmatched_seeds(runs: pd.DataFrame) -> list[int]:
-    """The seeds whose matched run missed its target's GFLOPs: its knob cannot reach them within 5 %
+def _unmatched_runs(runs: pd.DataFrame) -> pd.DataFrame:
+    """The matched runs that missed their target's GFLOPs: the knob cannot reach them within 5 %
     (the weight baseline prunes only the dense tail, magnitude pruning saves no dense MACs), so the
     search ran it at the knob nearest (`match.matched` false)."""
     matched = compared(runs, "matched")
-    return sorted({int(seed) for seed, ok in zip(column(matched, "seed"), column(matched, "match.matched"))
-                   if isinstance(ok, bool) and not ok and is_number(seed)})
+    return matched[[isinstance(ok, bool) and not ok for ok in column(matched, "match.matched")]]
+
+
+def unmatched_seeds(runs: pd.DataFrame) -> list[int]:
+    """The seeds of a method's unmatched runs (`_unmatched_runs`)."""
+    return int_values(_unmatched_runs(runs), "seed")
 
 
 def unmatched_note(label: str, runs: pd.DataFrame) -> list[str]:
     """How far a method's unmatched runs are from their target's GFLOPs (and, where the row has it,
     the theoretical count of its non-zero weights, which no stock kernel realises)."""
-    seeds = unmatched_seeds(runs)
+    missed = _unmatched_runs(runs)
+    seeds = int_values(missed, "seed")
     if not seeds:
         return []
-    matched = compared(runs, "matched")
-    missed = matched[[is_number(seed) and int(seed) in seeds for seed in column(matched, "seed")]]
 
     def times_target(name: str) -> float | None:
         ratios = [float(v) / float(t) for v, t in zip(column(missed, name), column(missed, "match.target_gflops"))

@@ -446,11 +446,11 @@ def methods_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Tab
                   *(_task_mean(group, c.key, 100.0) for c in PREDICTOR_COLUMNS), iters_text(group), f"{len(det)}/{len(seg)}"]
         body.append(tuple(cells))
         if det.empty or seg.empty:
-            single_task.append((METHOD_LABELS.get(method, method), "det" if seg.empty else "seg"))
-        uneven += _uneven_tasks_note(METHOD_LABELS.get(method, method), det, seg)
+            single_task.append((label, "det" if seg.empty else "seg"))
+        uneven += _uneven_tasks_note(label, det, seg)
         if with_delta and not is_control:
-            budget_notes += pairing_note(METHOD_LABELS.get(method, method), group, control)
-            budget_notes += budget_note(METHOD_LABELS.get(method, method), group, control)
+            budget_notes += pairing_note(label, group, control)
+            budget_notes += budget_note(label, group, control)
         notes += unmatched_note(label, group)
         notes += mix_notes(f"{method} r={ratio:.2f}" if ratio is not None else method, group)
     notes = _single_task_notes(single_task) + uneven + list(lat.notes) + budget_notes + notes
