@@ -49,6 +49,8 @@ def test_baselines_run_through_the_sweep_and_write_rows(tmp_path, monkeypatch):
     anchor_gflops = rows.loc["magnitude", "gflops"]
     assert rows.loc["structural", "gflops"] < anchor_gflops
     assert 0 < rows.loc["magnitude", "gflops_nonzero_theoretical"] < anchor_gflops
+    # Each records its training after the anchor (structural: the sparsity phase and the finetune).
+    assert all(rows.loc[m, "info.finetune_seconds"] > 0 for m in ("random", "structural", "magnitude"))
 
 
 def _tiny_context(tmp_path, stage_iters: tuple[int, int, int, int]) -> tuple[RunContext, list]:

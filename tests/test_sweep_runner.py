@@ -213,6 +213,14 @@ def test_parallel_jobs_train_the_shared_anchor_once(tmp_path):
     assert stages(anchor_run, "step") and stages(pruned_run, "step")
     anchors = list((tmp_path / "work" / "anchors").glob("*/stage1.pt"))
     assert len(anchors) == 1
+    # Training time in the rows: the anchor's (trained by one worker, read by the other from its
+    # checkpoint), and the pruned run's stages 2-4; the anchor's own run spends nothing after it.
+    rows = load_rows(tmp_path / "store").set_index("run_id")
+    anchor_seconds = torch.load(anchors[0], weights_only=False)["seconds"]
+    assert rows.loc[anchor_run, "info.anchor_seconds"] == rows.loc[pruned_run, "info.anchor_seconds"] == anchor_seconds
+    assert rows.loc[anchor_run, "info.finetune_seconds"] == 0.0
+    stages = torch.load(tmp_path / "work" / "runs" / pruned_run / "stage4.pt", weights_only=False)["stage_seconds"]
+    assert rows.loc[pruned_run, "info.finetune_seconds"] == pytest.approx(sum(stages.values())) and sum(stages.values()) > 0
     from mjpbench.report.outputs import report_outputs
 
     table = report_outputs(load_rows(tmp_path / "store"), "store").files["tables.md"].decode()

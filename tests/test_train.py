@@ -208,8 +208,13 @@ def test_a_stage_killed_midway_resumes_to_the_weights_of_an_uninterrupted_run(tm
         train_mjp(spec, tmp_path / "run", tmp_path / "anchors", train, val, on_event=kill, checkpoint_every_s=0.0)
     stage_file = (tmp_path / "anchors").rglob("stage1.pt") if killed_in == 1 else [tmp_path / "run" / f"stage{killed_in}.pt"]
     partial = next((tmp_path / ("anchors" if killed_in == 1 else "run")).rglob(f"stage{killed_in}.partial.pt"))
-    assert torch.load(partial, weights_only=False)["step"] == 4
+    state = torch.load(partial, weights_only=False)
+    assert state["step"] == 4 and state["seconds"] > 0
     assert not any(Path(f).exists() for f in stage_file)
+    # The killed process's training time travels with the partial: a stand-in of 1000 s for it
+    # must reappear in the resumed stage's total.
+    state["seconds"] = 1000.0
+    torch.save(state, partial)
 
     starts = []
     resumed = train_mjp(spec, tmp_path / "run", tmp_path / "anchors", train, val,
@@ -221,6 +226,18 @@ def test_a_stage_killed_midway_resumes_to_the_weights_of_an_uninterrupted_run(tm
     a = torch.load(resumed.anchor if killed_in == 1 else tmp_path / "run" / f"stage{killed_in}.pt", weights_only=False)
     b = torch.load(full.anchor if killed_in == 1 else tmp_path / "full" / f"stage{killed_in}.pt", weights_only=False)
     assert _states_equal(a["model"], b["model"]) and a["history"] == b["history"]
+    # Each stage's seconds: the killed one's includes the earlier process's 1000 s; the stages
+    # loaded from checkpoints (the anchor, when a later stage was killed) keep what they recorded.
+    assert 1000.0 < resumed.stage_seconds[killed_in] < 1000.0 + full.seconds + resumed.seconds
+    assert set(resumed.stage_seconds) == set(full.stage_seconds) == {1, 2, 3, 4}
+    assert all(0 < v < full.seconds for k, v in full.stage_seconds.items())
+    assert full.finetune_seconds == pytest.approx(sum(full.stage_seconds[k] for k in (2, 3, 4)))
+    assert torch.load(resumed.anchor, weights_only=False)["seconds"] == resumed.stage_seconds[1]
+    final = torch.load(tmp_path / "run" / "stage4.pt", weights_only=False)
+    assert final["stage_seconds"] == {k: resumed.stage_seconds[k] for k in (2, 3, 4)}
+    assert resumed.finetune_seconds == pytest.approx(sum(final["stage_seconds"].values()))
+    if killed_in != 1:
+        assert resumed.finetune_seconds > 1000.0
 
 
 def test_a_partial_checkpoint_of_another_run_is_refused(tmp_path, data):

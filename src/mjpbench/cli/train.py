@@ -139,6 +139,8 @@ def train(
         "final_eval": result.final_eval,
         "learning_curve": result.learning_curve,
         "seconds": round(result.seconds, 1),
+        # per stage, over every process that trained part of it (a stage resumed from its partial)
+        "stage_seconds": {str(k): None if v is None else round(v, 1) for k, v in sorted(result.stage_seconds.items())},
         "spec": spec.to_dict(),
     }
     if not dist.is_main:

@@ -270,9 +270,9 @@ class ChannelPruner:
         budget = finetune_budget(ctx.preset)
         sparse_iters = int(round(budget * self.sparsity_fraction))
         pruning = plan(model, self.method, knob)
-        finetune(model, ctx, sparse_iters, after_backward=pruning.regularize, stage_label=2, seed_offset=1)
+        sparsity = finetune(model, ctx, sparse_iters, after_backward=pruning.regularize, stage_label=2, seed_offset=1)
         pruning.step()
-        finetune(model, ctx, budget - sparse_iters, stage_label=4, seed_offset=2)
+        tuned = finetune(model, ctx, budget - sparse_iters, stage_label=4, seed_offset=2)
         return PrunedModel(model.eval(), 0.0, "off", knob=knob,
                            info={"finetune_iters": budget - sparse_iters, "sparsity_iters": sparse_iters,
-                                 "channel_ratio": knob})
+                                 "channel_ratio": knob, "finetune_seconds": sparsity.seconds + tuned.seconds})

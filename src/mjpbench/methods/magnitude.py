@@ -138,8 +138,9 @@ class MagnitudePruner:
                     grad.mul_(mask.to(grad.dtype))
 
         iters = finetune_budget(ctx.preset)
-        finetune(model, ctx, iters, after_backward=keep_zeros)
+        log = finetune(model, ctx, iters, after_backward=keep_zeros)
         apply_masks(model, masks)  # exact zeros whatever rounding the optimizer did
         saved = zero_macs(model, layer_macs(model, [first_batch(ctx)]))
         return PrunedModel(model.eval(), 0.0, "off", knob=knob,
-                           info={"finetune_iters": iters, "weight_sparsity": knob, "theoretical_zero_gmacs": saved / 1e9})
+                           info={"finetune_iters": iters, "weight_sparsity": knob, "theoretical_zero_gmacs": saved / 1e9,
+                                 "finetune_seconds": log.seconds})

@@ -113,6 +113,11 @@ class MJPPruner:
                 "predictor_iters": s2 + s3, "learning_curve": anchor_curve(result.learning_curve),
                 # the design as trained, in the row (`info.design.*`): the report never infers it from the name
                 **{f"design.{k}": getattr(self.design, k) for k in DESIGN_INGREDIENTS + RECORDED_SELECTION}}
+        # Training time, over every process that trained a part (runs resumed across sessions):
+        # unknown, and left out, where a checkpoint predates the record.
+        seconds = {"finetune_seconds": 0.0 if anchor_only else result.finetune_seconds,
+                   "anchor_seconds": result.stage_seconds.get(1)}
+        info.update({k: v for k, v in seconds.items() if v is not None})
         return PrunedModel(model, ratio, mode, ctx.selection, knob=ctx.knob, info=info)
 
 

@@ -191,8 +191,9 @@ class SPViTPruner:
         self.apply_knob(model, knob)
         model.camera_backbone.to(ctx.device)
         iters = finetune_budget(ctx.preset)
-        finetune(model, ctx, iters, extra_loss=ratio_loss)
-        return PrunedModel(model.eval(), 0.0, "off", knob=knob, info={"finetune_iters": iters, "token_keep_per_stage": 1.0 - knob})
+        log = finetune(model, ctx, iters, extra_loss=ratio_loss)
+        return PrunedModel(model.eval(), 0.0, "off", knob=knob, info={"finetune_iters": iters, "token_keep_per_stage": 1.0 - knob,
+                                                                      "finetune_seconds": log.seconds})
 
 
 def with_token_pruning(model: MJPModel, knob: float) -> MJPModel:

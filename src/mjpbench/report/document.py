@@ -35,6 +35,7 @@ from mjpbench.report.paper_tables import (
     views_table,
 )
 from mjpbench.report.table import Table
+from mjpbench.report.training_time import training_time_table
 
 
 @dataclass(frozen=True)
@@ -63,8 +64,8 @@ def canonical(frame: pd.DataFrame) -> pd.DataFrame:
 
 
 def build_report(sel: Selection, with_paper: bool = False, paper_scale: Table | None = None) -> Report:
-    """Tables I, II, III and the views table from the selected rows (omitted ones get a note);
-    `paper_scale` (`report.paper_scale`: measured apart from the store's runs) goes last.
+    """Tables I, II, III and the views table from the selected rows (omitted ones get a note), the
+    training time the runs cost; `paper_scale` (`report.paper_scale`: measured apart from the store's runs) goes last.
 
     Rows of different configurations (budgets, options: `config_hash`) or evaluated on different
     held-out scenes (`eval_scenes`) are never averaged together: each such variant gets tables of
@@ -101,6 +102,12 @@ def build_report(sel: Selection, with_paper: bool = False, paper_scale: Table | 
                 tables.append(result)
             else:
                 tables.append(replace(result, key=f"{result.key}-{variant_slug(label)}", title=f"{result.title} [{label}]"))
+    # The cost of every run together, whatever its variant: one table for the store.
+    timed = training_time_table(sel)
+    if isinstance(timed, str):
+        omitted.append(timed)
+    else:
+        tables.append(timed)
     if paper_scale is not None:
         tables.append(paper_scale)
     return Report(sel.preset, tuple(tables), tuple(omitted), failed_table(sel), len(sel.ok), len(sel.failed),

@@ -136,6 +136,20 @@ class TrainResult:
     learning_curve: list[dict[str, Any]]
     seconds: float
     model: MJPModel | None = None  # the trained model after the last stage run or loaded
+    # Training seconds of each stage, summed over every process that trained part of it (a stage
+    # resumed from its partial adds the killed processes' time): stage 1 the shared anchor's,
+    # stages 2-4 this run's. A stage whose checkpoint predates the record is None; a stage out of
+    # the run's schedule is absent.
+    stage_seconds: dict[int, float | None] = field(default_factory=dict)
+
+    @property
+    def finetune_seconds(self) -> float | None:
+        """Stages 2-4's training seconds together (what the run spent after the anchor), or None
+        when any of them is unknown or the run stopped before stage 4."""
+        own = [self.stage_seconds.get(k, 0.0) for k in (2, 3, 4) if k in self.stage_seconds]
+        if 4 not in self.stage_seconds or any(v is None for v in own):
+            return None
+        return float(sum(own))  # type: ignore[arg-type]
 
 
 EventFn = Callable[[StageEvent], None]
@@ -310,8 +324,10 @@ def _run_stage(
     checkpoint_every_s: float = CHECKPOINT_EVERY_S,
     curve: list[dict[str, Any]] | None = None,
     owner: str = "",
-) -> list[dict[str, float]]:
-    """Train one stage; with `partial`, resume from it if it exists and save it (atomically)
+) -> tuple[list[dict[str, float]], float]:
+    """Train one stage and return its log history and training seconds (with `partial`, the
+    seconds of the processes that trained it before this one included); with `partial`, resume
+    from it if it exists and save it (atomically)
     every `checkpoint_every_s` seconds of training, so a killed stage loses at most that much.
     `owner` names what the stage trains (the anchor's key for stage 1, which every run of the same
     task, preset and seed shares; the run's spec key otherwise): a partial of another is refused.
@@ -335,12 +351,13 @@ def _run_stage(
     history: list[dict[str, float]] = []
     torch.manual_seed(spec.seed * 10 + stage)
     running: dict[str, float] = {}
-    first = 0
+    first, seconds_before = 0, 0.0
     if partial is not None and partial.exists():
         state = torch.load(partial, map_location="cpu", weights_only=False)
         if state.get("owner") != owner or state.get("stage") != stage:
             raise InputError(f"{partial}: a partial checkpoint of another run or stage; remove it to start the stage over")
         first, order, running, history = checkpoints.restore_loop_state(state, core, optimizer, rng)
+        seconds_before = float(state.get("seconds", 0.0))  # partials before the record: time unknown, counted 0
         if curve is not None:
             curve[:] = state["curve"]
     on_event(StageEvent("start", stage, first, iters))
@@ -375,11 +392,12 @@ def _run_stage(
             if dist.is_main:
                 checkpoints.atomic_save(checkpoints.loop_state(
                     core, optimizer, step + 1, order, rng, running, history,
-                    owner=owner, stage=stage, curve=list(curve) if curve is not None else []), partial)
+                    owner=owner, stage=stage, curve=list(curve) if curve is not None else [],
+                    seconds=seconds_before + time.perf_counter() - t0), partial)
             barrier(dist)
             last_save = time.perf_counter()
     broadcast_buffers(core, dist)
-    return history
+    return history, seconds_before + time.perf_counter() - t0
 
 
 def train_mjp(
@@ -438,11 +456,13 @@ def _train_mjp(
     curve: list[dict[str, Any]] = []
     anchor_eval: dict[str, Any] | None = None
     final_eval: dict[str, Any] | None = None
+    stage_seconds: dict[int, float | None] = {}
 
     # ---- stage 1: the shared anchor
     if anchor.exists():
         blob = load_anchor(model, anchor)
         anchor_eval, curve = blob.get("eval"), blob.get("learning_curve", [])
+        stage_seconds[1] = blob.get("seconds")
         skipped.append(1)
         on_event(StageEvent("skip", 1))
     else:
@@ -457,14 +477,15 @@ def _train_mjp(
             _set_trainable(model, 1)
 
         partial = checkpoints.partial_path(anchor)
-        history = _run_stage(model, 1, spec, train_data, dist, device, on_event, curve_eval, points,
-                             partial=partial, checkpoint_every_s=checkpoint_every_s, curve=curve,
-                             owner=checkpoints.anchor_key(spec.preset, spec.task, spec.seed))
+        history, stage_seconds[1] = _run_stage(model, 1, spec, train_data, dist, device, on_event, curve_eval, points,
+                                               partial=partial, checkpoint_every_s=checkpoint_every_s, curve=curve,
+                                               owner=checkpoints.anchor_key(spec.preset, spec.task, spec.seed))
         anchor_eval = curve[-1]["metrics"] if curve else evaluate_model(model, val_data, mode="off", device=device).metrics
         if dist.is_main:
             checkpoints.atomic_save(
                 {"model": _anchor_state(model), "stage": 1, "history": history, "eval": anchor_eval,
-                 "learning_curve": curve, "spec": {"task": spec.task, "seed": spec.seed, "preset": spec.preset.name}},
+                 "learning_curve": curve, "seconds": stage_seconds[1],
+                 "spec": {"task": spec.task, "seed": spec.seed, "preset": spec.preset.name}},
                 anchor,
             )
             partial.unlink(missing_ok=True)
@@ -472,7 +493,8 @@ def _train_mjp(
         stages_run.append(1)
         on_event(StageEvent("done", 1, metrics=anchor_eval))
     if stop_after <= 1:
-        return TrainResult(run_dir, anchor, stages_run, skipped, anchor_eval, None, curve, time.perf_counter() - start, model)
+        return TrainResult(run_dir, anchor, stages_run, skipped, anchor_eval, None, curve, time.perf_counter() - start, model,
+                           stage_seconds)
 
     # ---- stages 2..4: per run folder
     done = max((k for k in (2, 3, 4) if checkpoints.stage_path(run_dir, k).exists()), default=1)
@@ -482,6 +504,9 @@ def _train_mjp(
             raise InputError(f"{run_dir}: holds checkpoints of another run (spec {blob.get('spec_key')}, this is {spec.key})")
         model.load_state_dict(blob["model"])
         final_eval = blob.get("eval")
+        # Each stage's checkpoint carries the seconds of the stages before it, so the last one has all.
+        known = {int(k): v for k, v in blob.get("stage_seconds", {}).items()}
+        stage_seconds.update({k: known.get(k) for k in range(2, done + 1) if in_schedule(spec, k)})
         skipped.extend(range(2, done + 1))
         for k in range(2, done + 1):
             on_event(StageEvent("skip", k))
@@ -489,9 +514,10 @@ def _train_mjp(
         if not in_schedule(spec, stage):
             continue  # Ada3D's schedule has no stage 3
         partial = checkpoints.partial_path(checkpoints.stage_path(run_dir, stage))
-        history = _run_stage(model, stage, spec, train_data, dist, device, on_event,
-                             partial=partial, checkpoint_every_s=checkpoint_every_s, owner=spec.key)
-        blob = {"model": model.state_dict(), "stage": stage, "history": history, "spec": spec.to_dict(), "spec_key": spec.key}
+        history, stage_seconds[stage] = _run_stage(model, stage, spec, train_data, dist, device, on_event,
+                                                   partial=partial, checkpoint_every_s=checkpoint_every_s, owner=spec.key)
+        blob = {"model": model.state_dict(), "stage": stage, "history": history, "spec": spec.to_dict(), "spec_key": spec.key,
+                "stage_seconds": {k: v for k, v in stage_seconds.items() if k > 1}}
         if stage == 4:
             report = evaluate_model(model, val_data, ratio=spec.ratio, mode="hard", selection=spec.selection, device=device)
             final_eval = _report_dict(report)
@@ -502,4 +528,5 @@ def _train_mjp(
         barrier(dist)
         stages_run.append(stage)
         on_event(StageEvent("done", stage, metrics=None if stage < 4 else final_eval))
-    return TrainResult(run_dir, anchor, stages_run, skipped, anchor_eval, final_eval, curve, time.perf_counter() - start, model)
+    return TrainResult(run_dir, anchor, stages_run, skipped, anchor_eval, final_eval, curve, time.perf_counter() - start, model,
+                       stage_seconds)
