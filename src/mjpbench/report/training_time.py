@@ -55,11 +55,11 @@ def training_time_table(sel: Selection) -> Table | str:
     anchors: dict[tuple, float | None] = {}
     for task, preset, seed, value in zip(column(rows, "task"), column(rows, "preset"), column(rows, "seed"),
                                          column(rows, "info.anchor_seconds")):
-        key = (str(task), str(preset), str(seed))
-        anchors[key] = anchors.get(key) if _finite(value) is None else _finite(value)
+        key, seconds = (str(task), str(preset), str(seed)), _finite(value)
+        if seconds is not None or key not in anchors:  # a row from before the record must not erase it
+            anchors[key] = seconds
     known = [v for v in anchors.values() if v is not None]
-    lines.append((ANCHORS_LABEL, str(len(anchors)), str(len(known)), _hours(sum(known)) if known else "–",
-                  f"{statistics.median(known) / 60:.0f}" if known else "–", "–"))
+    lines.append(_line(ANCHORS_LABEL, len(anchors), known, []))  # an anchor has no row of its own
     lines.append(_line(TOTAL_LABEL, len(rows), [v for v in own if v is not None], [v for v in last if v is not None]))
     columns = (Column("sweep", "Sweep", "Sweep"), Column("runs", "Runs", "Runs"),
                Column("recorded", "Training recorded", "Training recorded"),

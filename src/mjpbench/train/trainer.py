@@ -146,7 +146,7 @@ class TrainResult:
     def finetune_seconds(self) -> float | None:
         """Stages 2-4's training seconds together (what the run spent after the anchor), or None
         when any of them is unknown or the run stopped before stage 4."""
-        own = [self.stage_seconds.get(k, 0.0) for k in (2, 3, 4) if k in self.stage_seconds]
+        own = [self.stage_seconds[k] for k in (2, 3, 4) if k in self.stage_seconds]
         if 4 not in self.stage_seconds or any(v is None for v in own):
             return None
         return float(sum(own))  # type: ignore[arg-type]
