@@ -69,3 +69,22 @@ def test_sweep_ratio_left_counts_the_grid_and_a_finished_row_leaves_it(tmp_path,
     assert second.exit_code == 0, second.output
     assert "1 of 2 runs left" in second.output and done.run_id not in second.output
     assert running.run_id in second.output and "stage 2 at step 7" in second.output
+
+
+def test_a_run_and_an_anchor_in_training_by_another_process_say_so(tmp_path):
+    from _lock_fixtures import HeldElsewhere
+    from mjpbench.presets import TINY
+    from mjpbench.sweep.left import grid_left
+    from mjpbench.sweep.spec import SweepSpec
+    from mjpbench.train.checkpoints import anchor_path
+
+    spec = SweepSpec(name="ratio", preset="tiny", methods=("mjp",), ratios=(0.5,))
+    key, work = spec.runs()[0], tmp_path / "work"
+    with HeldElsewhere(work / "runs" / key.run_id) as run, \
+            HeldElsewhere(anchor_path(work / "anchors", TINY, "det", 0).parent) as anchor:
+        (left,) = grid_left(spec, tmp_path / "store", work).left
+    assert left.progress == "not started"
+    assert left.note == (f"in training by another process ({run.holder}); "
+                         f"its anchor first (not started, in training by another process ({anchor.holder}))")
+    (after,) = grid_left(spec, tmp_path / "store", work).left
+    assert after.note == "its anchor first (not started)"

@@ -8,12 +8,13 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from _lock_fixtures import HeldElsewhere
 from mjpbench.cli import app
 from mjpbench.methods import registry
 from mjpbench.methods.registry import PrunedModel
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.store import load_rows, row_path
-from mjpbench.sweep.runner import SweepEvent, parse_shard, run_sweep
+from mjpbench.sweep.runner import HELD, SweepEvent, parse_shard, run_locked, run_sweep
 from mjpbench.sweep.spec import load_spec, parse_spec
 from mjpbench.train.trainer import StageEvent
 
@@ -100,6 +101,56 @@ def test_a_failed_run_is_a_row_and_the_sweep_goes_on(tmp_path):
     frame = load_rows(tmp_path / "s")
     failed = frame[frame["status"] == "failed"].iloc[0]
     assert failed["method"] == "broken" and "out of cheese" in failed["error"]
+
+
+def test_a_run_another_process_holds_is_left_to_it_and_made_once_it_is_free(tmp_path):
+    store, work = tmp_path / "store", tmp_path / "work"
+    spec = _spec()
+    free, taken = (k.run_id for k in spec.runs())
+    events: list[SweepEvent] = []
+    with HeldElsewhere(work / "runs" / taken) as other:
+        summary = run_sweep(spec, store, work, on_event=events.append)
+    assert (summary.done, summary.held, summary.failed, summary.skipped) == (1, 1, 0, 0)
+    assert [(e.kind, e.run_id) for e in events] == [("start", free), ("done", free), ("start", taken), ("held", taken)]
+    assert events[-1].row == {"run_id": taken, "status": HELD, "error": f"held by another process ({other.holder})"}
+    assert not row_path(store, taken).exists() and [r["run_id"] for r in summary.rows] == [free]
+    again = run_sweep(spec, store, work)
+    assert (again.done, again.skipped, again.held) == (1, 1, 0)
+
+
+def test_a_run_another_process_finished_meanwhile_is_not_made_again(tmp_path):
+    store, work = tmp_path / "store", tmp_path / "work"
+    spec = _spec(ratios=(0.5,))
+    key = spec.runs()[0]
+    run_sweep(spec, store, work)
+    before = row_path(store, key.run_id).read_bytes()
+    assert run_locked(spec, key, store, work, lambda: pytest.fail("made a finished run again")) is None
+    assert row_path(store, key.run_id).read_bytes() == before
+
+
+def test_parallel_workers_leave_a_held_run_to_its_holder(tmp_path):
+    spec = parse_spec({"name": "j", "preset": "tiny", "methods": ["mjp"], "ratios": [0.0, 0.5],
+                       "budget": TINY_BUDGET, "measure": {"samples": 1, "repeats": 1}}, "j.toml")
+    free, taken = (k.run_id for k in spec.runs())
+    events: list[SweepEvent] = []
+    with HeldElsewhere(tmp_path / "work" / "runs" / taken):
+        summary = run_sweep(spec, tmp_path / "store", tmp_path / "work", jobs=2, on_event=events.append)
+    assert (summary.done, summary.held, summary.failed) == (1, 1, 0)
+    assert [e.kind for e in events if e.run_id == taken] == ["start", "held"]
+    assert [r["run_id"] for r in load_rows(tmp_path / "store").to_dict("records")] == [free]
+
+
+def test_the_run_command_says_which_runs_it_left_to_another_process_and_exits_0(tmp_path):
+    spec = tmp_path / "grid.toml"
+    spec.write_text('name = "g"\npreset = "tiny"\nmethods = ["untrained"]\nratios = [0.5]\n'
+                    '[budget]\niters = [1, 1, 1, 1]\ntrain_samples = 1\nval_samples = 1\n[measure]\nsamples = 1\nrepeats = 1\n')
+    taken = load_spec(spec).runs()[0].run_id
+    with HeldElsewhere(tmp_path / "w" / "runs" / taken) as other:
+        result = runner.invoke(app, ["run", str(spec), "--store", str(tmp_path / "s"), "--work", str(tmp_path / "w")])
+    assert result.exit_code == 0, result.output
+    assert "sweep g: 0 run, 0 already done, 0 failed, 1 held by another process" in result.stdout
+    assert f"point 1/1 left to another process: {taken} (held by another process ({other.holder}))" in _log_texts(result.stderr)
+    assert not (tmp_path / "s" / "rows").exists() or not list((tmp_path / "s" / "rows").iterdir())
 
 
 def test_shards_partition_the_grid(tmp_path):

@@ -268,3 +268,29 @@ def test_finetune_lr_scale_scales_stages_2_to_4_and_leaves_the_anchor(tmp_path, 
     assert ("scaled", 1) not in seen  # the anchor is shared: same key, trained once
     for stage in (2, 3, 4):
         assert seen[("scaled", stage)] == pytest.approx([0.1 * lr for lr in seen[("paper", stage)]])
+
+
+def test_a_run_whose_anchor_another_process_trains_waits_and_then_loads_it(tmp_path, data):
+    """Two processes needing one untrained anchor: the second waits for the first's lock, then loads
+    the anchor the first saved instead of training it again."""
+    import shutil
+
+    from _lock_fixtures import HeldElsewhere
+    from mjpbench.train import checkpoints
+
+    train, val = data
+    trained = train_mjp(TrainSpec(PRESET, "det", 0.0), tmp_path / "elsewhere", tmp_path / "anchors_a", train, val,
+                        stop_after=1)
+    anchor = checkpoints.anchor_path(tmp_path / "anchors", PRESET, "det", 0)
+    other = HeldElsewhere(anchor.parent)
+    events = []
+
+    def on_event(event):
+        events.append(event)
+        if event.kind == "wait":  # the other process saves its anchor and lets go
+            shutil.copy(trained.anchor, anchor)
+            other.release()
+
+    result = train_mjp(TrainSpec(PRESET, "det", 0.5), tmp_path / "r50", tmp_path / "anchors", train, val, on_event=on_event)
+    assert [(e.kind, e.stage, e.note) for e in events if e.stage == 1] == [("wait", 1, other.holder), ("skip", 1, "")]
+    assert result.stages_skipped == [1] and result.stages_run == [2, 3, 4]

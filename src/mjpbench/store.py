@@ -181,6 +181,12 @@ def finished_ids(store: Path) -> set[str]:
     return {r["run_id"] for r in iter_rows(store) if r.get("status") == "ok"}
 
 
+def is_finished(store: Path, run_id: str) -> bool:
+    """Whether the store holds an "ok" row for `run_id` now (another process may have just written it)."""
+    path = row_path(store, run_id)
+    return path.is_file() and read_row(path).get("status") == "ok"
+
+
 def rows_frame(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
     """Rows as a DataFrame with a fixed column and row order (so reports are reproducible)."""
     frame = pd.DataFrame(list(rows))

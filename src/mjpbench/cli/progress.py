@@ -221,6 +221,9 @@ class Reporter:
             took = hms(now - self._stage_t0[key]) if key in self._stage_t0 else "?"
             text = _metric_text(event.metrics)
             self.log(f"{who}stage {event.stage} done in {took}" + (f": {text}" if text else ""))
+        elif event.kind == "wait":
+            self.log(f"{who}stage {event.stage}: its anchor is in training by another process "
+                     f"({event.note or 'unknown'}); waiting to load it")
         elif event.kind == "skip":
             text = f"stage {event.stage}: finished earlier, loaded its checkpoint"
             self.log(who + text)
@@ -294,9 +297,13 @@ class Reporter:
                     self.progress.remove_task(self._bars.pop(event.run_id))
                 if event.kind == "failed":
                     self.progress.console.print(f"[red]failed[/red] {event.run_id}: {(event.row or {}).get('error')}")
-        if event.kind in ("skip", "unneeded", "done", "failed") and self._grid is not None:
+        elif event.kind == "held":
+            self._skipped += 1
+            self.log(f"{where} left to another process: {event.run_id} ({(event.row or {}).get('error')})")
+        if event.kind in ("skip", "unneeded", "done", "failed", "held") and self._grid is not None:
             self.progress.advance(self._grid)
 
     def sweep_end(self, name: str, summary: Any) -> None:
         self.log(f"sweep {name} finished in {hms(self._clock() - self._t0)}: {summary.done} run, "
-                 f"{summary.skipped} already done, {summary.failed} failed")
+                 f"{summary.skipped} already done, {summary.failed} failed"
+                 + (f", {summary.held} held by another process" if getattr(summary, "held", 0) else ""))

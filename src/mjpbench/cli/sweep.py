@@ -157,7 +157,9 @@ def _print_summary(spec, store: Path, summary, match_to: str | None = None, knob
 
     ids = {k.run_id for k, _ in grid_points(spec, match_to, knobs)}
     frame = frame[frame["run_id"].isin(ids)] if not frame.empty else frame
-    table = Table(title=f"sweep {spec.name}: {summary.done} run, {summary.skipped} already done, {summary.failed} failed", title_justify="left")
+    held = f", {summary.held} held by another process (its rows come from there)" if summary.held else ""
+    table = Table(title=f"sweep {spec.name}: {summary.done} run, {summary.skipped} already done, {summary.failed} failed{held}",
+                  title_justify="left")
     for col in ("task", "method", "ratio", "views", "knob", "status", "GFLOPs (MACs)", "latency ms", "mAP / mIoU", "drop vox/tok"):
         table.add_column(col)
     for _, r in frame.iterrows():

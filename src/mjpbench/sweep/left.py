@@ -30,6 +30,7 @@ from mjpbench.sweep.matched import (
 )
 from mjpbench.sweep.spec import SweepSpec
 from mjpbench.train import checkpoints
+from mjpbench.work_lock import holder_of, is_held
 
 _STAGE = re.compile(r"stage(\d+)\.pt")
 _STAGE_PARTIAL = re.compile(r"stage(\d+)\.partial\.pt")
@@ -89,13 +90,20 @@ def grid_left(spec: SweepSpec, store: Path, work: Path, match_to: str | None = N
         if not anchor.exists():
             waiting = f"its anchor first ({anchor_progress(anchor)})"
             note = f"{waiting}; {note}" if note else waiting
-        left.append(RunLeft(key.run_id, run_progress(work / "runs" / key.run_id), note))
+        run_dir = work / "runs" / key.run_id
+        if is_held(run_dir):
+            training = f"in training by another process ({holder_of(run_dir)})"
+            note = f"{training}; {note}" if note else training
+        left.append(RunLeft(key.run_id, run_progress(run_dir), note))
     return GridLeft(total, left)
 
 
 def anchor_progress(anchor: Path) -> str:
     partial = checkpoints.partial_path(anchor)
-    return f"at step {_step(partial)}" if partial.is_file() else "not started"
+    progress = f"at step {_step(partial)}" if partial.is_file() else "not started"
+    if is_held(anchor.parent):
+        progress += f", in training by another process ({holder_of(anchor.parent)})"
+    return progress
 
 
 def run_progress(run_dir: Path) -> str:

@@ -42,10 +42,9 @@ from mjpbench.store import DEFAULT_MATCH_TARGET, KNOB_SUFFIX_PREFIX, RunKey, mat
 from mjpbench.sweep.runner import (
     SweepEvent,
     SweepSummary,
-    bootstrap_file,
     datasets,
     execute_run,
-    failed_row,
+    run_locked,
     run_sweep,
 )
 from mjpbench.sweep.spec import SweepSpec
@@ -181,7 +180,7 @@ def _target_then(
     first = (run_sweep(target_spec(spec, target), store, work, on_event=on_event,
                        on_train_event=on_train_event) if target is not None else SweepSummary(0, 0, 0, 0))
     summary = SweepSummary(total=first.total + len(points), skipped=first.skipped, done=first.done,
-                           failed=first.failed, rows=list(first.rows))
+                           failed=first.failed, rows=list(first.rows), held=first.held)
     done_ids = result_store.finished_ids(store)
     for i, (key, make_row) in enumerate(points, start=first.total):
         if key.run_id in done_ids or not needed(key):
@@ -189,12 +188,12 @@ def _target_then(
             on_event(SweepEvent("skip" if key.run_id in done_ids else "unneeded", key.run_id, i, summary.total))
             continue
         on_event(SweepEvent("start", key.run_id, i, summary.total))
-        try:
-            row = make_row()
-        except Exception as err:  # noqa: BLE001 - a failed run is a row, and the comparison goes on
-            row = failed_row(key, spec, err)
-        result_store.write_run(store, row, bootstrap_file(work, key.run_id))
-        on_event(SweepEvent(summary.record(row), key.run_id, i, summary.total, row))
+        row = run_locked(spec, key, store, work, make_row)
+        if row is None:  # another process finished it meanwhile
+            summary.skipped += 1
+            on_event(SweepEvent("skip", key.run_id, i, summary.total))
+        else:
+            on_event(SweepEvent(summary.record(row), key.run_id, i, summary.total, row))
     return summary
 
 

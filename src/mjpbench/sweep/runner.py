@@ -20,6 +20,7 @@ import traceback
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field, replace
+from functools import partial
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
@@ -34,13 +35,17 @@ from mjpbench.runtime import tune_allocator
 from mjpbench.store import RunKey
 from mjpbench.sweep.spec import SweepSpec
 from mjpbench.train import checkpoints
+from mjpbench.work_lock import Held, exclusive
 
 REPORT_POLL_S = 0.5  # how often a parallel sweep passes its workers' progress on
+HELD = "held"  # the status of a run another process holds (`run_locked`): never written to a store
 
 
 @dataclass
 class SweepEvent:
-    kind: str  # "skip" | "unneeded" (a matched point its plain run stands for) | "start" | "done" | "failed"
+    # "skip" | "unneeded" (a matched point its plain run stands for) | "start" | "done" | "failed" |
+    # "held" (another process is training it: left to that one)
+    kind: str
     run_id: str
     index: int
     total: int
@@ -54,9 +59,13 @@ class SweepSummary:
     done: int
     failed: int
     rows: list[dict[str, Any]] = field(default_factory=list)
+    held: int = 0  # runs another process was training: neither done here nor failed
 
     def record(self, row: dict[str, Any]) -> str:
-        """Count a finished run's row; returns the event kind for it ("done" or "failed")."""
+        """Count a finished run's row; returns the event kind for it ("done", "failed" or "held")."""
+        if row["status"] == HELD:
+            self.held += 1
+            return "held"
         self.rows.append(row)
         if row["status"] == "ok":
             self.done += 1
@@ -265,8 +274,30 @@ def _init_worker(reports: Any) -> None:
     _REPORTS = reports
 
 
+def run_locked(spec: SweepSpec, key: RunKey, store: Path, work: Path,
+               make_row: Callable[[], dict[str, Any]]) -> dict[str, Any] | None:
+    """Make and store one run's row while this process holds the run's folder (`work_lock`), so
+    that two processes given overlapping grids never train one run at once.
+
+    Returns the row written (a failed row where `make_row` raises); None where another process
+    finished the run while this one waited its turn (nothing to do); a row of status `HELD`, not
+    written, where another process holds the run now (its own process writes its row)."""
+    try:
+        with exclusive(work / "runs" / key.run_id):
+            if result_store.is_finished(store, key.run_id):
+                return None
+            try:
+                row = make_row()
+            except Exception as err:  # noqa: BLE001 - a failed run is a row, and the sweep goes on
+                row = failed_row(key, spec, err)
+            result_store.write_run(store, row, bootstrap_file(work, key.run_id))
+            return row
+    except Held as held:
+        return {"run_id": key.run_id, "status": HELD, "error": f"held by another process ({held.holder})"}
+
+
 def _run_and_store(spec: SweepSpec, key: RunKey, store: Path, work: Path, threads: int | None,
-                   report_training: bool = False) -> dict[str, Any]:
+                   report_training: bool = False) -> dict[str, Any] | None:
     if threads:
         torch.set_num_threads(threads)
     reports = _REPORTS
@@ -276,12 +307,7 @@ def _run_and_store(spec: SweepSpec, key: RunKey, store: Path, work: Path, thread
         if report_training:
             def on_train_event(event: Any) -> None:
                 reports.put(("train", key.run_id, replace(event, run=key.run_id)))
-    try:
-        row = execute_run(spec, key, work, on_train_event)
-    except Exception as err:  # noqa: BLE001 - a failed run is a row, and the sweep goes on
-        row = failed_row(key, spec, err)
-    result_store.write_run(store, row, bootstrap_file(work, key.run_id))
-    return row
+    return run_locked(spec, key, store, work, partial(execute_run, spec, key, work, on_train_event))
 
 
 def anchor_waves(todo: list[RunKey], preset: Preset, anchors: Path) -> tuple[list[RunKey], list[RunKey]]:
@@ -320,19 +346,19 @@ def run_sweep(
         if k.run_id in done_ids:
             on_event(SweepEvent("skip", k.run_id, i, len(keys)))
 
-    def record(row: dict[str, Any], index: int) -> None:
-        on_event(SweepEvent(summary.record(row), row["run_id"], index, len(keys), row))
-
     index_of = {k.run_id: i for i, k in enumerate(keys)}
+
+    def record(run_id: str, row: dict[str, Any] | None) -> None:
+        if row is None:  # another process finished it meanwhile
+            summary.skipped += 1
+            on_event(SweepEvent("skip", run_id, index_of[run_id], len(keys)))
+        else:
+            on_event(SweepEvent(summary.record(row), run_id, index_of[run_id], len(keys), row))
+
     if jobs == 1:
         for k in todo:
             on_event(SweepEvent("start", k.run_id, index_of[k.run_id], len(keys)))
-            try:
-                row = execute_run(spec, k, work, on_train_event)
-            except Exception as err:  # noqa: BLE001 - recorded as a failed row
-                row = failed_row(k, spec, err)
-            result_store.write_run(store, row, bootstrap_file(work, k.run_id))
-            record(row, index_of[k.run_id])
+            record(k.run_id, run_locked(spec, k, store, work, partial(execute_run, spec, k, work, on_train_event)))
         return summary
 
     first_wave, second_wave = anchor_waves(todo, spec.preset_obj(), work / "anchors")
@@ -377,7 +403,7 @@ def run_sweep(
                 for fut in finished:
                     run_id = futures[fut].run_id
                     start(run_id)  # in case its message is still in flight
-                    record(fut.result(), index_of[run_id])
+                    record(run_id, fut.result())
     drain()
     reports.close()
     return summary

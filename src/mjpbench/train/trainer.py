@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -52,6 +53,7 @@ from mjpbench.train.losses import (LossWeights, consistency_loss, distillation_l
                                    sparsity_loss, weighted_consistency_loss)
 from mjpbench.train.data_stream import TrainingStream
 from mjpbench.train.schedule import make_optimizer, set_lr, stage_lr
+from mjpbench.work_lock import exclusive
 
 SOFT_SCORES: tuple[str, ...] = ("raw", "standardized")
 GRAD_CLIP = 35.0  # BEVFusion's grad_clip max_norm
@@ -109,7 +111,8 @@ class TrainSpec:
 
 @dataclass
 class StageEvent:
-    """Progress: kind is "start", "step", "eval", "done" or "skip" (stage already finished).
+    """Progress: kind is "start", "step", "eval", "done", "skip" (stage already finished) or "wait"
+    (stage 1's anchor is in training by another process, `note`: this one loads it when done).
 
     `run`: which run the event belongs to, where one caller watches several at once (the sweep
     runner's worker processes set it to the run id); empty otherwise."""
@@ -123,6 +126,7 @@ class StageEvent:
     its_per_s: float = 0.0
     metrics: dict[str, Any] | None = None
     run: str = ""
+    note: str = ""  # "wait": who holds what the stage waits for
 
 
 @dataclass
@@ -458,40 +462,44 @@ def _train_mjp(
     final_eval: dict[str, Any] | None = None
     stage_seconds: dict[int, float | None] = {}
 
-    # ---- stage 1: the shared anchor
-    if anchor.exists():
-        blob = load_anchor(model, anchor)
-        anchor_eval, curve = blob.get("eval"), blob.get("learning_curve", [])
-        stage_seconds[1] = blob.get("seconds")
-        skipped.append(1)
-        on_event(StageEvent("skip", 1))
-    else:
-        iters = spec.preset.train.stage_iters[0]
-        points = sorted({max(1, round(iters * (k + 1) / curve_points)) for k in range(curve_points)})
+    # ---- stage 1: the shared anchor, trained by one process at a time: another that needs it
+    # meanwhile waits for it, then loads it (torchrun's ranks train it together instead)
+    with ExitStack() as turn:
+        if not anchor.exists() and not dist.enabled:
+            turn.enter_context(exclusive(anchor.parent, on_wait=lambda holder: on_event(StageEvent("wait", 1, note=holder))))
+        if anchor.exists():
+            blob = load_anchor(model, anchor)
+            anchor_eval, curve = blob.get("eval"), blob.get("learning_curve", [])
+            stage_seconds[1] = blob.get("seconds")
+            skipped.append(1)
+            on_event(StageEvent("skip", 1))
+        else:
+            iters = spec.preset.train.stage_iters[0]
+            points = sorted({max(1, round(iters * (k + 1) / curve_points)) for k in range(curve_points)})
 
-        def curve_eval(step: int) -> None:
-            report = evaluate_model(model, val_data, mode="off", device=device)
-            curve.append({"step": step, "metrics": report.metrics})
-            on_event(StageEvent("eval", 1, step, iters, metrics=report.metrics))
-            model.train()
-            _set_trainable(model, 1)
+            def curve_eval(step: int) -> None:
+                report = evaluate_model(model, val_data, mode="off", device=device)
+                curve.append({"step": step, "metrics": report.metrics})
+                on_event(StageEvent("eval", 1, step, iters, metrics=report.metrics))
+                model.train()
+                _set_trainable(model, 1)
 
-        partial = checkpoints.partial_path(anchor)
-        history, stage_seconds[1] = _run_stage(model, 1, spec, train_data, dist, device, on_event, curve_eval, points,
-                                               partial=partial, checkpoint_every_s=checkpoint_every_s, curve=curve,
-                                               owner=checkpoints.anchor_key(spec.preset, spec.task, spec.seed))
-        anchor_eval = curve[-1]["metrics"] if curve else evaluate_model(model, val_data, mode="off", device=device).metrics
-        if dist.is_main:
-            checkpoints.atomic_save(
-                {"model": _anchor_state(model), "stage": 1, "history": history, "eval": anchor_eval,
-                 "learning_curve": curve, "seconds": stage_seconds[1],
-                 "spec": {"task": spec.task, "seed": spec.seed, "preset": spec.preset.name}},
-                anchor,
-            )
-            partial.unlink(missing_ok=True)
-        barrier(dist)
-        stages_run.append(1)
-        on_event(StageEvent("done", 1, metrics=anchor_eval))
+            partial = checkpoints.partial_path(anchor)
+            history, stage_seconds[1] = _run_stage(model, 1, spec, train_data, dist, device, on_event, curve_eval, points,
+                                                   partial=partial, checkpoint_every_s=checkpoint_every_s, curve=curve,
+                                                   owner=checkpoints.anchor_key(spec.preset, spec.task, spec.seed))
+            anchor_eval = curve[-1]["metrics"] if curve else evaluate_model(model, val_data, mode="off", device=device).metrics
+            if dist.is_main:
+                checkpoints.atomic_save(
+                    {"model": _anchor_state(model), "stage": 1, "history": history, "eval": anchor_eval,
+                     "learning_curve": curve, "seconds": stage_seconds[1],
+                     "spec": {"task": spec.task, "seed": spec.seed, "preset": spec.preset.name}},
+                    anchor,
+                )
+                partial.unlink(missing_ok=True)
+            barrier(dist)
+            stages_run.append(1)
+            on_event(StageEvent("done", 1, metrics=anchor_eval))
     if stop_after <= 1:
         return TrainResult(run_dir, anchor, stages_run, skipped, anchor_eval, None, curve, time.perf_counter() - start, model,
                            stage_seconds)
