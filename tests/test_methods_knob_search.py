@@ -116,6 +116,27 @@ def test_compare_methods_reuses_the_plain_run_of_a_method_with_no_knob(tmp_path,
     assert again.exit_code == 0 and "0 run, 2 already done" in again.output
 
 
+def test_compare_methods_leaves_a_matched_run_whose_target_is_in_training_elsewhere(tmp_path, stubbed_training):
+    """MJP's run in training in another process: neither it nor the run matched to its GFLOPs is made
+    (nor failed); both are left for a later pass, which makes them."""
+    import re
+
+    from _lock_fixtures import HeldElsewhere
+
+    args = ["compare-methods", "--methods", "filter", "--task", "det", "--preset", "tiny", "--quick",
+            "--store", str(tmp_path / "store"), "--work", str(tmp_path / "work")]
+    listed = runner.invoke(app, [*args, "--left"], env={"COLUMNS": "200"})
+    target = re.search(r"det-tiny-mjp-r\S+", listed.output).group(0)
+    with HeldElsewhere(tmp_path / "work" / "runs" / target) as other:
+        held = runner.invoke(app, args, env={"COLUMNS": "200"})
+    assert held.exit_code == 0, held.output
+    assert "0 run, 0 already done, 0 failed, 2 held by another process" in held.output
+    assert f"waits for {target}, held by another process ({other.holder})" in held.output
+    assert not (tmp_path / "store" / "rows").is_dir() or not any((tmp_path / "store" / "rows").iterdir())
+    again = runner.invoke(app, args, env={"COLUMNS": "200"})
+    assert again.exit_code == 0 and "2 run, 0 already done, 0 failed" in again.output, again.output
+
+
 class UntrainedDesign(UntrainedMJP):
     """A design stand-in that drops half as much as MJP at the same r, so it spends more compute."""
 

@@ -14,7 +14,7 @@ from mjpbench.methods import registry
 from mjpbench.methods.registry import PrunedModel
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.store import load_rows, row_path
-from mjpbench.sweep.runner import HELD, SweepEvent, parse_shard, run_locked, run_sweep
+from mjpbench.sweep.runner import HELD, SweepEvent, parse_shard, require_free, run_locked, run_sweep
 from mjpbench.sweep.spec import load_spec, parse_spec
 from mjpbench.train.trainer import StageEvent
 
@@ -126,6 +126,25 @@ def test_a_run_another_process_finished_meanwhile_is_not_made_again(tmp_path):
     before = row_path(store, key.run_id).read_bytes()
     assert run_locked(spec, key, store, work, lambda: pytest.fail("made a finished run again")) is None
     assert row_path(store, key.run_id).read_bytes() == before
+
+
+def test_a_run_whose_anchor_or_input_run_is_in_training_elsewhere_waits_for_a_later_pass(tmp_path):
+    from mjpbench.train.checkpoints import anchor_path
+
+    store, work = tmp_path / "store", tmp_path / "work"
+    spec = _spec(ratios=(0.5,))
+    key = spec.runs()[0]
+    anchor = anchor_path(work / "anchors", spec.preset_obj(), key.task, key.seed).parent
+    with HeldElsewhere(anchor) as other:
+        row = run_locked(spec, key, store, work, lambda: pytest.fail("made a run whose anchor is in training"))
+    assert row == {"run_id": key.run_id, "status": HELD,
+                   "error": f"waits for {anchor.name}, held by another process ({other.holder})"}
+    needed = work / "runs" / "the-design-run-at-r"
+    with HeldElsewhere(needed) as other:
+        row = run_locked(spec, key, store, work, lambda: require_free(needed) or pytest.fail("went on"))
+    assert row["status"] == HELD and row["error"] == f"waits for {needed.name}, held by another process ({other.holder})"
+    assert not row_path(store, key.run_id).exists()
+    assert run_locked(spec, key, store, work, lambda: require_free(needed) or {"run_id": key.run_id, "status": "ok"})
 
 
 def test_parallel_workers_leave_a_held_run_to_its_holder(tmp_path):

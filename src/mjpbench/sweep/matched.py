@@ -44,6 +44,7 @@ from mjpbench.sweep.runner import (
     SweepSummary,
     datasets,
     execute_run,
+    require_free,
     run_locked,
     run_sweep,
 )
@@ -270,6 +271,11 @@ def run_matched(
     store = Path(store)
 
     def matched_row(key: RunKey) -> dict[str, Any]:
+        # The target's run, and a design's run at r (its search reads that run's predictor), may be
+        # in training in another process: then this run waits for a later pass (`run_locked`).
+        require_free(work / "runs" / replace(key, method=target_method).run_id)
+        if is_design(key.method):
+            require_free(work / "runs" / key.run_id)
         target = target_gflops(store, key, target_method)
         found = recorded_search(spec, store, work, key, target_method, tol)
         row = execute_run(spec, matched_key(key, target_method), work, on_train_event,

@@ -35,7 +35,7 @@ from mjpbench.runtime import tune_allocator
 from mjpbench.store import RunKey
 from mjpbench.sweep.spec import SweepSpec
 from mjpbench.train import checkpoints
-from mjpbench.work_lock import Held, exclusive
+from mjpbench.work_lock import Held, exclusive, holder_of, is_held
 
 REPORT_POLL_S = 0.5  # how often a parallel sweep passes its workers' progress on
 HELD = "held"  # the status of a run another process holds (`run_locked`): never written to a store
@@ -281,19 +281,34 @@ def run_locked(spec: SweepSpec, key: RunKey, store: Path, work: Path,
 
     Returns the row written (a failed row where `make_row` raises); None where another process
     finished the run while this one waited its turn (nothing to do); a row of status `HELD`, not
-    written, where another process holds the run now (its own process writes its row)."""
+    written, where another process holds the run now (its own process writes its row) or what the
+    run needs first: its anchor, or a run `make_row` finds in training elsewhere (it raises `Held`).
+    Such a run is left for a later pass rather than waited for, so the process goes on with runs
+    it can make."""
+    folder = work / "runs" / key.run_id
     try:
-        with exclusive(work / "runs" / key.run_id):
+        with exclusive(folder):
             if result_store.is_finished(store, key.run_id):
                 return None
+            require_free(checkpoints.anchor_path(work / "anchors", spec.preset_obj(), key.task, key.seed).parent)
             try:
                 row = make_row()
+            except Held:
+                raise
             except Exception as err:  # noqa: BLE001 - a failed run is a row, and the sweep goes on
                 row = failed_row(key, spec, err)
             result_store.write_run(store, row, bootstrap_file(work, key.run_id))
             return row
     except Held as held:
-        return {"run_id": key.run_id, "status": HELD, "error": f"held by another process ({held.holder})"}
+        what = "" if held.folder == folder else f"waits for {held.folder.name}, "
+        return {"run_id": key.run_id, "status": HELD, "error": f"{what}held by another process ({held.holder})"}
+
+
+def require_free(folder: Path) -> None:
+    """Raise `Held` where another process is training what `folder` holds (a run this one needs,
+    its anchor)."""
+    if is_held(folder):
+        raise Held(folder, holder_of(folder))
 
 
 def _run_and_store(spec: SweepSpec, key: RunKey, store: Path, work: Path, threads: int | None,
