@@ -40,6 +40,8 @@
 #   scripts/benchmark.sh rebuild   # seed 2's control and best design trained again (sweeps/latency_rebuild.toml)
 #                                  # into a scratch store, for their saved models: checked against the committed
 #                                  # rows (results/lanes/rebuild-check.txt), then timed beside their anchor
+#   scripts/benchmark.sh worker 1  # (and `worker 2` beside it) every lane still to run, split between the
+#                                  # two workers by the runs' folder locks: the way to resume the benchmark
 #   scripts/benchmark.sh left      # every lane's runs with no row yet (`--left`: what each holds to
 #                                  # resume from, and the anchor it waits for); trains nothing
 #   scripts/benchmark.sh finish    # one interleaved latency pass, then the report and the README's headline
@@ -47,7 +49,9 @@
 #                                  # anchor, every anchor's and run's partial state into results/, and a
 #                                  # latency pass over the saved models this machine holds (commit it all)
 set -euo pipefail
-cd "$(dirname "$0")/.."
+# BENCH_ROOT: the checkout whose results/ and runs/ the lanes use (default this script's); a lane can
+# run a frozen copy of the code (a worktree's scripts/ and, through PYTHONPATH, its src/) on them.
+cd "${BENCH_ROOT:-$(dirname "$0")/..}"
 export OMP_NUM_THREADS=1
 mjp=.venv/bin/mjpbench
 store=results/store-small
@@ -256,6 +260,27 @@ case "${1:-}" in
     best_matched_grid
     ;;
   design)  for seeds in 0 1,2; do design_grid "$seeds"; done ;;  # seed 0 of every design first
+  worker)  # every lane still to run, in the benchmark's order; start `worker 1` and `worker 2` side by
+    # side (one thread each). A process locks each run's folder while it trains it (mjpbench.work_lock),
+    # so the two split the runs between them: each leaves a run the other holds, or whose anchor or
+    # matched target the other is training, to a later pass. Two passes, so that a run left in the first
+    # is made in the second once what it waited for is done; runs the other still holds then are its.
+    # Worker N trains the seg anchor of seed N itself, before the seg lanes that need it.
+    [[ "${2:-}" =~ ^[12]$ ]] || { echo "usage: $0 worker 1|2" >&2; exit 2; }
+    failed=0
+    for pass in 1 2; do
+      echo "worker $2: pass $pass ($(date -u +%FT%TZ))"
+      baselines_grid 1,2 --work runs || failed=1
+      input_refs_grid 1,2 --work runs || failed=1
+      [ "$pass" = 1 ] && { anchor seg "$2" 1 || failed=1; persist_anchors; }
+      seg_seeds_grid --jobs 1 || failed=1  # one process per worker (the last --jobs given wins)
+      for seeds in 0 1,2; do ratio_grids "$seeds" --jobs 1 || failed=1; done
+      for seeds in 0 1,2; do design_grid "$seeds" --jobs 1 || failed=1; done
+      views_grid --jobs 1 || failed=1
+      seg_grid --jobs 1 || failed=1
+    done
+    exit "$failed"
+    ;;
   left)  # every lane's runs with no row yet and what each holds to resume from; trains nothing
     core_grid 0,1,2 --left
     seg_core_grid --left
@@ -289,7 +314,7 @@ case "${1:-}" in
     $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     ;;
   *)
-    echo "usage: $0 keep|anchors|core|seg-core|seg-seeds|sample-seeds|finetune-lr|ratio|seg|views|methods|best-refs|best-matched|design|left|probe|rebuild|finish" >&2
+    echo "usage: $0 keep|anchors|core|seg-core|seg-seeds|sample-seeds|finetune-lr|ratio|seg|views|methods|best-refs|best-matched|design|worker 1|2|left|probe|rebuild|finish" >&2
     exit 2
     ;;
 esac
