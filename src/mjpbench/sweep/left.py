@@ -91,8 +91,7 @@ def grid_left(spec: SweepSpec, store: Path, work: Path, match_to: str | None = N
             waiting = f"its anchor first ({anchor_progress(anchor)})"
             note = f"{waiting}; {note}" if note else waiting
         run_dir = work / "runs" / key.run_id
-        if is_held(run_dir):
-            training = f"in training by another process ({holder_of(run_dir)})"
+        if training := training_elsewhere(run_dir):
             note = f"{training}; {note}" if note else training
         left.append(RunLeft(key.run_id, run_progress(run_dir), note))
     return GridLeft(total, left)
@@ -101,9 +100,13 @@ def grid_left(spec: SweepSpec, store: Path, work: Path, match_to: str | None = N
 def anchor_progress(anchor: Path) -> str:
     partial = checkpoints.partial_path(anchor)
     progress = f"at step {_step(partial)}" if partial.is_file() else "not started"
-    if is_held(anchor.parent):
-        progress += f", in training by another process ({holder_of(anchor.parent)})"
-    return progress
+    training = training_elsewhere(anchor.parent)
+    return f"{progress}, {training}" if training else progress
+
+
+def training_elsewhere(folder: Path) -> str:
+    """"in training by another process (pid …)" while a process holds `folder`'s lock, else ""."""
+    return f"in training by another process ({holder_of(folder)})" if is_held(folder) else ""
 
 
 def run_progress(run_dir: Path) -> str:
