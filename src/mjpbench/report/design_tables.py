@@ -100,8 +100,8 @@ def design_rows(sel: Selection, task: str = "det") -> tuple[pd.DataFrame, float,
     return with_predictor_shares(rows), ratio, views
 
 
-def _matched_rows(sel: Selection, ratio: float, views: int | None, task: str, target: str,
-                  wanted: set[str]) -> pd.DataFrame:
+def matched_rows(sel: Selection, ratio: float, views: int | None, task: str, target: str,
+                 wanted: set[str]) -> pd.DataFrame:
     """The rows of the `wanted` methods that `compare-methods` matched to `target`'s GFLOPs, at the
     design ablation's ratio and view count."""
     pool = subset(matched_to(sel.ok, target), task=task, ratio=ratio)
@@ -115,14 +115,14 @@ def matched_reference_rows(sel: Selection, ratio: float, views: int | None, task
     searched to within 5 % of the paper MJP's compute, or with `--match-to` of an MJP design's) at the
     design ablation's ratio and view count: issue 14 states its "+5 over random" targets at matched
     compute, which the plain rows do not spend."""
-    return _matched_rows(sel, ratio, views, task, target, set(DESIGN_REFERENCES) - {CONTROL_METHOD})
+    return matched_rows(sel, ratio, views, task, target, set(DESIGN_REFERENCES) - {CONTROL_METHOD})
 
 
 def matched_design_rows(sel: Selection, ratio: float, views: int | None, task: str = "det") -> pd.DataFrame:
     """The MJP designs' runs at the paper MJP's GFLOPs (`compare-methods --methods DESIGN`: the drop
     ratio searched on the design's trained predictor), at the design ablation's ratio and view count.
     A design whose run at r spends that compute already has none."""
-    return _matched_rows(sel, ratio, views, task, DEFAULT_MATCH_TARGET, set(NAMED_DESIGNS))
+    return matched_rows(sel, ratio, views, task, DEFAULT_MATCH_TARGET, set(NAMED_DESIGNS))
 
 
 # Per task: the metric the contrasts compare, its header, the caption's noun, and the table's key and title.
@@ -204,17 +204,9 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
     # Said once per column (and per design row at MJP's GFLOPs): a run with fewer seeds than the designs
     # pairs only the shared ones.
     design_seeds = set(int_values(rows[[str(m) in designs for m in column(rows, "method")]], "seed"))
-
-    def fewer_seeds(what: str, frame: pd.DataFrame, where: str) -> list[str]:
-        have = set(int_values(frame, "seed"))
-        if not have or not design_seeds - have:
-            return []
-        return [f"{what}: that run has seed{'s' if len(have) > 1 else ''} {', '.join(map(str, sorted(have)))} only "
-                f"so far, so each Δ in its {where} pairs just the seeds both runs have"
-                f"{' (one seed: the paired scene bootstrap)' if len(have) == 1 else ''}."]
-
-    notes = [n for _, theirs, text, _ in against for n in fewer_seeds(f"Δ vs {text}", theirs, "column")]
-    notes += [n for m in at_mjp_designs for n in fewer_seeds(f"{m} @ MJP's GFLOPs", subset(at_mjp, method=m), "row")]
+    notes = [n for _, theirs, text, _ in against for n in fewer_seeds(design_seeds, f"Δ vs {text}", theirs, "column")]
+    notes += [n for m in at_mjp_designs
+              for n in fewer_seeds(design_seeds, f"{m} @ MJP's GFLOPs", subset(at_mjp, method=m), "row")]
     if matched_refs or at_mjp_designs:
         caption += (" \"@ MJP's GFLOPs\" is a run by compare-methods with its drop ratio searched so that its "
                     "GFLOPs are within 5 % of the paper MJP's of the same seed (a design's on its trained "
@@ -223,6 +215,17 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
         caption += (" A column \"@ D's GFLOPs\" is that rule matched likewise to the design D's GFLOPs "
                     "(compare-methods --match-to D).")
     return Table(table_key, title, caption, tuple(columns), tuple(body), (), tuple(notes))
+
+
+def fewer_seeds(design_seeds: set[int], what: str, frame: pd.DataFrame, where: str) -> list[str]:
+    """A note where `frame`'s run has fewer seeds than the designs it is compared with: each Δ in its
+    `where` (column, row) pairs only the seeds both have."""
+    have = set(int_values(frame, "seed"))
+    if not have or not design_seeds - have:
+        return []
+    return [f"{what}: that run has seed{'s' if len(have) > 1 else ''} {', '.join(map(str, sorted(have)))} only "
+            f"so far, so each Δ in its {where} pairs just the seeds both runs have"
+            f"{' (one seed: the paired scene bootstrap)' if len(have) == 1 else ''}."]
 
 
 def seg_design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:
