@@ -42,6 +42,7 @@
 #                                  # rows (results/lanes/rebuild-check.txt), then timed beside their anchor
 #   scripts/benchmark.sh worker 1  # (and `worker 2` beside it) every lane still to run, split between the
 #                                  # two workers by the runs' folder locks: the way to resume the benchmark
+#   scripts/benchmark.sh pause     # (and `resume`) stop / continue the lanes' processes, e.g. for CI beside them
 #   scripts/benchmark.sh left      # every lane's runs with no row yet (`--left`: what each holds to
 #                                  # resume from, and the anchor it waits for); trains nothing
 #   scripts/benchmark.sh finish    # one interleaved latency pass, then the report and the README's headline
@@ -281,6 +282,13 @@ case "${1:-}" in
     done
     exit "$failed"
     ;;
+  pause|resume)  # stop (SIGSTOP) or continue every mjpbench process of the lanes, e.g. while CI or a latency pass
+    # needs the cores: a stopped run loses nothing (the seconds its row records include the pause)
+    signal=$([ "$1" = pause ] && echo STOP || echo CONT)
+    pids=$(pgrep -f "\.venv/bin/mjpbench (run|sweep|compare-methods|train) " || true)
+    [ -n "$pids" ] && kill -"$signal" $pids
+    echo "$1: ${pids:-no lane process}" | tr '\n' ' '; echo
+    ;;
   left)  # every lane's runs with no row yet and what each holds to resume from; trains nothing
     core_grid 0,1,2 --left
     seg_core_grid --left
@@ -314,7 +322,7 @@ case "${1:-}" in
     $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     ;;
   *)
-    echo "usage: $0 keep|anchors|core|seg-core|seg-seeds|sample-seeds|finetune-lr|ratio|seg|views|methods|best-refs|best-matched|design|worker 1|2|left|probe|rebuild|finish" >&2
+    echo "usage: $0 keep|anchors|core|seg-core|seg-seeds|sample-seeds|finetune-lr|ratio|seg|views|methods|best-refs|best-matched|design|worker 1|2|pause|resume|left|probe|rebuild|finish" >&2
     exit 2
     ;;
 esac
