@@ -14,7 +14,8 @@ from mjpbench.methods import registry
 from mjpbench.methods.registry import PrunedModel
 from mjpbench.model.mjp_model import MJPModel
 from mjpbench.store import load_rows, row_path
-from mjpbench.sweep.runner import HELD, SweepEvent, parse_shard, require_free, run_locked, run_sweep
+from mjpbench.sweep.runner import HELD, SweepEvent, parse_shard, run_locked, run_sweep
+from mjpbench.work_lock import require_free
 from mjpbench.sweep.spec import load_spec, parse_spec
 from mjpbench.train.trainer import StageEvent
 

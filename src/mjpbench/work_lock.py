@@ -62,6 +62,13 @@ def is_held(folder: Path) -> bool:
     return False
 
 
+def require_free(folder: Path) -> None:
+    """Raise `Held` where another process holds `folder` (a run or an anchor that a caller needs
+    finished before it can go on)."""
+    if is_held(folder):
+        raise Held(Path(folder), holder_of(folder))
+
+
 @contextmanager
 def exclusive(folder: Path, on_wait: Callable[[str], None] | None = None) -> Iterator[None]:
     """Hold `folder`'s lock for the block (the folder is made if missing).

@@ -306,4 +306,4 @@ class Reporter:
     def sweep_end(self, name: str, summary: Any) -> None:
         self.log(f"sweep {name} finished in {hms(self._clock() - self._t0)}: {summary.done} run, "
                  f"{summary.skipped} already done, {summary.failed} failed"
-                 + (f", {summary.held} held by another process" if getattr(summary, "held", 0) else ""))
+                 + (f", {summary.held} held by another process" if summary.held else ""))

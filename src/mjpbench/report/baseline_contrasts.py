@@ -11,11 +11,17 @@ its Δ compares models of unequal compute.
 
 from __future__ import annotations
 
-import pandas as pd
-
 from mjpbench.model.design import NAMED_DESIGNS
 from mjpbench.report.aggregate import MISSING, Selection, column, int_values, subset
-from mjpbench.report.cells import GFLOPS_COLUMN, METHOD_LABELS, BuildOptions, delta_cell, mean_cell, method_order
+from mjpbench.report.cells import (
+    GFLOPS_COLUMN,
+    METHOD_LABELS,
+    BuildOptions,
+    delta_cell,
+    mean_cell,
+    method_order,
+    unmatched_seeds,
+)
 from mjpbench.report.design_tables import design_rows, fewer_seeds, matched_design_rows, matched_rows
 from mjpbench.report.table import Cell, Column, Table, format_cell
 from mjpbench.store import DEFAULT_MATCH_TARGET
@@ -23,11 +29,6 @@ from mjpbench.store import DEFAULT_MATCH_TARGET
 # The registry's model-pruning methods (kind "model"), in Table III's order: the paper's four
 # baselines and unstructured magnitude pruning.
 MODEL_PRUNING: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude")
-
-
-def _unmatched(frame: pd.DataFrame) -> bool:
-    """Whether any of the runs missed the target's GFLOPs (its knob search found no match)."""
-    return "match.matched" in frame.columns and any(v is False or v == 0 for v in frame["match.matched"])
 
 
 def _lower_first(label: str) -> str:
@@ -48,7 +49,7 @@ def baseline_contrasts_table(sel: Selection, options: BuildOptions = BuildOption
     if not against:
         return ""
     designs = method_order({str(m) for m in column(rows, "method")} & set(NAMED_DESIGNS))
-    headers = {m: _lower_first(METHOD_LABELS.get(m, m)) + (" (unmatched)" if _unmatched(theirs) else "")
+    headers = {m: _lower_first(METHOD_LABELS.get(m, m)) + (" (unmatched)" if unmatched_seeds(theirs) else "")
                for m, theirs in against}
     columns = [Column("method", "Method", "Method"), Column("mAP", "mAP", "mAP", "pct"), GFLOPS_COLUMN,
                *(Column(f"vs_{m}", f"Δ vs {headers[m]}", rf"$\Delta$ vs {headers[m]}", "delta") for m, _ in against)]
@@ -67,7 +68,7 @@ def baseline_contrasts_table(sel: Selection, options: BuildOptions = BuildOption
                  *(format_cell(mean_cell(theirs, "gflops"), "sig") for _, theirs in against)))
     design_seeds = set(int_values(rows[[str(m) in designs for m in column(rows, "method")]], "seed"))
     notes = [n for m, theirs in against for n in fewer_seeds(design_seeds, f"Δ vs {headers[m]}", theirs, "column")]
-    if any(_unmatched(theirs) for _, theirs in against):
+    if any(unmatched_seeds(theirs) for _, theirs in against):
         notes.append("(unmatched): on at least one seed no knob brings that baseline within 5 % of the paper "
                      "MJP's GFLOPs, so it ran at the knob nearest them (Table III's notes give how far): its "
                      "Δ compares a model that spends more than the design.")

@@ -44,11 +44,11 @@ from mjpbench.sweep.runner import (
     SweepSummary,
     datasets,
     execute_run,
-    require_free,
     run_locked,
     run_sweep,
 )
 from mjpbench.sweep.spec import SweepSpec
+from mjpbench.work_lock import require_free
 
 
 def matched_key(key: RunKey, target: str = DEFAULT_MATCH_TARGET) -> RunKey:
@@ -190,11 +190,7 @@ def _target_then(
             continue
         on_event(SweepEvent("start", key.run_id, i, summary.total))
         row = run_locked(spec, key, store, work, make_row)
-        if row is None:  # another process finished it meanwhile
-            summary.skipped += 1
-            on_event(SweepEvent("skip", key.run_id, i, summary.total))
-        else:
-            on_event(SweepEvent(summary.record(row), key.run_id, i, summary.total, row))
+        on_event(SweepEvent(summary.record(row), key.run_id, i, summary.total, row))
     return summary
 
 

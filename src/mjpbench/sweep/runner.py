@@ -35,7 +35,7 @@ from mjpbench.runtime import tune_allocator
 from mjpbench.store import RunKey
 from mjpbench.sweep.spec import SweepSpec
 from mjpbench.train import checkpoints
-from mjpbench.work_lock import Held, exclusive, holder_of, is_held
+from mjpbench.work_lock import Held, exclusive, require_free
 
 REPORT_POLL_S = 0.5  # how often a parallel sweep passes its workers' progress on
 HELD = "held"  # the status of a run another process holds (`run_locked`): never written to a store
@@ -61,8 +61,12 @@ class SweepSummary:
     rows: list[dict[str, Any]] = field(default_factory=list)
     held: int = 0  # runs another process was training: neither done here nor failed
 
-    def record(self, row: dict[str, Any]) -> str:
-        """Count a finished run's row; returns the event kind for it ("done", "failed" or "held")."""
+    def record(self, row: dict[str, Any] | None) -> str:
+        """Count what `run_locked` returned for a run; returns the event kind for it: "skip" for None
+        (another process finished it meanwhile), else "done", "failed" or "held"."""
+        if row is None:
+            self.skipped += 1
+            return "skip"
         if row["status"] == HELD:
             self.held += 1
             return "held"
@@ -304,13 +308,6 @@ def run_locked(spec: SweepSpec, key: RunKey, store: Path, work: Path,
         return {"run_id": key.run_id, "status": HELD, "error": f"{what}held by another process ({held.holder})"}
 
 
-def require_free(folder: Path) -> None:
-    """Raise `Held` where another process is training what `folder` holds (a run this one needs,
-    its anchor)."""
-    if is_held(folder):
-        raise Held(folder, holder_of(folder))
-
-
 def _run_and_store(spec: SweepSpec, key: RunKey, store: Path, work: Path, threads: int | None,
                    report_training: bool = False) -> dict[str, Any] | None:
     if threads:
@@ -364,11 +361,7 @@ def run_sweep(
     index_of = {k.run_id: i for i, k in enumerate(keys)}
 
     def record(run_id: str, row: dict[str, Any] | None) -> None:
-        if row is None:  # another process finished it meanwhile
-            summary.skipped += 1
-            on_event(SweepEvent("skip", run_id, index_of[run_id], len(keys)))
-        else:
-            on_event(SweepEvent(summary.record(row), run_id, index_of[run_id], len(keys), row))
+        on_event(SweepEvent(summary.record(row), run_id, index_of[run_id], len(keys), row))
 
     if jobs == 1:
         for k in todo:
