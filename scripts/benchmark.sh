@@ -30,6 +30,9 @@
 #   scripts/benchmark.sh views     # views 1, 2, 4, 6 at r = 0.5, seed 0
 #   scripts/benchmark.sh methods   # Table III at matched GFLOPs, det, seed 0 then seeds 1-2 (two processes; the control
 #                                  # and the MJP designs' rows are the core sweep's, reused)
+#   scripts/benchmark.sh seg-methods  # Table III's mIoU column: the model-pruning baselines, magnitude, then
+#                                  # the input references and the oracle on seg, seed 0, at the paper MJP's
+#                                  # seg GFLOPs (one process; the workers run them too)
 #   scripts/benchmark.sh best-refs # random cells and the geometric rule at the best design's GFLOPs
 #                                  # (compare-methods --match-to BEST_DESIGN), det, seeds 0-2 (one worker)
 #   scripts/benchmark.sh best-matched  # the best design at the paper MJP's GFLOPs (compare-methods: its drop
@@ -187,6 +190,14 @@ input_refs_grid() {  # Table III's input references, the oracle and the control,
   $mjp compare-methods --task det --seeds "$1" --store "$store" \
     --methods random,random_cells,geometric,lidar_density,feature_magnitude,oracle,anchor_ft "${@:2}"
 }
+seg_baselines_grid() {  # Table III's mIoU column: the model-pruning baselines and magnitude on seg, seed 0, at
+  # the paper MJP's seg GFLOPs (its seg run at r = 0.5 is seg-core's); the paper averages det and seg
+  $mjp compare-methods --task seg --seeds 0 --store "$store" --methods weight,filter,structural,learned,magnitude "$@"
+}
+seg_refs_grid() {  # the input references and the oracle on seg, seed 0, at the paper MJP's seg GFLOPs
+  $mjp compare-methods --task seg --seeds 0 --store "$store" \
+    --methods random,random_cells,geometric,lidar_density,feature_magnitude,oracle,anchor_ft "$@"
+}
 best_refs_grid() {
   $mjp compare-methods --task det --seeds 0,1,2 --methods random_cells,geometric --match-to "$(best_design)" \
     --store "$store" --work runs "$@"
@@ -241,6 +252,10 @@ case "${1:-}" in
     ;;
   seg)     seg_grid ;;
   views)   views_grid ;;
+  seg-methods)  # Table III on seg, seed 0: the baselines, then the input references (one process)
+    seg_baselines_grid --work runs
+    seg_refs_grid --work runs
+    ;;
   methods)  # a matched comparison runs in one process: two of them, on disjoint methods, use both cores;
     # seed 0 of every method first (a comparison runs method by method), so that each method has a
     # row before any gets its third seed
@@ -273,12 +288,14 @@ case "${1:-}" in
       echo "worker $2: pass $pass ($(date -u +%FT%TZ))"
       baselines_grid 1,2 --work runs || failed=1
       input_refs_grid 1,2 --work runs || failed=1
+      seg_baselines_grid --work runs || failed=1
       [ "$pass" = 1 ] && { anchor seg "$2" 1 || failed=1; persist_anchors; }
       seg_seeds_grid --jobs 1 || failed=1  # one process per worker (the last --jobs given wins)
       for seeds in 0 1,2; do ratio_grids "$seeds" --jobs 1 || failed=1; done
       for seeds in 0 1,2; do design_grid "$seeds" --jobs 1 || failed=1; done
       views_grid --jobs 1 || failed=1
       seg_grid --jobs 1 || failed=1
+      seg_refs_grid --work runs || failed=1
     done
     exit "$failed"
     ;;
@@ -295,6 +312,8 @@ case "${1:-}" in
     seg_seeds_grid --left
     baselines_grid 0,1,2 --left
     input_refs_grid 0,1,2 --left
+    seg_baselines_grid --work runs --left
+    seg_refs_grid --work runs --left
     best_refs_grid --left
     best_matched_grid --left
     ratio_grids 0,1,2 --left
@@ -322,7 +341,7 @@ case "${1:-}" in
     $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     ;;
   *)
-    echo "usage: $0 keep|anchors|core|seg-core|seg-seeds|sample-seeds|finetune-lr|ratio|seg|views|methods|best-refs|best-matched|design|worker 1|2|pause|resume|left|probe|rebuild|finish" >&2
+    echo "usage: $0 keep|anchors|core|seg-core|seg-seeds|sample-seeds|finetune-lr|ratio|seg|views|methods|seg-methods|best-refs|best-matched|design|worker 1|2|pause|resume|left|probe|rebuild|finish" >&2
     exit 2
     ;;
 esac
