@@ -8,22 +8,23 @@ from test_report import frame_of, make_row
 
 from mjpbench.methods.registry import METHODS
 from mjpbench.report import select
-from mjpbench.report.baseline_contrasts import MODEL_PRUNING, baseline_contrasts_table
+from mjpbench.report.baseline_contrasts import MODEL_PRUNING, baseline_contrasts_table, seg_baseline_contrasts_table
 from mjpbench.report.cells import METHOD_ORDER
 
 PLAIN = {"mjp_ada3d_long": (0.47, 0.46, 0.49), "mjp": (0.25, 0.24, 0.20), "anchor_ft": (0.48, 0.47, 0.50)}
 MATCHED = {"structural": (0.43, 0.44, 0.45), "weight": (0.10, 0.05, 0.08), "filter": (0.30, 0.20)}
 
 
-def rows(matched: dict[str, tuple[float, ...]] = MATCHED) -> list[dict]:
-    out = [make_row("det", m, 0.5, seed=s, sweep="mjp_design", metric__mAP=v, gflops=3.0)
+def rows(matched: dict[str, tuple[float, ...]] = MATCHED, task: str = "det") -> list[dict]:
+    metric = {"det": "metric__mAP", "seg": "metric__mIoU"}[task]
+    out = [make_row(task, m, 0.5, seed=s, sweep="mjp_design", gflops=3.0, **{metric: v})
            for m, values in PLAIN.items() for s, v in enumerate(values)]
     for m, values in matched.items():
         for s, v in enumerate(values):
             # the weight baseline misses the target's GFLOPs on seed 1 (no knob reaches them)
-            out.append(make_row("det", m, 0.5, seed=s, sweep="methods", config="c0ffee00-matched", metric__mAP=v,
+            out.append(make_row(task, m, 0.5, seed=s, sweep="methods", config="c0ffee00-matched",
                                 gflops=3.0 if (m, s) != ("weight", 1) else 4.0,
-                                match__matched=(m, s) != ("weight", 1), match__target_gflops=3.0))
+                                match__matched=(m, s) != ("weight", 1), match__target_gflops=3.0, **{metric: v}))
     return out
 
 
@@ -49,6 +50,24 @@ def test_each_design_minus_each_baseline_paired_by_seed() -> None:
 
 def test_no_baseline_rows_no_table() -> None:
     assert baseline_contrasts_table(select(frame_of(*rows(matched={})), "store")) == ""
+    # det rows only: no segmentation table
+    assert seg_baseline_contrasts_table(select(frame_of(*rows()), "store")) == ""
+
+
+def test_segmentation_contrasts_compare_miou_in_a_table_of_their_own() -> None:
+    seg = baseline_contrasts_table(select(frame_of(*rows(task="seg")), "store"), task="seg")
+    assert seg.key == "baseline_contrasts_seg" and seg.title.endswith(", segmentation")
+    assert seg.caption.startswith("Segmentation at r = 0.50") and "mIoU" in seg.caption
+    assert [c.header for c in seg.columns][1] == "mIoU"
+    by_label = {seg.text(i, "method"): i for i in range(len(seg.rows))}
+    long = by_label["MJP, Ada3D's recipe and schedule, predictor to its plateau (4x stage 2)"]
+    assert seg.text(long, "vs_structural") == "+3.3 [+0.5, +6.2] *"  # the same numbers as det's, on mIoU
+    assert seg.text(by_label["(mIoU of the column's run)"], "vs_structural") == "44.0 ± 2.5"
+    # a store with both tasks: each table reads its own task's rows
+    both = select(frame_of(*rows(), *rows(matched={"structural": (0.10, 0.10, 0.10)}, task="seg")), "store")
+    assert baseline_contrasts_table(both).text(long, "vs_structural") == "+3.3 [+0.5, +6.2] *"
+    # +37, +36, +39: mean 37.33, s = 1.528, half = 4.3027 * 1.528 / sqrt(3) = 3.80
+    assert seg_baseline_contrasts_table(both).text(long, "vs_structural") == "+37.3 [+33.5, +41.1] *"
 
 
 def test_the_baselines_are_the_registrys_model_pruning_methods_in_table_iiis_order() -> None:

@@ -17,7 +17,7 @@ from mjpbench.metrics.evidence import Bootstrap
 from mjpbench.report import paper_reference as paper
 from mjpbench.model.design import NAMED_DESIGNS
 from mjpbench.report.aggregate import Selection, base_config, column, compared, match_target, select_rows
-from mjpbench.report.baseline_contrasts import baseline_contrasts_table
+from mjpbench.report.baseline_contrasts import baseline_contrasts_table, seg_baseline_contrasts_table
 from mjpbench.report.cells import BuildOptions
 from mjpbench.report.design_tables import (
     DESIGN_REFERENCES,
@@ -93,8 +93,9 @@ def build_report(sel: Selection, with_paper: bool = False, paper_scale: Table | 
                        f"{', '.join(label for label, _ in parts)}; each has tables of its own, never averaged together.")
     for label, part in parts:
         for build in (detection_table, segmentation_table, methods_table, design_table, design_contrasts_table,
-                      baseline_contrasts_table, design_targets_table, seg_design_contrasts_table, seg_design_targets_table,
-                      design_classes_table, views_table, curve_table):
+                      baseline_contrasts_table, design_targets_table, seg_design_contrasts_table,
+                      seg_baseline_contrasts_table, seg_design_targets_table, design_classes_table, views_table,
+                      curve_table):
             result = build(part, options)
             if isinstance(result, str):
                 if result:  # empty: another table's omission already gives the reason
