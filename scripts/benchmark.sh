@@ -183,21 +183,18 @@ ratio_grids() {  # seeds $1: the paper's MJP, then the best design from r = 0.1 
 }
 seg_grid() { $mjp sweep ratio --task seg --from 0 --to 0.6 --seeds 0 --jobs 2 --store "$store" "$@"; }
 views_grid() { $mjp sweep views --views 1,2,4,6 --task det --seeds 0 --jobs 2 --store "$store" "$@"; }
+model_pruning=weight,filter,structural,learned,magnitude  # Table III's model-pruning baselines and magnitude
+input_refs=random,random_cells,geometric,lidar_density,feature_magnitude,oracle,anchor_ft  # its input references,
+# the oracle and the control
 baselines_grid() {  # Table III's model-pruning baselines, magnitude and mjp_std, seeds $1
-  $mjp compare-methods --task det --seeds "$1" --store "$store" --methods weight,filter,structural,learned,magnitude,mjp_std "${@:2}"
+  $mjp compare-methods --task det --seeds "$1" --store "$store" --methods "$model_pruning,mjp_std" "${@:2}"
 }
-input_refs_grid() {  # Table III's input references, the oracle and the control, seeds $1
-  $mjp compare-methods --task det --seeds "$1" --store "$store" \
-    --methods random,random_cells,geometric,lidar_density,feature_magnitude,oracle,anchor_ft "${@:2}"
-}
+input_refs_grid() { $mjp compare-methods --task det --seeds "$1" --store "$store" --methods "$input_refs" "${@:2}"; }
 seg_baselines_grid() {  # Table III's mIoU column: the model-pruning baselines and magnitude on seg, seed 0, at
   # the paper MJP's seg GFLOPs (its seg run at r = 0.5 is seg-core's); the paper averages det and seg
-  $mjp compare-methods --task seg --seeds 0 --store "$store" --methods weight,filter,structural,learned,magnitude "$@"
+  $mjp compare-methods --task seg --seeds 0 --store "$store" --methods "$model_pruning" "$@"
 }
-seg_refs_grid() {  # the input references and the oracle on seg, seed 0, at the paper MJP's seg GFLOPs
-  $mjp compare-methods --task seg --seeds 0 --store "$store" \
-    --methods random,random_cells,geometric,lidar_density,feature_magnitude,oracle,anchor_ft "$@"
-}
+seg_refs_grid() { $mjp compare-methods --task seg --seeds 0 --store "$store" --methods "$input_refs" "$@"; }
 best_refs_grid() {
   $mjp compare-methods --task det --seeds 0,1,2 --methods random_cells,geometric --match-to "$(best_design)" \
     --store "$store" --work runs "$@"

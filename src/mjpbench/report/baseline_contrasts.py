@@ -23,7 +23,13 @@ from mjpbench.report.cells import (
     method_order,
     unmatched_seeds,
 )
-from mjpbench.report.design_tables import design_rows, fewer_seeds, matched_design_rows, matched_rows
+from mjpbench.report.design_tables import (
+    CONTRAST_METRICS,
+    design_rows,
+    fewer_seeds,
+    matched_design_rows,
+    matched_rows,
+)
 from mjpbench.report.table import Cell, Column, Table, format_cell
 from mjpbench.store import DEFAULT_MATCH_TARGET
 
@@ -31,11 +37,10 @@ from mjpbench.store import DEFAULT_MATCH_TARGET
 # baselines and unstructured magnitude pruning.
 MODEL_PRUNING: tuple[str, ...] = ("weight", "filter", "structural", "learned", "magnitude")
 
-# Per task: the metric compared, its header, the caption's noun, and the table's key and title.
-BASELINE_CONTRAST_TASKS = {
-    "det": ("metric.mAP", "mAP", "Detection", "baseline_contrasts", "MJP designs against the model-pruning baselines"),
-    "seg": ("metric.mIoU", "mIoU", "Segmentation", "baseline_contrasts_seg",
-            "MJP designs against the model-pruning baselines, segmentation"),
+# Per task: the table's key and title (the metric compared is `CONTRAST_METRICS`').
+BASELINE_CONTRAST_TABLES = {
+    "det": ("baseline_contrasts", "MJP designs against the model-pruning baselines"),
+    "seg": ("baseline_contrasts_seg", "MJP designs against the model-pruning baselines, segmentation"),
 }
 
 
@@ -49,7 +54,7 @@ def baseline_contrasts_table(sel: Selection, options: BuildOptions = BuildOption
     points (module docstring). An empty string where no design or no baseline has a row (Table III
     shows what there is)."""
     del options  # the paper has no such table
-    metric, metric_label, noun, table_key, title = BASELINE_CONTRAST_TASKS[task]
+    (metric, metric_label, noun), (table_key, title) = CONTRAST_METRICS[task], BASELINE_CONTRAST_TABLES[task]
     chosen = design_rows(sel, task)
     if chosen is None:
         return ""
@@ -61,7 +66,8 @@ def baseline_contrasts_table(sel: Selection, options: BuildOptions = BuildOption
     designs = method_order({str(m) for m in column(rows, "method")} & set(NAMED_DESIGNS))
     headers = {m: _lower_first(METHOD_LABELS.get(m, m)) + (" (unmatched)" if unmatched_seeds(theirs) else "")
                for m, theirs in against}
-    columns = [Column("method", "Method", "Method"), Column(metric_label, metric_label, metric_label, "pct"), GFLOPS_COLUMN,
+    columns = [Column("method", "Method", "Method"), Column(metric_label, metric_label, metric_label, "pct"),
+               GFLOPS_COLUMN,
                *(Column(f"vs_{m}", f"Δ vs {headers[m]}", rf"$\Delta$ vs {headers[m]}", "delta") for m, _ in against)]
     ours = [(METHOD_LABELS.get(m, m), subset(rows, method=m)) for m in designs]
     at_mjp = matched_design_rows(sel, ratio, views, task)
@@ -71,7 +77,7 @@ def baseline_contrasts_table(sel: Selection, options: BuildOptions = BuildOption
         (label, mean_cell(frame, metric, 100.0), mean_cell(frame, "gflops"),
          *(delta_cell(sel, frame, theirs, metric) for _, theirs in against))
         for label, frame in ours]
-    # the columns' own mAP and compute, as text: a delta column would sign them
+    # the columns' own metric and compute, as text: a delta column would sign them
     body.append((f"({metric_label} of the column's run)", MISSING, MISSING,
                  *(format_cell(mean_cell(theirs, metric, 100.0), "pct") for _, theirs in against)))
     body.append(("(GFLOPs of the column's run)", MISSING, MISSING,
@@ -82,14 +88,13 @@ def baseline_contrasts_table(sel: Selection, options: BuildOptions = BuildOption
         notes.append("(unmatched): on at least one seed no knob brings that baseline within 5 % of the paper "
                      "MJP's GFLOPs, so it ran at the knob nearest them (Table III's notes give how far): its "
                      "Δ compares a model that spends more than the design.")
-    caption = (f"{noun} at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design's {metric_label} "
-               "minus each model-pruning baseline's, in points, the baseline run by compare-methods at the paper "
-               "MJP's GFLOPs of the same seed (its knob searched to within 5 %); paired as Δ is against the "
+    caption = (f"{noun} at r = {ratio:.2f} (preset {sel.preset}, predictor views {views}): each MJP design's "
+               f"{metric_label} minus each model-pruning baseline's, in points, the baseline run by compare-methods "
+               "at the paper MJP's GFLOPs of the same seed (its knob searched to within 5 %); paired as Δ is against the "
                "control (over two or more seeds by seed, with one seed by the paired scene bootstrap); * where "
                "the 95 % interval excludes 0. A design's row at r spends its own compute (the GFLOPs column); "
                "its row \"@ MJP's GFLOPs\" is its run with the drop ratio searched on its trained predictor.")
-    return Table(table_key, title, caption, tuple(columns),
-                 tuple(body), (), tuple(notes))
+    return Table(table_key, title, caption, tuple(columns), tuple(body), (), tuple(notes))
 
 
 def seg_baseline_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions()) -> Table | str:

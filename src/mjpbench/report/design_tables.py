@@ -125,12 +125,11 @@ def matched_design_rows(sel: Selection, ratio: float, views: int | None, task: s
     return matched_rows(sel, ratio, views, task, DEFAULT_MATCH_TARGET, set(NAMED_DESIGNS))
 
 
-# Per task: the metric the contrasts compare, its header, the caption's noun, and the table's key and title.
-CONTRAST_TASKS = {
-    "det": ("metric.mAP", "mAP", "Detection", "design_contrasts", "MJP designs against the references"),
-    "seg": ("metric.mIoU", "mIoU", "Segmentation", "design_contrasts_seg",
-            "MJP designs against the references, segmentation"),
-}
+# Per task: the metric a contrast table compares, its header and the caption's noun (shared with
+# the baseline contrasts), then this table's key and title.
+CONTRAST_METRICS = {"det": ("metric.mAP", "mAP", "Detection"), "seg": ("metric.mIoU", "mIoU", "Segmentation")}
+CONTRAST_TABLES = {"det": ("design_contrasts", "MJP designs against the references"),
+                   "seg": ("design_contrasts_seg", "MJP designs against the references, segmentation")}
 
 
 def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(), task: str = "det") -> Table | str:
@@ -141,7 +140,7 @@ def design_contrasts_table(sel: Selection, options: BuildOptions = BuildOptions(
     MJP's compute. An empty string where the design table is omitted too (its reason is reported
     once), and for seg where no seg design row has a reference beside it."""
     del options  # the paper has no such table
-    metric, metric_label, noun, table_key, title = CONTRAST_TASKS[task]
+    (metric, metric_label, noun), (table_key, title) = CONTRAST_METRICS[task], CONTRAST_TABLES[task]
     chosen = design_rows(sel, task)
     if chosen is None:
         return ""  # the design table's own omission says why, once (seg: no seg design rows, nothing to say)
