@@ -31,8 +31,8 @@
 #   scripts/benchmark.sh methods   # Table III at matched GFLOPs, det, seed 0 then seeds 1-2 (two processes; the control
 #                                  # and the MJP designs' rows are the core sweep's, reused)
 #   scripts/benchmark.sh seg-methods  # Table III's mIoU column: the model-pruning baselines, magnitude, then
-#                                  # the input references and the oracle on seg, seed 0, at the paper MJP's
-#                                  # seg GFLOPs (one process; the workers run them too)
+#                                  # the input references and the oracle on seg, seed 0 then seeds 1-2, at the
+#                                  # paper MJP's seg GFLOPs (one process; the workers run them too)
 #   scripts/benchmark.sh best-refs # random cells and the geometric rule at the best design's GFLOPs
 #                                  # (compare-methods --match-to BEST_DESIGN), det, seeds 0-2 (one worker)
 #   scripts/benchmark.sh best-matched  # the best design at the paper MJP's GFLOPs (compare-methods: its drop
@@ -52,6 +52,11 @@
 #   scripts/benchmark.sh keep      # before a session ends, beside the lanes still running: every finished
 #                                  # anchor, every anchor's and run's partial state into results/, and a
 #                                  # latency pass over the saved models this machine holds (commit it all)
+#   scripts/benchmark.sh save      # keep's copies alone, without the latency pass (under a second): to
+#                                  # commit a run's hours mid-session; each such commit of ~50 MB per run
+#                                  # in flight counts against the submission's size, so keep and save
+#                                  # measure it first (tools/submission_size.py) and keep no partial
+#                                  # state that would take it past its caps
 set -euo pipefail
 # BENCH_ROOT: the checkout whose results/ and runs/ the lanes use (default this script's); a lane can
 # run a frozen copy of the code (a worktree's scripts/ and, through PYTHONPATH, its src/) on them.
@@ -136,6 +141,31 @@ persist_anchors() {  # into results/anchors, to be committed
   done
 }
 
+# What keep and save leave in results/ for git: every finished anchor, then the partial state of the
+# anchors and runs in flight, unless committing it would take this session's submission past
+# tools/submission_size.py's caps (a stop over the landing's limits lands nothing at all: on
+# 2026-12-24 six commits of partial checkpoints lost a session's rows). Then results/ keeps the
+# partial state HEAD has (the finished anchors stay) and this fails, saying so.
+keep_state() {
+  persist_anchors
+  keep_partials
+  keep_runs
+  .venv/bin/python tools/submission_size.py --with results/partials "$kept" && return 0
+  drop_uncommitted_partials
+  .venv/bin/python tools/submission_size.py --with results/partials "$kept" || true
+  echo "$0: the partial state in flight was not kept (the submission's size, above); commit the rest" >&2
+  return 1
+}
+drop_uncommitted_partials() {  # results/partials and the anchors' partial checkpoints back to HEAD's
+  local f
+  git checkout -q HEAD -- results/partials 2> /dev/null || true
+  git clean -fdq results/partials
+  for f in "$kept"/*/stage1.partial.pt; do
+    [ -f "$f" ] || continue
+    if git ls-files --error-unmatch "$f" > /dev/null 2>&1; then git checkout -q HEAD -- "$f"; else rm "$f"; fi
+  done
+}
+
 # The stage-1 anchor of task $1, seed $2 on $3 threads, its learning curve at 8 points; its run.json
 # (the training run's, not a later skip's) and its progress lines kept for git.
 anchor() {
@@ -190,11 +220,12 @@ baselines_grid() {  # Table III's model-pruning baselines, magnitude and mjp_std
   $mjp compare-methods --task det --seeds "$1" --store "$store" --methods "$model_pruning,mjp_std" "${@:2}"
 }
 input_refs_grid() { $mjp compare-methods --task det --seeds "$1" --store "$store" --methods "$input_refs" "${@:2}"; }
-seg_baselines_grid() {  # Table III's mIoU column: the model-pruning baselines and magnitude on seg, seed 0, at
-  # the paper MJP's seg GFLOPs (its seg run at r = 0.5 is seg-core's); the paper averages det and seg
-  $mjp compare-methods --task seg --seeds 0 --store "$store" --methods "$model_pruning" "$@"
+seg_baselines_grid() {  # Table III's mIoU column: the model-pruning baselines and magnitude on seg, seeds $1, at
+  # the paper MJP's seg GFLOPs (its seg run at r = 0.5: seed 0's is seg-core's, seeds 1-2's are made here
+  # first, as each seed's matched target); the paper averages det and seg
+  $mjp compare-methods --task seg --seeds "$1" --store "$store" --methods "$model_pruning" "${@:2}"
 }
-seg_refs_grid() { $mjp compare-methods --task seg --seeds 0 --store "$store" --methods "$input_refs" "$@"; }
+seg_refs_grid() { $mjp compare-methods --task seg --seeds "$1" --store "$store" --methods "$input_refs" "${@:2}"; }
 best_refs_grid() {
   $mjp compare-methods --task det --seeds 0,1,2 --methods random_cells,geometric --match-to "$(best_design)" \
     --store "$store" --work runs "$@"
@@ -208,16 +239,17 @@ restore_partials
 restore_runs
 case "${1:-}" in
   keep)  # before a session ends: what the lanes in flight would lose with runs/, into results/ for git
-    persist_anchors
-    keep_partials
-    keep_runs
+    failed=0
+    keep_state || failed=1
     # A run's saved model (~19 MB) is not kept: it is timed here, beside its seed's anchor, while
     # this machine still holds it (the x anchor ratio compares with other machines' passes).
     if compgen -G "runs/runs/*/final_model.pt" > /dev/null; then
       latency_pass
       $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     fi
+    exit "$failed"
     ;;
+  save) keep_state ;;  # keep's copies alone, mid-session (commit only after an hour or more of training)
   anchors)
     anchor_workers "det 0 det 2" "det 1 seg 0"
     ;;
@@ -249,9 +281,11 @@ case "${1:-}" in
     ;;
   seg)     seg_grid ;;
   views)   views_grid ;;
-  seg-methods)  # Table III on seg, seed 0: the baselines, then the input references (one process)
-    seg_baselines_grid --work runs
-    seg_refs_grid --work runs
+  seg-methods)  # Table III on seg, seed 0 then seeds 1-2: the baselines, then the input references (one process)
+    for seeds in 0 1,2; do
+      seg_baselines_grid "$seeds" --work runs
+      seg_refs_grid "$seeds" --work runs
+    done
     ;;
   methods)  # a matched comparison runs in one process: two of them, on disjoint methods, use both cores;
     # seed 0 of every method first (a comparison runs method by method), so that each method has a
@@ -285,14 +319,16 @@ case "${1:-}" in
       echo "worker $2: pass $pass ($(date -u +%FT%TZ))"
       baselines_grid 1,2 --work runs || failed=1
       input_refs_grid 1,2 --work runs || failed=1
-      seg_baselines_grid --work runs || failed=1
+      seg_baselines_grid 0 --work runs || failed=1
       [ "$pass" = 1 ] && { anchor seg "$2" 1 || failed=1; persist_anchors; }
       seg_seeds_grid --jobs 1 || failed=1  # one process per worker (the last --jobs given wins)
       for seeds in 0 1,2; do ratio_grids "$seeds" --jobs 1 || failed=1; done
       for seeds in 0 1,2; do design_grid "$seeds" --jobs 1 || failed=1; done
       views_grid --jobs 1 || failed=1
       seg_grid --jobs 1 || failed=1
-      seg_refs_grid --work runs || failed=1
+      seg_refs_grid 0 --work runs || failed=1
+      seg_baselines_grid 1,2 --work runs || failed=1  # Table III's mIoU column on seeds 1-2 last
+      seg_refs_grid 1,2 --work runs || failed=1
     done
     exit "$failed"
     ;;
@@ -309,8 +345,8 @@ case "${1:-}" in
     seg_seeds_grid --left
     baselines_grid 0,1,2 --left
     input_refs_grid 0,1,2 --left
-    seg_baselines_grid --work runs --left
-    seg_refs_grid --work runs --left
+    seg_baselines_grid 0,1,2 --work runs --left
+    seg_refs_grid 0,1,2 --work runs --left
     best_refs_grid --left
     best_matched_grid --left
     ratio_grids 0,1,2 --left
@@ -338,7 +374,7 @@ case "${1:-}" in
     $mjp report --store "$store" --out results/report-small --readme README.md --paper-scale results/paper_gflops/paper_gflops.json
     ;;
   *)
-    echo "usage: $0 keep|anchors|core|seg-core|seg-seeds|sample-seeds|finetune-lr|ratio|seg|views|methods|seg-methods|best-refs|best-matched|design|worker 1|2|pause|resume|left|probe|rebuild|finish" >&2
+    echo "usage: $0 keep|save|anchors|core|seg-core|seg-seeds|sample-seeds|finetune-lr|ratio|seg|views|methods|seg-methods|best-refs|best-matched|design|worker 1|2|pause|resume|left|probe|rebuild|finish" >&2
     exit 2
     ;;
 esac
