@@ -103,7 +103,7 @@ keep_partials() {  # the other way: an unfinished anchor's latest partial into r
   done
 }
 # Likewise a run cut by the end of a session: `keep` copies the folder of every run whose row is not
-# in the store yet (its finished stages and the checkpoint of the stage it was in, ~53 MB each, and a
+# in the store yet (its last finished stage and the checkpoint of the stage it was in, ~55 MB, and a
 # matched run's knob search) to
 # results/partials/<run>/, to be committed; every lane puts a kept folder back into runs/runs/ when
 # runs/ has lost it (a folder runs/ still holds is newer: never overwritten), and drops the kept
@@ -120,7 +120,7 @@ restore_runs() {
   done
 }
 keep_runs() {
-  local d run
+  local d f run latest
   for d in runs/runs/*/; do
     [ -d "$d" ] || continue
     run=$(basename "$d")
@@ -129,7 +129,15 @@ keep_runs() {
     compgen -G "$d*.pt" > /dev/null || [ -f "${d}match.json" ] || continue
     rm -rf "results/partials/$run"
     mkdir -p "results/partials/$run"
-    cp "$d"*.pt "results/partials/$run/" 2> /dev/null || true
+    # Of an MJP run's finished stages only the last is kept: a resumed run loads that one and the
+    # partial checkpoint of the stage after it (train/trainer.py), never the stages before it, and
+    # each ~18 MB kept counts against the submission's size.
+    latest=$(cd "$d" && compgen -G "stage[234].pt" | sort | tail -n 1 || true)
+    for f in "$d"*.pt; do
+      [ -f "$f" ] || continue
+      case $(basename "$f") in stage[234].pt) [ "$(basename "$f")" = "$latest" ] || continue ;; esac
+      cp "$f" "results/partials/$run/"
+    done
     if [ -f "${d}match.json" ]; then cp "${d}match.json" "results/partials/$run/"; fi
   done
 }
