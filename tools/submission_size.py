@@ -65,12 +65,12 @@ def checkout_base(repo: Path) -> str:
     return log[-1].decode()
 
 
-def _count_bytes(repo: Path, base: str, tip: str, env: dict[str, str] | None) -> tuple[int, int, int]:
+def _count_bytes(repo: Path, base: str, tip: str, env: dict[str, str] | None) -> tuple[int, int]:
+    """Packed bytes and diff-text bytes of base..tip."""
     objects = _git(repo, "rev-list", "--objects", f"{base}..{tip}", env=env)
     pack = _git(repo, "pack-objects", "--stdout", "-q", env=env, stdin=objects) if objects else b""
     diff = _git(repo, "log", "-p", "--binary", "--format=", f"{base}..{tip}", env=env)
-    commits = len(_git(repo, "rev-list", f"{base}..{tip}", env=env).split())
-    return commits, len(pack), len(diff)
+    return len(pack), len(diff)
 
 
 def measure(repo: Path, base: str | None = None, with_paths: list[str] | None = None) -> SubmissionSize:
@@ -79,9 +79,9 @@ def measure(repo: Path, base: str | None = None, with_paths: list[str] | None = 
     repo = repo.resolve()
     base_sha = _git(repo, "rev-parse", "--verify", f"{base or checkout_base(repo)}^{{commit}}").decode().strip()
     head = _git(repo, "rev-parse", "HEAD").decode().strip()
+    commits = len(_git(repo, "rev-list", f"{base_sha}..{head}").split())
     if not with_paths:
-        commits, pack, diff = _count_bytes(repo, base_sha, head, None)
-        return SubmissionSize(base_sha, head, commits, pack, diff)
+        return SubmissionSize(base_sha, head, commits, *_count_bytes(repo, base_sha, head, None))
     git_dir = Path(_git(repo, "rev-parse", "--absolute-git-dir").decode().strip())
     with tempfile.TemporaryDirectory() as scratch:
         env = dict(os.environ)
@@ -96,10 +96,7 @@ def measure(repo: Path, base: str | None = None, with_paths: list[str] | None = 
             tip = head
         else:
             tip = _git(repo, "commit-tree", tree, "-p", head, "-m", "uncommitted", env=env).decode().strip()
-        commits, pack, diff = _count_bytes(repo, base_sha, tip, env)
-        if tip != head:
-            commits -= 1  # the throwaway commit is not one of the submission's
-        return SubmissionSize(base_sha, head, commits, pack, diff)
+        return SubmissionSize(base_sha, head, commits, *_count_bytes(repo, base_sha, tip, env))
 
 
 def over_caps(size: SubmissionSize, pack_cap_mib: float, diff_cap_mib: float) -> list[str]:
