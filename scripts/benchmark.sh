@@ -156,13 +156,14 @@ persist_anchors() {  # into results/anchors, to be committed
 # partial state HEAD has (the finished anchors stay) and this fails, saying so.
 # SUBMISSION_BASE: the landed commit, where main's reflog starts earlier (a machine kept from a
 # session whose stop landed: its commits count as landed, not as this stop's).
+measure_submission() { .venv/bin/python tools/submission_size.py ${SUBMISSION_BASE:+--base "$SUBMISSION_BASE"} --with results/partials "$kept"; }
 keep_state() {
   persist_anchors
   keep_partials
   keep_runs
-  .venv/bin/python tools/submission_size.py ${SUBMISSION_BASE:+--base "$SUBMISSION_BASE"} --with results/partials "$kept" && return 0
+  measure_submission && return 0
   drop_uncommitted_partials
-  .venv/bin/python tools/submission_size.py ${SUBMISSION_BASE:+--base "$SUBMISSION_BASE"} --with results/partials "$kept" || true
+  measure_submission || true
   echo "$0: the partial state in flight was not kept (the submission's size, above); commit the rest" >&2
   return 1
 }
